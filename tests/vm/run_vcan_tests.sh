@@ -173,7 +173,14 @@ py=$("$python" -c 'import sys; print(sys.executable)') || die "cannot run $pytho
 # exit status 1-3 just says the user site is disabled (e.g. in a venv); the path is printed
 user_base=$("$py" -m site --user-base || true)
 
-rm -rf "$out/artifacts"
+rm -rf "$out/artifacts" "$out/numba" "$out/tmp"
+# numba compiles for the CPU it runs on and keys its cache on it; the guest's emulated CPU is not
+# the host's, and compiling there takes minutes. So the host compiles every kernel for a generic
+# x86-64 into the results dir (writable in the guest: numba wants to write beside its cache), and
+# the guest loads them from there. Source paths and mtimes are the same on both sides of 9p.
+log "compiling the numba kernels on the host for the guest (generic CPU)"
+(cd "$repo" && NUMBA_CACHE_DIR="$out/numba" NUMBA_CPU_NAME=generic "$py" -m elsd.precompile) ||
+    die "python -m elsd.precompile failed on the host"
 rm -f "$out"/{job.sh,exit-code,guest.log,console.log,junit.xml}
 {
     echo '#!/bin/bash'
@@ -182,6 +189,7 @@ rm -f "$out"/{job.sh,exit-code,guest.log,console.log,junit.xml}
     # guest's tmpfs on /run or to the results dir. HOME moves, so name the user site.
     echo 'export HOME=/run/els/home TMPDIR=/run/els/tmp XDG_CACHE_HOME=/run/els/cache'
     echo 'export MPLCONFIGDIR=/run/els/mpl HYPOTHESIS_STORAGE_DIRECTORY=/run/els/hypothesis'
+    printf 'export NUMBA_CACHE_DIR=%q NUMBA_CPU_NAME=generic\n' "$out/numba"
     echo 'export PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 LANG=C.UTF-8'
     printf 'export PYTHONUSERBASE=%q\n' "$user_base"
     printf 'export PATH=%q\n' "$(dirname "$py"):$PATH"
@@ -192,9 +200,17 @@ rm -f "$out"/{job.sh,exit-code,guest.log,console.log,junit.xml}
     if [ -n "${ELS_VM_CMD:-}" ]; then
         printf '%s\n' "$ELS_VM_CMD"
     else
-        printf 'exec %q -m pytest -m socketcan -p no:cacheprovider --junitxml=%q' "$py" "$out/junit.xml"
+        # Each test's folder (daemon and emulator logs, summary, CAN log) comes back to the
+        # host as $out/tmp, where a failure can be read. It is made on the guest's tmpfs: the
+        # daemon's control socket cannot be bound on 9p (ENXIO); tar leaves sockets out.
+        printf '%q -m pytest -m socketcan -p no:cacheprovider --junitxml=%q --basetemp=/run/els/pytest' \
+            "$py" "$out/junit.xml"
         [ $# -eq 0 ] || printf ' %q' "$@"
         echo
+        echo 'rc=$?'
+        printf 'tar -C /run/els -cf - pytest 2>/dev/null | tar -C %q -xf - && mv %q %q\n' \
+            "$out" "$out/pytest" "$out/tmp"
+        echo 'exit $rc'
     fi
 } > "$out/job.sh"
 
