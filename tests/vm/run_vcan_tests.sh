@@ -203,8 +203,9 @@ rm -f "$out"/{job.sh,exit-code,guest.log,console.log,junit.xml}
         # Each test's folder (daemon and emulator logs, summary, CAN log) comes back to the
         # host as $out/tmp, where a failure can be read. It is made on the guest's tmpfs: the
         # daemon's control socket cannot be bound on 9p (ENXIO); tar leaves sockets out.
-        printf '%q -m pytest -m socketcan -p no:cacheprovider --junitxml=%q --basetemp=/run/els/pytest' \
-            "$py" "$out/junit.xml"
+        # Not the `benchmark` variants: timing benchmarks belong on the host (README).
+        printf '%q -m pytest -m %q -p no:cacheprovider --junitxml=%q --basetemp=/run/els/pytest' \
+            "$py" "socketcan and not benchmark" "$out/junit.xml"
         [ $# -eq 0 ] || printf ' %q' "$@"
         echo
         echo 'rc=$?'
@@ -224,7 +225,7 @@ timeout --foreground -k 10 "$timeout_s" qemu-system-x86_64 \
     -machine accel=tcg -cpu max -m 1024 -smp 2 \
     -nographic -no-reboot -nic none \
     -kernel "$kdir/vmlinuz" -initrd "$initrd" \
-    -append "console=ttyS0 quiet panic=-1 edd=off els_repo=$repo els_out=$out els_can=$channel" \
+    -append "console=ttyS0 quiet panic=-1 edd=off tsc=reliable ${ELS_VM_APPEND:+$ELS_VM_APPEND }els_repo=$repo els_out=$out els_can=$channel" \
     -fsdev local,id=host,path=/,security_model=none,readonly=on,multidevs=remap \
     -device virtio-9p-pci,fsdev=host,mount_tag=host \
     -fsdev local,id=repo,path="$repo",security_model=none,readonly=on,multidevs=remap \
