@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from elsd.daemon.demo import LocalBench, daemon_config, python_module
+from elsd.daemon.demo import LocalBench, daemon_config, python_module, split_cpus
 
 CASES = {
     # name: (period, seconds, spin before each deadline, targets)
@@ -34,15 +34,19 @@ CASES = {
 
 
 def run_case(name: str, period_s: float, seconds: float, spin_s: float, cpu: int | None,
-             keep: Path | None, relaxed: bool) -> dict:
+             keep: Path | None, relaxed: bool, answer_wait: str = "spin",
+             isolate: bool = True) -> dict:
     out = Path(tempfile.mkdtemp(prefix=f"bench-daemon-{name}-", dir=keep))
     bus = {"interface": "unix", "channel": f"@elsd-bench-{os.getpid()}-{name}"}
     emulator = {"mode": "real-time", "period_s": period_s}
-    daemon = {"period_s": period_s, "realtime": {"spin_s": spin_s, "cpu": cpu}}
+    daemon = {"period_s": period_s,
+              "realtime": {"spin_s": spin_s, "cpu": cpu, "answer_wait": answer_wait}}
+    # the hub and the emulator on the other CPUs: the loop's CPU is its own
+    nodes = set(range(os.cpu_count() or 1)) - {cpu} if isolate and cpu is not None else None
     if relaxed:     # a stall of the machine costs samples, not the run: the figures cover it all
         emulator["drive"] = {"watchdog_timeout_s": 1.0, "heartbeat_timeout_s": 5.0}
         daemon["supervisor"] = {"torque_timeout_periods": 1000}
-    with LocalBench(out / "bench", bus, emulator):
+    with LocalBench(out / "bench", bus, emulator, cpus=nodes or None):
         config = daemon_config(out / "elsd.yaml", bus, **daemon)
         started = time.monotonic()
         status = subprocess.call(python_module("elsd.cli", "run", "--config", str(config),
@@ -83,7 +87,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", choices=sorted(CASES), action="append")
     parser.add_argument("--seconds", type=float, default=None, help="override each case's length")
-    parser.add_argument("--cpu", type=int, default=1, help="CPU for the loop thread (default 1)")
+    parser.add_argument("--cpu", type=int, default=split_cpus()[0],
+                        help="CPU for the loop thread (default: the last one, as elsd demo)")
+    parser.add_argument("--answer-wait", choices=("spin", "block"), default="spin",
+                        help="the daemon's realtime.answer_wait (default spin)")
+    parser.add_argument("--no-isolate", action="store_true",
+                        help="let the hub and the emulator run on the loop's CPU too")
     parser.add_argument("--keep", type=Path, default=None, help="keep the run folders under DIR")
     parser.add_argument("--json", action="store_true", help="print the results as JSON too")
     parser.add_argument("--relaxed-watchdogs", action="store_true",
@@ -94,11 +103,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"# bench_daemon {time.strftime('%Y-%m-%d %H:%M:%S %Z')} on {platform.node()}, "
           f"{os.cpu_count()} CPUs, Python {platform.python_version()}, load {os.getloadavg()[0]:.2f}")
     print(f"# command: {' '.join([sys.executable, *sys.argv])}")
+    print(f"# loop on CPU {args.cpu}, answer_wait {args.answer_wait}, hub and emulator "
+          f"{'on the other CPUs' if not args.no_isolate else 'on any CPU'}")
     results, status = [], 0
     for name in args.only or list(CASES):
         period, seconds, spin, targets = CASES[name]
         result = run_case(name, period, args.seconds or seconds, spin, args.cpu, args.keep,
-                          args.relaxed_watchdogs)
+                          args.relaxed_watchdogs, args.answer_wait, not args.no_isolate)
         results.append(result)
         j, c, a = result["jitter_us"], result["compute_us"], result["answer_latency_us"]
         print(f"{name}: {result['outcome']}, {result['cycles']} cycles in {result['seconds']:g} s; "

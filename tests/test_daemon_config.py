@@ -71,6 +71,7 @@ def test_gain_file_is_relative_to_the_configuration_file(tmp_path):
     ({"realtime": {"lock_memory": 1}}, "field realtime.lock_memory"),
     ({"realtime": {"spin_s": 0.001}}, "field realtime.spin_s"),
     ({"realtime": {"answer_wait_fraction": 1.0}}, "field realtime.answer_wait_fraction"),
+    ({"realtime": {"answer_wait": "busy"}}, "field realtime.answer_wait"),
     ({"controller": {"type": "lqr"}}, "field controller.type"),
     ({"controller": {"gain_file": "missing.yaml"}}, "field controller.gain_file"),
     ({"controller": {"type": "pid", "gain_file": str(default_gain_path("stsmc_gwo"))}},

@@ -108,6 +108,68 @@ def test_commands_go_out_as_sync_and_act_cmd_with_the_cycle(buses):
     assert sync.signals["DRIVE_ENABLE"] == 1 and sync.signals["DRIVE_MODE"] == 0
 
 
+def test_the_act_cmd_waits_for_its_sync_and_goes_out_just_before_it(buses):
+    daemon, bench = buses
+    drive, rx = ElsCanDrive(daemon), Receiver()
+    drive.actuator_command(5, 0.5, 0.0, True)
+    assert bench.recv(0.05) is None                    # held: one wake-up of the bus per period
+    drive.sync(5, 0.0, False, False)
+    assert [rx.decode(bench.recv(1)).name for _ in range(2)] == ["ACT_CMD", "SYNC"]
+
+
+def test_an_act_cmd_for_another_cycle_is_not_sent_with_the_sync(buses):
+    daemon, bench = buses
+    drive, rx = ElsCanDrive(daemon), Receiver()
+    drive.actuator_command(6, 0.5, 0.0, True)
+    drive.sync(5, 0.0, False, False)
+    drive.sync(6, 0.0, False, False)                   # the held one was dropped at SYNC(5)
+    assert [rx.decode(bench.recv(1)).name for _ in range(2)] == ["SYNC", "SYNC"]
+    assert bench.recv(0.05) is None
+
+
+def test_an_actuator_reference_the_dbc_cannot_carry_is_a_bus_error_not_a_frame(buses):
+    daemon, bench = buses
+    drive, m = ElsCanDrive(daemon), Measurement()
+    drive.actuator_command(7, float("nan"), 0.0, True)
+    drive.sync(7, 0.0, False, False)
+    assert Receiver().decode(bench.recv(1)).name == "SYNC" and bench.recv(0.05) is None
+    drive.read(m, 7, 0)
+    assert m.bus_error.startswith("ACT_CMD") and drive.send_failures == 1
+
+
+@pytest.mark.parametrize("spin", [False, True])
+def test_read_waits_for_the_answers_asleep_or_spinning(spin):
+    """answer_wait block and spin: both return once the three answers are in, and count the
+    wait as idle time, not as the loop's work; only spin burns the CPU while it waits."""
+    import subprocess
+    import sys
+    import threading
+    from elsd.bus import open_bus
+    channel = f"@drive-test-{uuid.uuid4().hex[:12]}"
+    hub = subprocess.Popen([sys.executable, "-m", "elsd.bus.hub", "--path", channel],
+                           stdout=subprocess.PIPE, text=True)
+    assert hub.stdout.readline().startswith("ready")
+    daemon = open_bus({"interface": "unix", "channel": channel})
+    bench = open_bus({"interface": "unix", "channel": channel})
+    try:
+        drive, m = ElsCanDrive(daemon, spin=spin), Measurement()
+        timer = threading.Timer(0.05, lambda: [bench.send(a) for a in answers(Transmitter(), 4)])
+        timer.start()
+        started, cpu_started = time.monotonic_ns(), time.thread_time_ns()
+        idle_ns = drive.read(m, 4, started + 2_000_000_000)
+        waited_ns = time.monotonic_ns() - started
+        cpu_ns = time.thread_time_ns() - cpu_started
+        timer.join()
+        assert m.answered(4)
+        assert 40e6 < idle_ns <= waited_ns < 1e9
+        assert (cpu_ns > 0.25 * waited_ns) == spin, (cpu_ns, waited_ns)
+    finally:
+        daemon.shutdown()
+        bench.shutdown()
+        hub.terminate()
+        hub.wait(5)
+
+
 def test_a_prepared_sync_is_sent_as_prepared_and_only_for_the_same_command(buses):
     daemon, bench = buses
     drive, rx = ElsCanDrive(daemon), Receiver()

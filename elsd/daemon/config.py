@@ -43,12 +43,16 @@ class RealtimeConfig:
     cpu: CPU the loop thread is pinned to, None = any.
     spin_s: the clock busy-waits this long before each deadline (absorbs wake-up latency).
     answer_wait_fraction: after SYNC the loop polls for its answers up to this fraction of the
-    period; what has not arrived by then is taken from the previous cycle (or times out)."""
+    period; what has not arrived by then is taken from the previous cycle (or times out).
+    answer_wait: "block" sleeps on the bus socket between answers; "spin" polls it without
+    sleeping (for a loop on a CPU of its own: no wake-up latency, and the nodes' sends to the
+    daemon wake nobody; docs/performance.md)."""
     priority: int | None
     cpu: int | None
     lock_memory: bool
     spin_s: float
     answer_wait_fraction: float
+    answer_wait: str = "block"
 
 
 @dataclass(frozen=True)
@@ -114,6 +118,7 @@ _FIELDS: tuple[tuple[str, str, object, object], ...] = (
     ("realtime.lock_memory", "bool", True, None),
     ("realtime.spin_s", "float", 150e-6, _between(0.0, MAX_PERIOD_S, " s")),
     ("realtime.answer_wait_fraction", "float", 0.5, _between(0.05, 0.9)),
+    ("realtime.answer_wait", "str", "block", _one_of("block", "spin")),
     ("controller.type", "str", "stsmc", _one_of(*CONTROLLERS)),
     ("controller.gain_file", "str?", None, None),
     ("plant_params", "str?", None, None),
@@ -178,7 +183,8 @@ def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
         bus=BusConfig(v["bus.interface"], v["bus.channel"], v["bus.bitrate"]),
         period_s=period,
         realtime=RealtimeConfig(v["realtime.priority"], v["realtime.cpu"], v["realtime.lock_memory"],
-                                v["realtime.spin_s"], v["realtime.answer_wait_fraction"]),
+                                v["realtime.spin_s"], v["realtime.answer_wait_fraction"],
+                                v["realtime.answer_wait"]),
         controller=controller,
         gain_file_path=gain_path,
         gain_file=gain_file,

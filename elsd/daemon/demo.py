@@ -72,14 +72,17 @@ class LocalBench:
     their logs and the emulator's configuration and summary in `out`.
 
     emulator: fields laid over the emulator's shipped configuration (mode, period_s, drive...).
+    cpus: the CPUs the hub's and the emulator's threads may run on (None: any), to keep them
+    off the daemon loop's CPU.
     """
 
     def __init__(self, out: Path, bus: dict, emulator: dict | None = None,
-                 priority: int | None = NODE_PRIORITY):
+                 priority: int | None = NODE_PRIORITY, cpus: set[int] | None = None):
         self.out = Path(out)
         self.bus = dict(bus)
         self.emulator_fields = emulator or {}
         self.priority = priority
+        self.cpus = cpus
         self.warnings: list[str] = []
         self.hub: subprocess.Popen | None = None
         self.emulator: subprocess.Popen | None = None
@@ -135,15 +138,35 @@ class LocalBench:
         self._realtime(self.emulator)
 
     def _realtime(self, process: subprocess.Popen) -> None:
-        """SCHED_FIFO for every thread of `process`; a warning where it is not allowed."""
+        """SCHED_FIFO and the CPU set for every thread of `process`; a warning where either is
+        not allowed."""
+        tids = [int(tid) for tid in os.listdir(f"/proc/{process.pid}/task")]
+        if self.cpus is not None:
+            try:
+                for tid in tids:
+                    os.sched_setaffinity(tid, self.cpus)
+            except OSError as exc:
+                self.warnings.append(f"CPUs {sorted(self.cpus)} for {process.args[2]} not applied: "
+                                     f"{exc.strerror}")
         if self.priority is None:
             return
         try:
-            for tid in os.listdir(f"/proc/{process.pid}/task"):
-                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(self.priority))
+            for tid in tids:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(self.priority))
         except OSError as exc:
             self.warnings.append(f"SCHED_FIFO {self.priority} for {process.args[2]} not applied: "
                                  f"{exc.strerror}")
+
+
+def split_cpus() -> tuple[int | None, set[int] | None]:
+    """(the loop's CPU, the nodes' CPUs): the last CPU this process may use for the daemon's
+    loop, the others for the hub and the emulator; (None, None) on a single CPU. A process on
+    the loop's CPU would wait behind the loop's spin, and each frame the daemon sends would
+    wake it there (docs/performance.md)."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        return None, None
+    return cpus[-1], set(cpus[:-1])
 
 
 def daemon_config(path: Path, bus: dict, **fields) -> Path:
@@ -170,8 +193,11 @@ def run_demo(profile: str, duration_s: float, controller: str, out: Path | None)
                           f"choose another folder (nothing is overwritten)")
     bus = {"interface": "unix", "channel": f"@elsd-demo-{os.getpid()}"}
     print(f"elsd demo: {profile}, {controller}, {duration_s:g} s; output in {out}", flush=True)
-    with LocalBench(out, bus, {"mode": DEMO_EMULATOR_MODE}) as bench:
-        config = daemon_config(out / "elsd.yaml", bench.bus, controller={"type": controller})
+    loop_cpu, node_cpus = split_cpus()
+    realtime = {} if loop_cpu is None else {"cpu": loop_cpu, "answer_wait": "spin"}
+    with LocalBench(out, bus, {"mode": DEMO_EMULATOR_MODE}, cpus=node_cpus) as bench:
+        config = daemon_config(out / "elsd.yaml", bench.bus, controller={"type": controller},
+                               realtime=realtime)
         daemon = subprocess.Popen(
             python_module("elsd.cli", "run", "--config", str(config), "--profile", profile,
                           "--duration", repr(duration_s), "--out", str(out), "--autostart"),

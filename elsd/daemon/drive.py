@@ -91,7 +91,8 @@ class Drive(Protocol):
 
     def actuator_command(self, cycle: int, theta_ref_rad: float, omega_ref_rad_s: float,
                          enable: bool) -> None:
-        """The tested actuator's references for SYNC(cycle), sent ahead of it."""
+        """The tested actuator's references for SYNC(cycle): built now, sent by sync(cycle)
+        just before the SYNC (the actuator latches the ACT_CMD it holds when a SYNC comes)."""
 
     def heartbeat(self, state: int) -> None:
         """The daemon's state, for every node (drives may be enabled only while it runs)."""
@@ -106,9 +107,10 @@ class ElsCanDrive:
     recorder: called with every frame sent and received (the CAN log); must not block.
     Send failures (can.CanError) are counted and reported in m.bus_error on the next read, not
     raised: the loop must always get to its next cycle to disable the drive.
+    spin: read() polls for the answers without sleeping (realtime.answer_wait: spin).
     """
 
-    def __init__(self, bus: can.BusABC, recorder=None, protocol=None):
+    def __init__(self, bus: can.BusABC, recorder=None, protocol=None, spin: bool = False):
         self.bus = bus
         self.protocol = protocol or default_protocol()
         self.tx = Transmitter(self.protocol)
@@ -124,13 +126,22 @@ class ElsCanDrive:
         self._heartbeat = {"STATE": 0}
         self._estop = {"SOURCE_NODE": 1, "REASON": 0}
         self._prepared: tuple | None = None     # (arguments, frame) from prepare_sync
+        self._act_frame: tuple | None = None    # (cycle, frame) from actuator_command
         self._fault_bits = tuple((name, 1 << i) for i, name in enumerate(DRIVE_FAULT_FLAGS))
-        try:
-            self._fd = (bus.fileno(),)          # socketcan, unix: wait on the socket
-        except (AttributeError, NotImplementedError, OSError):
-            self._fd = None                     # remote, virtual: spin
+        self._fd = None                         # spin: poll the bus until the answers are in
+        if not spin:
+            try:
+                self._fd = (bus.fileno(),)      # socketcan, unix: sleep on the socket
+            except (AttributeError, NotImplementedError, OSError):
+                pass                            # remote, virtual: no socket to sleep on
 
     def sync(self, cycle: int, u_d_v: float, enable: bool, reset: bool) -> None:
+        # ACT_CMD and SYNC leave back to back: on a loopback bus the receiver is woken once per
+        # period, not twice (a wake-up of a process on the other CPU costs the sender ~20 us on
+        # this VM, docs/performance.md), and the SYNC follows the ACT_CMD it latches.
+        act, self._act_frame = self._act_frame, None
+        if act is not None and act[0] == cycle:
+            self._transmit("ACT_CMD", act[1])
         prepared = self._prepared
         self._prepared = None
         if prepared is not None and prepared[0] == (cycle, u_d_v, enable, reset):
@@ -161,7 +172,11 @@ class ElsCanDrive:
         a["ACT_ENABLE"] = 1 if enable else 0
         a["THETA_A_REF"] = theta_ref_rad
         a["OMEGA_A_REF"] = omega_ref_rad_s
-        self._send("ACT_CMD", a)
+        try:
+            self._act_frame = (cycle, self.tx.encode("ACT_CMD", a))
+        except ValueError as exc:                   # NaN, out of the DBC's range: not sent
+            self._act_frame = None
+            self._failed("ACT_CMD", exc)
 
     def heartbeat(self, state: int) -> None:
         self._heartbeat["STATE"] = state
@@ -220,9 +235,10 @@ class ElsCanDrive:
                     idle_ns += now_ns - polled_ns
                     return idle_ns
                 if fd is not None:
-                    # Block, not spin: the nodes that answer may need this CPU (measured on 2
-                    # cores: a spinning wait starves the hub and emulator), and select's timeout
-                    # has microsecond resolution, unlike poll's milliseconds.
+                    # Block (answer_wait: block): the nodes that answer may need this CPU
+                    # (measured on 2 cores: a spinning wait starves a hub and emulator that
+                    # share its CPU), and select's timeout has microsecond resolution, unlike
+                    # poll's milliseconds. With a CPU of its own the loop spins (fd None).
                     with contextlib.suppress(InterruptedError, OSError, ValueError):
                         select.select(fd, (), (), (wait_until_ns - now_ns) * 1e-9)
                 idle_ns += monotonic_ns() - polled_ns

@@ -3,15 +3,16 @@
 Each period k (ros2_control style; the controller never touches the bus, the drive adapter
 never knows the control law):
 
-1. sync:   SYNC(k) goes out at once after the deadline, carrying the drive command computed in
-           the previous period; every node samples at it.
+1. sync:   ACT_CMD(k) and SYNC(k) go out at once after the deadline, the SYNC carrying the
+           drive command computed in the previous period; every node samples at it.
 2. read:   drain the bus without blocking, keep the newest valid values, and spin-poll up to
            realtime.answer_wait_fraction of the period for the three answers to SYNC(k), so the
            controller steps on the sample taken at t_k, as in the offline simulation.
 3. update: operator commands (one queue poll), supervisor, state machine, the profile's
            sample, Controller.step.
-4. write:  ACT_CMD for SYNC(k+1) with the profile's references, and the command for SYNC(k+1);
-           HEARTBEAT every 100 ms and on a change of state; one telemetry row.
+4. write:  ACT_CMD for SYNC(k+1) with the profile's references and SYNC(k+1) with the command,
+           both encoded now and sent at the next deadline; HEARTBEAT every 100 ms and on a
+           change of state; one telemetry row.
 
 Timing against the offline engine (elsd/sim/engine.py): sample j of a profile is taken at
 SYNC(k0 + j); the controller steps on it in period k0 + j, and its command rides on

@@ -160,7 +160,8 @@ class Service:
         if c.telemetry.rrd or c.can_log:
             self.recorder = _open_recorder(c, self.paths)
         drive = ElsCanDrive(self.bus, recorder=self.recorder.canlog.record
-                            if self.recorder and self.recorder.canlog else None)
+                            if self.recorder and self.recorder.canlog else None,
+                            spin=c.realtime.answer_wait == "spin")
         params = c.params
         controller = Controller(c.controller, c.gain_file.gains, params.loading_model(),
                                 c.limits.command_max_v, c.period_s)

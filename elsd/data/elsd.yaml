@@ -20,6 +20,8 @@ realtime:
   lock_memory: true        # mlockall: no page faults in the loop
   spin_s: 0.00015          # busy-wait this long before each deadline (< period_s)
   answer_wait_fraction: 0.5  # poll for the answers to SYNC up to this fraction of the period
+  answer_wait: block       # block: sleep on the bus between answers | spin: poll without sleeping
+                           # (give the loop a CPU of its own, realtime.cpu, before choosing spin)
 
 controller:
   type: stsmc              # stsmc | pid
