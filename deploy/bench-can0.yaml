@@ -20,6 +20,7 @@ realtime:
   lock_memory: true        # needs LimitMEMLOCK=infinity (elsd.service)
   spin_s: 0.00015
   answer_wait_fraction: 0.5
+  answer_wait: block       # with the isolated CPU in cpu: spin (no wake-up latency for the answers)
 
 controller:
   type: stsmc

@@ -183,6 +183,14 @@ if len(sys.argv) > 3 and channel != sys.argv[3]:
 check_config elsd.daemon.config "$etc/elsd.yaml" "$iface"
 [ "$emulator" = no ] || check_config plant_emulator.config "$etc/emulator.yaml" "$iface"
 
+# --- numba kernels --------------------------------------------------------------------------
+# Compiled now, as the units' user into the units' cache (XDG_CACHE_HOME=/var/cache/elsd): the
+# first start after an install or update answers on the bus at once instead of compiling.
+step "compiling the numba kernels into /var/cache/elsd"
+run install -d -m 0750 "$(target /var/cache/elsd)"
+in_target chown elsd:elsd /var/cache/elsd
+in_target runuser -u elsd -- env XDG_CACHE_HOME=/var/cache/elsd "$venv/bin/python" -m elsd.precompile
+
 # --- systemd, limits, network ---------------------------------------------------------------
 if [ "$emulator" = yes ]; then
     put 0644 root:root "$(to_vcan0 "$here/systemd/elsd.service")" /etc/systemd/system/elsd.service

@@ -458,6 +458,8 @@ def test_staged_install_writes_units_config_and_limits_with_their_modes(staged_r
     assert os.readlink(root / "usr/local/bin/elsd") == "/opt/elsd/bin/elsd"
     assert f"{root} chown root:elsd /etc/elsd/elsd.yaml" in commands
     assert any(c.startswith(f"{root} /opt/elsd/bin/pip install") for c in commands)
+    assert (f"{root} runuser -u elsd -- env XDG_CACHE_HOME=/var/cache/elsd /opt/elsd/bin/python "
+            "-m elsd.precompile") in commands
     assert not (root / "var/tmp/elsd-install").exists()
 
 

@@ -134,3 +134,20 @@ def test_ise_and_itae_costs_are_trapezoidal_integrals(metric, weight):
     run = simulate_fast(setup, "pid", PID, metric=metric)
     f = weight(run.error, run.t)
     assert run.cost == pytest.approx(float(np.sum(0.5 * (f[1:] + f[:-1])) * setup.dt), rel=1e-12)
+
+
+def test_precompile_fills_a_cache_that_a_fresh_process_loads_without_compiling(tmp_path):
+    """python -m elsd.precompile (deploy/install.sh and the VM tests run it): every kernel lands
+    in the cache, and a second process finds them all there (numba writes nothing new)."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    run = lambda: subprocess.run([sys.executable, "-m", "elsd.precompile"], env=env,  # noqa: E731
+                                 capture_output=True, text=True, timeout=600)
+    first = run()
+    assert first.returncode == 0, first.stderr
+    index = {p.name.split("-")[0]: p.stat().st_mtime_ns for p in tmp_path.rglob("*.nbi")}
+    for kernel in ("model.advance", "__init__.controller_step", "stsmc.stsmc_step", "pid.pid_step",
+                   "engine._closed_loop", "engine._batch"):
+        assert kernel in index, sorted(index)
+    second = run()
+    assert second.returncode == 0, second.stderr
+    assert {p.name.split("-")[0]: p.stat().st_mtime_ns for p in tmp_path.rglob("*.nbi")} == index
