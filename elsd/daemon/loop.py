@@ -5,9 +5,10 @@ never knows the control law):
 
 1. sync:   ACT_CMD(k) and SYNC(k) go out at once after the deadline, the SYNC carrying the
            drive command computed in the previous period; every node samples at it.
-2. read:   drain the bus without blocking, keep the newest valid values, and spin-poll up to
-           realtime.answer_wait_fraction of the period for the three answers to SYNC(k), so the
-           controller steps on the sample taken at t_k, as in the offline simulation.
+2. read:   drain the bus without blocking, keep the newest valid values, and wait up to
+           realtime.answer_wait_fraction of the period (asleep on the socket, or spinning:
+           realtime.answer_wait) for the three answers to SYNC(k), so the controller steps on
+           the sample taken at t_k, as in the offline simulation.
 3. update: operator commands (one queue poll), supervisor, state machine, the profile's
            sample, Controller.step.
 4. write:  ACT_CMD for SYNC(k+1) with the profile's references and SYNC(k+1) with the command,
