@@ -21,6 +21,7 @@ realtime:
   spin_s: 0.00015
   answer_wait_fraction: 0.5
   answer_wait: block       # with the isolated CPU in cpu: spin (no wake-up latency for the answers)
+  time_scale: 1.0          # real time; slow motion is refused on can0 (a real drive)
 
 controller:
   type: stsmc

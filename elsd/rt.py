@@ -151,13 +151,13 @@ class PeriodicClock:
     """
 
     MIN_PERIOD_S = 200e-6
-    MAX_PERIOD_S = 5e-3
+    MAX_PERIOD_S = 0.1         # 200 Hz at the daemon's slowest slow motion (time_scale 20)
 
     def __init__(self, period_s: float, spin_s: float = 150e-6) -> None:
         if not self.MIN_PERIOD_S <= period_s <= self.MAX_PERIOD_S:
             raise ValueError(
                 f"period_s={period_s!r} outside the supported range "
-                f"{self.MIN_PERIOD_S}..{self.MAX_PERIOD_S} s (5 kHz .. 200 Hz)"
+                f"{self.MIN_PERIOD_S}..{self.MAX_PERIOD_S} s (5 kHz .. 10 Hz of wall clock)"
             )
         if not 0 <= spin_s < period_s:
             raise ValueError(f"spin_s={spin_s!r} must be in [0, period_s={period_s!r}) s")

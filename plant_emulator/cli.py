@@ -111,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
         # ready line, so that the first frames are not kept waiting.
         with gc_suspended():
             print(f"{PROG}: {config.mode} on {config.bus['interface']} {config.bus['channel']}, "
-                  f"period {config.period_s * 1e3:g} ms, substep {config.substep_s * 1e6:g} us",
+                  f"period {config.period_s * 1e3:g} ms, substep {config.substep_s * 1e6:g} us"
+                  + (f", slow motion x{config.time_scale:g}" if config.time_scale != 1.0 else ""),
                   file=sys.stderr, flush=True)
             try:
                 serve(bench, bus, lambda: stop)

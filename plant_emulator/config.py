@@ -25,6 +25,7 @@ MODES = ("real-time", "lock-step")
 ACTUATOR_SOURCES = ("bus", "profile")
 PROFILE_TYPES = ("sine",)
 MIN_PERIOD_S, MAX_PERIOD_S = 2e-4, 5e-3      # the daemon's range: 5 kHz .. 200 Hz
+MAX_TIME_SCALE = 20.0                        # the daemon's slowest slow motion
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,7 @@ class EmulatorConfig:
     profile: SineProfile
     priority: int | None              # SCHED_FIFO priority of the loop, None: normal scheduling
     cpu: int | None                   # CPU the loop is pinned to, None: any
+    time_scale: float                 # real-time mode: wall s per plant s (slow motion, >= 1)
     summary: Path | None              # JSON summary written on exit
     duration_s: float | None          # stop after this much plant time
 
@@ -104,6 +106,7 @@ _FIELDS: tuple[tuple[str, str, object], ...] = (
     ("actuator.profile.frequency_hz", "float", _between(0.0, 100.0, " Hz", open_low=True)),
     ("realtime.priority", "int?", _between(1, 99)),
     ("realtime.cpu", "int?", _between(0, 4095)),
+    ("realtime.time_scale", "float", _between(1.0, MAX_TIME_SCALE)),
     ("summary", "str?", _non_empty),
     ("duration_s", "float?", _between(0.0, 1e7, " s", open_low=True)),
 )
@@ -172,6 +175,9 @@ def _resolve(v: dict, where: str, base: Path) -> EmulatorConfig:
     if substep > period or abs(ratio - round(ratio)) > 1e-6 * ratio:
         fail("substep_s", f"period_s = {period:g} s must be a whole number of substeps, "
                           f"got substep_s = {substep:g} s")
+    if v["realtime.time_scale"] != 1.0 and v["mode"] != "real-time":
+        fail("realtime.time_scale", "slow motion applies to the real-time mode; lock-step "
+                                    "follows the SYNCs at whatever pace they come: leave it at 1")
     if not v["drive.watchdog_timeout_s"] > period:
         fail("drive.watchdog_timeout_s", f"must be longer than period_s = {period:g} s, "
                                          f"got {v['drive.watchdog_timeout_s']:g}")
@@ -203,6 +209,7 @@ def _resolve(v: dict, where: str, base: Path) -> EmulatorConfig:
         profile=SineProfile(v["actuator.profile.amplitude_rad"], v["actuator.profile.frequency_hz"]),
         priority=v["realtime.priority"],
         cpu=v["realtime.cpu"],
+        time_scale=v["realtime.time_scale"],
         summary=None if v["summary"] is None else Path(v["summary"]),
         duration_s=v["duration_s"],
     )

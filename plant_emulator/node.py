@@ -479,6 +479,8 @@ def serve(bench: Bench, bus: can.BusABC, stop_requested: Callable[[], bool]) -> 
     watchdog with frames that were on time; only the answers leave late. The wake-up latency
     of the tick does not matter either: the plant is always brought to the measured instant,
     and timeouts fire at their own instant inside the integration.
+    Slow motion (realtime.time_scale s > 1): plant time is wall time / s, frame ages likewise,
+    so every timeout (watchdog, heartbeat) is in plant time, as the daemon's periods are.
     Lock-step: frames only; the plant moves on SYNC.
     The loop builds no reference cycles: run it under elsd.rt.gc_suspended().
     """
@@ -490,17 +492,18 @@ def serve(bench: Bench, bus: can.BusABC, stop_requested: Callable[[], bool]) -> 
                 bench.on_frame(msg, 0.0)
         return
     period = bench.config.period_s
+    scale = bench.config.time_scale
     start = time.monotonic()
     next_tick = period
     while not stop_requested():
-        now = time.monotonic() - start
-        msg = bus.recv(timeout=max(0.0, next_tick - now))
-        now = time.monotonic() - start
+        now = (time.monotonic() - start) / scale
+        msg = bus.recv(timeout=max(0.0, next_tick - now) * scale)
+        now = (time.monotonic() - start) / scale
         if duration and now >= duration:
             bench.advance_to(duration)
             return
         if msg is not None:
-            age = time.time() - msg.timestamp
+            age = (time.time() - msg.timestamp) / scale
             bench.note_frame_age(age)
             bench.on_frame(msg, now - age if 0.0 <= age <= MAX_FRAME_AGE_S else now)
         else:

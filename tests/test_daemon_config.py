@@ -34,6 +34,15 @@ def test_defaults_are_the_documented_ones():
     assert c.limits.torque_max_nm == pytest.approx(1.5 * c.params.T_rated)
     assert c.limits.command_max_v == c.params.U_d_max
     assert c.supervisor.torque_timeout_periods == 3
+    assert (c.realtime.answer_wait, c.realtime.time_scale) == ("block", 1.0)
+
+
+@pytest.mark.parametrize("bus", [{"interface": "socketcan", "channel": "vcan0"},
+                                 {"interface": "unix", "channel": "@bench"},
+                                 {"interface": "virtual", "channel": "x"}])
+def test_slow_motion_is_accepted_on_an_emulated_bus(tmp_path, bus):
+    c = load_config(write(tmp_path, {"bus": bus, "realtime": {"time_scale": 5.0}}))
+    assert c.realtime.time_scale == 5.0
 
 
 def test_pid_defaults_to_the_shipped_gwo_pid_gains(tmp_path):
@@ -72,6 +81,9 @@ def test_gain_file_is_relative_to_the_configuration_file(tmp_path):
     ({"realtime": {"spin_s": 0.001}}, "field realtime.spin_s"),
     ({"realtime": {"answer_wait_fraction": 1.0}}, "field realtime.answer_wait_fraction"),
     ({"realtime": {"answer_wait": "busy"}}, "field realtime.answer_wait"),
+    ({"realtime": {"time_scale": 0.5}}, "field realtime.time_scale"),
+    ({"bus": {"interface": "socketcan", "channel": "can0"}, "realtime": {"time_scale": 5.0}},
+     "field realtime.time_scale: slow motion (5) is for emulated benches only"),
     ({"controller": {"type": "lqr"}}, "field controller.type"),
     ({"controller": {"gain_file": "missing.yaml"}}, "field controller.gain_file"),
     ({"controller": {"type": "pid", "gain_file": str(default_gain_path("stsmc_gwo"))}},

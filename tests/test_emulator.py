@@ -483,6 +483,8 @@ PARAMS_PATH = str(Path(DEFAULT_PATH).with_name("els_params.yaml"))
     ({"substep_s": 0.00015}, "field substep_s: period_s = 0.001 s must be a whole number"),
     ({"duration_s": float("nan")}, "field duration_s: must be finite"),
     ({"plant": {"params": "missing.yaml"}}, "field plant.params:"),
+    ({"realtime": {"time_scale": 0.5}}, "field realtime.time_scale: must be in"),
+    ({"mode": "lock-step", "realtime": {"time_scale": 5.0}}, "field realtime.time_scale: slow motion"),
 ])
 def test_a_bad_configuration_is_refused_naming_file_and_field(tmp_path, doc, field):
     path = tmp_path / "bad.yaml"

@@ -115,9 +115,10 @@ def test_a_real_clock_keeps_its_deadlines_on_the_grid():
     assert clock.cycle == 21 + clock.skipped
 
 
-@pytest.mark.parametrize("period_s", [100e-6, 10e-3])
-def test_a_period_outside_5khz_to_200hz_is_rejected_naming_the_range(period_s):
-    with pytest.raises(ValueError, match=r"period_s=.*0\.0002\.\.0\.005"):
+@pytest.mark.parametrize("period_s", [100e-6, 0.2])
+def test_a_period_outside_5khz_to_10hz_is_rejected_naming_the_range(period_s):
+    """The clock's range is wall clock: the daemon's 200 Hz in slow motion x20 ticks at 10 Hz."""
+    with pytest.raises(ValueError, match=r"period_s=.*0\.0002\.\.0\.1"):
         rt.PeriodicClock(period_s)
 
 

@@ -27,6 +27,7 @@ CONTROLLERS = ("stsmc", "pid")
 # The shipped gain file each controller runs with unless controller.gain_file names another.
 DEFAULT_GAINS = {"stsmc": "stsmc_gwo", "pid": "pid_gwo"}
 MIN_PERIOD_S, MAX_PERIOD_S = 2e-4, 5e-3   # 5 kHz .. 200 Hz, PeriodicClock's range
+MAX_TIME_SCALE = 20.0                     # slow motion: 200 Hz then ticks every 0.1 s
 SOCKET_PATH_MAX = 107                     # sun_path is 108 bytes with the terminating NUL
 
 
@@ -46,13 +47,18 @@ class RealtimeConfig:
     period; what has not arrived by then is taken from the previous cycle (or times out).
     answer_wait: "block" sleeps on the bus socket between answers; "spin" polls it without
     sleeping (for a loop on a CPU of its own: no wake-up latency, and the nodes' sends to the
-    daemon wake nobody; docs/performance.md)."""
+    daemon wake nobody; docs/performance.md).
+    time_scale: wall-clock seconds per second of control time (slow motion, >= 1): each period
+    lasts period_s x time_scale on the clock, and so does the answer window. For emulated
+    benches too slow for real time (the TCG test guest); refused on anything but a vcan, unix
+    or virtual bus, since a real drive and actuator run in real time."""
     priority: int | None
     cpu: int | None
     lock_memory: bool
     spin_s: float
     answer_wait_fraction: float
     answer_wait: str = "block"
+    time_scale: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -95,6 +101,12 @@ class DaemonConfig:
 
 # The schema: (key path, kind, default, check). kind: "int", "float", "bool", "str";
 # a trailing "?" allows null. check(value) returns None or what is wrong.
+def emulated_bus(interface: str, channel: str) -> bool:
+    """No real drive can be on it: a virtual SocketCAN interface, the unix hub, python-can's
+    in-process virtual bus."""
+    return interface in ("unix", "virtual") or (interface == "socketcan" and channel.startswith("vcan"))
+
+
 def _between(lo, hi, unit=""):
     def check(v):
         return None if lo <= v <= hi else f"must be in [{lo:g}, {hi:g}]{unit}, got {v:g}"
@@ -119,6 +131,7 @@ _FIELDS: tuple[tuple[str, str, object, object], ...] = (
     ("realtime.spin_s", "float", 150e-6, _between(0.0, MAX_PERIOD_S, " s")),
     ("realtime.answer_wait_fraction", "float", 0.5, _between(0.05, 0.9)),
     ("realtime.answer_wait", "str", "block", _one_of("block", "spin")),
+    ("realtime.time_scale", "float", 1.0, _between(1.0, MAX_TIME_SCALE)),
     ("controller.type", "str", "stsmc", _one_of(*CONTROLLERS)),
     ("controller.gain_file", "str?", None, None),
     ("plant_params", "str?", None, None),
@@ -159,6 +172,10 @@ def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
         fail("realtime.spin_s", f"must be shorter than period_s = {period:g} s, got {v['realtime.spin_s']:g}")
     if v["bus.channel"] == "":
         fail("bus.channel", "must not be empty")
+    if v["realtime.time_scale"] != 1.0 and not emulated_bus(v["bus.interface"], v["bus.channel"]):
+        fail("realtime.time_scale", f"slow motion ({v['realtime.time_scale']:g}) is for emulated "
+                                    f"benches only (a vcan*, unix or virtual bus), not "
+                                    f"{v['bus.interface']} {v['bus.channel']}: real drives run in real time")
     controller = v["controller.type"]
     gain_path = (default_gain_path(DEFAULT_GAINS[controller]) if v["controller.gain_file"] is None
                  else _input_path(base, v["controller.gain_file"]))
@@ -184,7 +201,7 @@ def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
         period_s=period,
         realtime=RealtimeConfig(v["realtime.priority"], v["realtime.cpu"], v["realtime.lock_memory"],
                                 v["realtime.spin_s"], v["realtime.answer_wait_fraction"],
-                                v["realtime.answer_wait"]),
+                                v["realtime.answer_wait"], v["realtime.time_scale"]),
         controller=controller,
         gain_file_path=gain_path,
         gain_file=gain_file,

@@ -122,13 +122,15 @@ class ControlLoop:
 
     def __init__(self, drive: Drive, controller: Controller, limits: Limits, period_s: float,
                  ramp_down_s: float, answer_wait_fraction: float, gain_file_path,
-                 ring=None, t0_ns: int | None = None):
+                 ring=None, t0_ns: int | None = None, time_scale: float = 1.0):
         self.drive = drive
         self.controller = controller
         self.limits = limits
         self.period_s = period_s
         self.ramp_down_s = ramp_down_s
-        self.answer_wait_ns = round(answer_wait_fraction * period_s * 1e9)
+        # period_s is control time; the clock's period and the answer window are wall time,
+        # time_scale times longer in slow motion (realtime.time_scale)
+        self.answer_wait_ns = round(answer_wait_fraction * period_s * time_scale * 1e9)
         self.gain_file_path = gain_file_path
         self.ring = ring
         self.t0_ns = time.monotonic_ns() if t0_ns is None else t0_ns

@@ -103,8 +103,9 @@ def build_run(config: DaemonConfig, profile: str, duration_s: float | None) -> R
     if duration_s is not None:
         scenario = scenario.with_(duration_s=duration_s)
     sig = scenario.signals(config.period_s, config.params)
-    return RunRecord(Profile.from_signals(profile, sig), LoopStats(config.period_s),
-                     LoopStats(config.period_s), [])
+    wall_period_s = config.period_s * config.realtime.time_scale
+    return RunRecord(Profile.from_signals(profile, sig), LoopStats(wall_period_s),
+                     LoopStats(wall_period_s), [])
 
 
 def write_json_atomic(path: Path, doc: dict) -> None:
@@ -150,8 +151,11 @@ class Service:
         c = self.config
         self.out.mkdir(parents=True, exist_ok=True)
         self._log = open(self.paths["log"], "a", encoding="utf-8", buffering=1)
+        slow = c.realtime.time_scale
         self.log(f"elsd {c.controller} at {1 / c.period_s:g} Hz on {c.bus.interface} "
-                 f"{c.bus.channel}; gains {c.gain_file_path}; config {c.source}")
+                 f"{c.bus.channel}; gains {c.gain_file_path}; config {c.source}"
+                 + (f"; SLOW MOTION x{slow:g}: one period every {c.period_s * slow * 1e3:g} ms "
+                    f"of wall clock" if slow != 1.0 else ""))
         try:
             self.bus = open_bus({"interface": c.bus.interface, "channel": c.bus.channel},
                                 source=f"{c.source}: bus")
@@ -171,7 +175,8 @@ class Service:
                         c.supervisor.torque_timeout_periods)
         self.loop = ControlLoop(drive, controller, limits, c.period_s, c.supervisor.ramp_down_s,
                                 c.realtime.answer_wait_fraction, c.gain_file_path,
-                                ring=self.recorder.ring if self.recorder else None, t0_ns=self.t0_ns)
+                                ring=self.recorder.ring if self.recorder else None, t0_ns=self.t0_ns,
+                                time_scale=c.realtime.time_scale)
         self.server = ControlServer(self.socket_path, self.handle)
 
     def _close_recorders(self) -> None:
@@ -241,7 +246,7 @@ class Service:
     def _loop_main(self) -> None:
         c = self.config
         self.rt_warnings = prepare_realtime(c.realtime.priority, c.realtime.cpu, c.realtime.lock_memory)
-        clock = PeriodicClock(c.period_s, c.realtime.spin_s)
+        clock = PeriodicClock(c.period_s * c.realtime.time_scale, c.realtime.spin_s)
         try:
             with gc_suspended():
                 self.loop_ready.set()
@@ -391,7 +396,9 @@ class Service:
                     "bitrate": self.config.bus.bitrate},
             "realtime": {"priority": self.config.realtime.priority, "cpu": self.config.realtime.cpu,
                          "lock_memory": self.config.realtime.lock_memory,
-                         "spin_s": self.config.realtime.spin_s, "warnings": self.rt_warnings},
+                         "spin_s": self.config.realtime.spin_s,
+                         "answer_wait": self.config.realtime.answer_wait,
+                         "time_scale": self.config.realtime.time_scale, "warnings": self.rt_warnings},
             "runs": [run_summary(r, self.config.period_s) for r in loop.runs],
             "frames": loop.drive.frame_counts(),
             "transitions": [t.as_dict(self.wall_start) | {"reason": self._describe(t)}

@@ -22,6 +22,8 @@ realtime:
   answer_wait_fraction: 0.5  # poll for the answers to SYNC up to this fraction of the period
   answer_wait: block       # block: sleep on the bus between answers | spin: poll without sleeping
                            # (give the loop a CPU of its own, realtime.cpu, before choosing spin)
+  time_scale: 1.0          # slow motion for emulated benches too slow for real time (1..20):
+                           # wall s per control s; refused unless the bus is vcan*, unix or virtual
 
 controller:
   type: stsmc              # stsmc | pid

@@ -44,6 +44,8 @@ actuator:                  # tested actuator (node ACTUATOR)
 realtime:                  # scheduling of the emulator's loop (it blocks on the bus, never spins)
   priority: null           # SCHED_FIFO priority 1..99 (needs root or CAP_SYS_NICE); null: normal
   cpu: null                # pin the loop to this CPU; null: any
+  time_scale: 1.0          # real-time mode only: wall s per plant s (slow motion, 1..20) for a
+                           # machine too slow for real time, matching the daemon's time_scale
 
 summary: null              # JSON summary (frame counts, faults, physics cost) written on exit
 duration_s: null           # stop after this much plant time, s; null: run until SIGTERM/SIGINT
