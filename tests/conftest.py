@@ -57,18 +57,23 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
 
 # --- the bus the daemon's integration tests run on ----------------------------------------------
 
-# The QEMU guest's Python is ~10x slower than the host's (shared/ENVIRONMENT.md): its loops run at
-# 250 Hz, the host's at the daemon's default 1 kHz.
+# The QEMU guest's Python is ~10x slower than the host's (shared/ENVIRONMENT.md): the daemon's
+# own work per period is ~3 ms there (tests/vm/README.md), so its loops run at 250 Hz of control
+# time in slow motion x5 (one period every 20 ms of wall clock; realtime.time_scale), the host's
+# at the daemon's default 1 kHz in real time.
 HOST_PERIOD_S = 0.001
 VM_PERIOD_S = 0.004
+VM_TIME_SCALE = 5.0
 
 
 @dataclass(frozen=True)
 class BusUnderTest:
-    """A bus for cross-process tests: the open_bus() mapping and the control period to run."""
+    """A bus for cross-process tests: the open_bus() mapping, the control period to run, and
+    the slow motion (wall s per control s) to run it in."""
 
     config: dict
     period_s: float
+    time_scale: float = 1.0
 
     @property
     def interface(self) -> str:
@@ -81,4 +86,5 @@ def bus_under_test(request, socketcan_channel) -> BusUnderTest:
     if request.param == "unix":
         return BusUnderTest({"interface": "unix", "channel": f"@elsd-test-{uuid.uuid4().hex[:12]}"},
                             HOST_PERIOD_S)
-    return BusUnderTest({"interface": "socketcan", "channel": socketcan_channel}, VM_PERIOD_S)
+    return BusUnderTest({"interface": "socketcan", "channel": socketcan_channel}, VM_PERIOD_S,
+                        VM_TIME_SCALE)

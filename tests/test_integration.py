@@ -14,6 +14,7 @@ import stat
 import subprocess
 import threading
 import time
+import uuid
 from pathlib import Path
 
 import can
@@ -29,6 +30,7 @@ from elsd.protocol.codec import crc8_register
 from elsd.sim.engine import SimSetup, simulate_fast
 from elsd.sim.scenario import get_scenario
 from plant_emulator.params import load_params
+from tests.conftest import BusUnderTest
 
 PROFILE = "rated-sine-1hz"
 RAMP_S = 0.02
@@ -83,8 +85,11 @@ class Rig:
         self.out = tmp_path / "run"
         self.emulator_fields = {"mode": "real-time", "period_s": period_s,
                                 "drive": {"watchdog_timeout_s": EMULATOR_WATCHDOG_S}, **(emulator or {})}
+        if self.emulator_fields["mode"] == "real-time":   # lock-step follows the SYNCs anyway
+            self.emulator_fields["realtime"] = {"time_scale": bus.time_scale}
         fields = {"period_s": period_s, "supervisor": {"ramp_down_s": RAMP_S},
-                  "realtime": {"lock_memory": False, "answer_wait_fraction": 0.7}}
+                  "realtime": {"lock_memory": False, "answer_wait_fraction": 0.7,
+                               "time_scale": bus.time_scale}}
         if period_s != 0.001:
             fields["controller"] = {"gain_file": str(self._vm_gain_file())}
         for key, value in (daemon or {}).items():
@@ -185,7 +190,7 @@ def test_closed_loop_over_the_bus_has_the_offline_iae(tmp_path, bus_under_test, 
     with Rig(tmp_path, bus_under_test, period, emulator={"mode": mode},
              daemon={"supervisor": {"torque_timeout_periods": 20}}) as rig:
         rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(duration))
-        assert rig.wait_exit(duration + 60) == 0
+        assert rig.wait_exit(duration * bus_under_test.time_scale + 60) == 0
         summary = rig.summary()
     run = summary["runs"][0]
     assert run["outcome"] == "completed" and run["samples"] == round(duration / period)
@@ -195,6 +200,29 @@ def test_closed_loop_over_the_bus_has_the_offline_iae(tmp_path, bus_under_test, 
     assert run["iae_nm_s"] == pytest.approx(offline.cost, rel=0.10), (run["loop"], offline.cost)
     for name in ("summary", "rrd", "can_log", "log"):
         assert Path(summary["files"][name]).exists(), name
+
+
+@pytest.mark.slow
+def test_slow_motion_runs_the_same_closed_loop_on_a_slower_clock(tmp_path):
+    """realtime.time_scale 3 in the daemon and the real-time emulator: the SYNCs come every
+    3 x 4 ms of wall clock, and the closed loop is the offline one at 4 ms (as in real time)."""
+    bus = BusUnderTest({"interface": "unix", "channel": f"@elsd-test-{uuid.uuid4().hex[:12]}"},
+                       LOGIC_PERIOD_S, 3.0)
+    duration = 2.0
+    with Rig(tmp_path, bus, daemon={"supervisor": {"torque_timeout_periods": 20}}) as rig:
+        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(duration))
+        assert rig.wait_exit(duration * 3.0 + 60) == 0
+        summary = rig.summary()
+        syncs = rig.sniffer.records("SYNC")
+    run = summary["runs"][0]
+    assert run["outcome"] == "completed" and run["samples"] == round(duration / LOGIC_PERIOD_S)
+    assert summary["realtime"]["time_scale"] == 3.0
+    spacing = sorted(b.timestamp - a.timestamp for a, b in zip(syncs, syncs[1:]))
+    assert spacing[len(spacing) // 2] == pytest.approx(3.0 * LOGIC_PERIOD_S, rel=0.05)
+    gains = load_gain_file(summary["gain_file"]).gains
+    offline = simulate_fast(SimSetup(get_scenario(PROFILE).with_(duration_s=duration), load_params(),
+                                     LOGIC_PERIOD_S), "stsmc", gains)
+    assert run["iae_nm_s"] == pytest.approx(offline.cost, rel=0.10), (run["loop"], offline.cost)
 
 
 @pytest.mark.slow
@@ -229,7 +257,7 @@ def test_killing_the_daemon_trips_the_emulators_watchdog(tmp_path, bus_under_tes
         time.sleep(0.5)
         rig.daemon.send_signal(signal.SIGKILL)
         rig.daemon.wait()
-        time.sleep(0.2)                               # 20x the emulator's 10 ms watchdog
+        time.sleep(4 * EMULATOR_WATCHDOG_S * bus_under_test.time_scale)   # 4x its watchdog
         tx, rx = Transmitter(), Receiver()
         rig.send(tx.encode("SYNC", {"CYCLE": 0, "DRIVE_MODE": 0, "DRIVE_ENABLE": 0, "U_D": 0.0}))
         deadline = time.monotonic() + 5.0
@@ -310,7 +338,7 @@ def test_bad_frames_are_dropped_and_counted_and_the_run_goes_on(tmp_path, bus_un
             rig.send(out_of_range)
             rig.send(out_of_range)
             time.sleep(0.1)
-        assert rig.wait_exit(duration + 30) == 0
+        assert rig.wait_exit(duration * bus_under_test.time_scale + 30) == 0
         summary = rig.summary()
     run = summary["runs"][0]
     assert run["outcome"] == "completed" and summary["state"] == "IDLE"

@@ -30,7 +30,7 @@ from elsd.daemon import demo
 from elsd.daemon.demo import python_module, stop_process
 from elsd.protocol import Receiver, Transmitter, default_protocol
 from plant_emulator.params import load_params
-from tests.conftest import VM_PERIOD_S, BusUnderTest
+from tests.conftest import VM_PERIOD_S, VM_TIME_SCALE, BusUnderTest
 from tests.test_integration import PROFILE, START_TIMEOUT_S, Rig
 
 pytestmark = [pytest.mark.socketcan, pytest.mark.slow]
@@ -159,7 +159,8 @@ def emulator_start_timeout():
 
 @pytest.fixture(scope="module")
 def vcan(socketcan_channel) -> BusUnderTest:
-    return BusUnderTest({"interface": "socketcan", "channel": socketcan_channel}, VM_PERIOD_S)
+    return BusUnderTest({"interface": "socketcan", "channel": socketcan_channel}, VM_PERIOD_S,
+                        VM_TIME_SCALE)
 
 
 @pytest.fixture(scope="module")
