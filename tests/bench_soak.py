@@ -40,7 +40,9 @@ import time
 from pathlib import Path
 
 from elsd.daemon.control_socket import request as ctl_request
-from elsd.daemon.demo import LocalBench, daemon_config, python_module, wait_for_text, READY_TIMEOUT_S
+from elsd.daemon.demo import (
+    LocalBench, daemon_config, python_module, split_cpus, wait_for_text, READY_TIMEOUT_S,
+)
 
 PROFILE = "rated-sine-1hz"
 PERIOD_S = 1e-3
@@ -122,7 +124,9 @@ def hub_counts(log: Path) -> list[dict]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=10.0)
-    parser.add_argument("--cpu", type=int, default=1, help="CPU for the loop thread (default 1)")
+    parser.add_argument("--cpu", type=int, default=split_cpus()[0],
+                        help="CPU for the loop thread, the hub and emulator on the others "
+                             "(default: the last CPU, as elsd demo)")
     parser.add_argument("--keep", type=Path, default=None, help="keep the run folder under DIR")
     parser.add_argument("--shipped-watchdogs", action="store_true")
     args = parser.parse_args(argv)
@@ -136,13 +140,14 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(tempfile.mkdtemp(prefix="bench-soak-", dir=args.keep))
     bus = {"interface": "unix", "channel": f"@elsd-soak-{os.getpid()}"}
     emulator = {"mode": "real-time", "period_s": PERIOD_S}
-    daemon = {"period_s": PERIOD_S, "realtime": {"cpu": args.cpu}}
+    daemon = {"period_s": PERIOD_S, "realtime": {"cpu": args.cpu, "answer_wait": "spin"}}
+    nodes = set(range(os.cpu_count() or 1)) - {args.cpu} if args.cpu is not None else None
     if not args.shipped_watchdogs:
         emulator["drive"] = {"watchdog_timeout_s": 1.0, "heartbeat_timeout_s": 5.0}
         daemon["supervisor"] = {"torque_timeout_periods": 1000}
     steal = StealSampler()
     segments = []
-    with VerboseHubBench(out / "bench", bus, emulator) as bench:
+    with VerboseHubBench(out / "bench", bus, emulator, cpus=nodes or None) as bench:
         config = daemon_config(out / "elsd.yaml", bus, **daemon)
         steal.start()
         soak_end = time.monotonic() + seconds

@@ -58,12 +58,12 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
 # --- the bus the daemon's integration tests run on ----------------------------------------------
 
 # The QEMU guest's Python is ~10x slower than the host's (shared/ENVIRONMENT.md): the daemon's
-# own work per period is ~3 ms there (tests/vm/README.md), so its loops run at 250 Hz of control
-# time in slow motion x5 (one period every 20 ms of wall clock; realtime.time_scale), the host's
-# at the daemon's default 1 kHz in real time.
+# own work per period is ~4 ms there and its wake-ups up to ~36 ms late (tests/vm/README.md), so
+# its loops run at 250 Hz of control time in slow motion x10 (one period every 40 ms of wall
+# clock; realtime.time_scale), the host's at the daemon's default 1 kHz in real time.
 HOST_PERIOD_S = 0.001
 VM_PERIOD_S = 0.004
-VM_TIME_SCALE = 5.0
+VM_TIME_SCALE = 10.0
 
 
 @dataclass(frozen=True)

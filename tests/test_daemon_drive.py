@@ -215,3 +215,26 @@ def test_a_command_the_dbc_cannot_carry_is_a_send_failure_not_a_frame(buses):
     drive.sync(1, float("nan"), True, False)
     drive.read(m, 1, 0)
     assert drive.send_failures == 1 and bench.recv(0.01) is None
+
+
+def test_frames_taken_from_the_bus_are_logged_as_received_whatever_the_interface_says():
+    """python-can's socketcan reports frames sent by any socket on this host with is_rx False
+    (MSG_DONTROUTE): on vcan, every frame. The CAN log must still mark them received."""
+
+    class HostLocalBus:                 # delivers like socketcan on vcan0
+        def __init__(self, frames):
+            self.frames = frames
+
+        def recv(self, timeout=None):
+            return self.frames.pop(0) if self.frames else None
+
+        def send(self, msg, timeout=None):
+            pass
+
+    frames = answers(Transmitter(), 2)
+    for msg in frames:
+        msg.is_rx = False
+    log = []
+    drive, m = ElsCanDrive(HostLocalBus(frames), recorder=log.append), Measurement()
+    drive.read(m, 2, 0)
+    assert m.answered(2) and len(log) == 3 and all(msg.is_rx for msg in log)

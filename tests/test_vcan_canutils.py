@@ -28,6 +28,7 @@ import pytest
 
 from elsd.daemon import demo
 from elsd.daemon.demo import python_module, stop_process
+from elsd.daemon.state import State
 from elsd.protocol import Receiver, Transmitter, default_protocol
 from plant_emulator.params import load_params
 from tests.conftest import VM_PERIOD_S, VM_TIME_SCALE, BusUnderTest
@@ -184,15 +185,23 @@ class Decoded:
         return [(n, s) for n, _, s in self.items]
 
 
+DAEMON_RUNNING = int(State.RUNNING)      # HEARTBEAT.STATE
+
+
 def by_cycle(pairs, name: str) -> dict[int, dict]:
     """The `name` answers among (frame name, signals) pairs in bus order, keyed by the cycle of
     the SYNC they answer: the newest SYNC before them whose CYCLE has their counter as its low
-    nibble (docs/protocol.md section 2)."""
-    out, recent = {}, []
+    nibble (docs/protocol.md section 2). From the daemon's RUNNING HEARTBEAT on: before it, a
+    node that started slowly may still be working off a queue of SYNCs, and an answer 16 cycles
+    late has the counter of a fresh one; the daemon enables the drive only once they keep pace
+    (ARMED), so from then on the mapping is unambiguous."""
+    out, recent, running = {}, [], False
     for n, signals in pairs:
         if n == "SYNC":
             recent = (recent + [signals["CYCLE"]])[-16:]
-        elif n == name:
+        elif n == "HEARTBEAT" and signals["STATE"] == DAEMON_RUNNING:
+            running = True
+        elif n == name and running:
             cycle = next(c for c in reversed(recent) if c & 0x0F == signals["COUNTER"])
             assert cycle not in out, f"two {name} frames for cycle {cycle}"
             out[cycle] = signals

@@ -245,6 +245,10 @@ class ElsCanDrive:
                 continue
             taken += 1
             if recorder is not None:
+                # Taken from the bus: received, whatever the interface says. python-can's
+                # socketcan marks every frame sent on this host as not received (MSG_DONTROUTE),
+                # which on vcan is all of them; the CAN log's direction must not depend on that.
+                msg.is_rx = True
                 recorder(msg)
             record = decode(msg)
             if record is None:
