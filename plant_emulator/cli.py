@@ -20,7 +20,8 @@ import can
 from elsd.bus import INTERFACES, open_bus
 from elsd.rt import gc_suspended, prepare_realtime
 from plant_emulator.config import DEFAULT_PATH, MODES, load_config
-from plant_emulator.node import Bench, serve
+from elsd.protocol import default_protocol
+from plant_emulator.node import Bench, acceptance_filters, serve
 from plant_emulator.params import ConfigError
 
 PROG = "plant-emulator"
@@ -96,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, request_stop)
     signal.signal(signal.SIGINT, request_stop)
     try:
-        bus = open_bus(config.bus, source=f"{config.source}: bus")
+        bus = open_bus(config.bus, source=f"{config.source}: bus",
+                       can_filters=acceptance_filters(default_protocol()))
     except (can.CanError, ValueError, OSError) as exc:
         print(f"{PROG}: cannot open the CAN bus {config.bus}: {exc}", file=sys.stderr)
         return 1

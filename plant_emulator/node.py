@@ -57,6 +57,17 @@ OVERSPEED_TRIP = 1.2         # the drive trips at 120 % of the rated motor speed
 LATCHED_FAULTS = ("FAULT_WATCHDOG", "FAULT_ESTOP", "FAULT_OVERCURRENT", "FAULT_OVERSPEED")
 
 
+BENCH_NODES = frozenset({"LOAD_DRIVE", "TORQUE_SENSOR", "ACTUATOR"})
+
+
+def acceptance_filters(protocol: Protocol) -> list[dict]:
+    """The frames the bench's nodes listen to (the DBC's receivers), as python-can filters.
+    Real CAN nodes take only those into their controller's acceptance filter; a flood on any
+    other identifier never reaches their firmware (on socketcan the kernel filters them)."""
+    return [{"can_id": m.frame_id, "can_mask": 0x7FF, "extended": False}
+            for m in protocol.database.messages if BENCH_NODES & set(m.receivers)]
+
+
 def signal_range(protocol: Protocol, message: str, signal: str) -> tuple[float, float]:
     """Physical [min, max] a signal can carry, from the DBC."""
     for f in protocol.by_name[message].fields:

@@ -18,8 +18,11 @@ INTERFACES = ("socketcan", "unix", "remote", "virtual")
 KEYS = ("interface", "channel", "bitrate", "receive_own_messages")
 
 
-def open_bus(config: Mapping[str, object], source: str = "bus configuration") -> can.BusABC:
-    """Open the bus `config` names; errors name `source`, the field and what it allows."""
+def open_bus(config: Mapping[str, object], source: str = "bus configuration",
+             can_filters: can.typechecking.CanFilters | None = None) -> can.BusABC:
+    """Open the bus `config` names; errors name `source`, the field and what it allows.
+    can_filters: python-can's acceptance filters (in the kernel on socketcan, in the client on
+    the others)."""
     unknown = sorted(set(config) - set(KEYS))
     if unknown:
         raise ValueError(f"{source}: unknown field(s) {', '.join(unknown)}; allowed: "
@@ -35,5 +38,5 @@ def open_bus(config: Mapping[str, object], source: str = "bus configuration") ->
     if interface == "unix":
         # No bitrate on a socket: the hub passes frames on as fast as it gets them.
         options.pop("bitrate", None)
-        return UnixSocketBus(channel, **options)
-    return can.Bus(interface=interface, channel=channel, **options)
+        return UnixSocketBus(channel, can_filters=can_filters, **options)
+    return can.Bus(interface=interface, channel=channel, can_filters=can_filters, **options)
