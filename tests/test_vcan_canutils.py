@@ -48,9 +48,12 @@ INJECTED_EACH = 5
 ANSWERS = ("TORQUE", "DRIVE_STATUS", "ACT_FB")
 FROM_ELSD = ("ESTOP_ELSD", "ACT_CMD", "SYNC", "HEARTBEAT")
 # One 8-byte frame on a 1 Mbit/s bus takes >= 111 bits: a bus saturated by one sender carries
-# at most ~9000 of them per second. The flood sends that many at full speed (cangen -g 0): on
-# vcan they arrive faster than any real bus could deliver them.
+# at most ~9000 of them per second of control time. The flood sends 9000 at that full rate,
+# slowed down with the run (slow motion x10 in the guest: one frame per ms of wall clock,
+# cangen -g 1; at -g 0 the guest's cangen outruns the Python receivers ~20x, which no real bus
+# could, and answers queue behind the flood in the daemon's socket).
 FLOOD_FRAMES = 9000
+FLOOD_FRAME_BITS = 111
 # The guest stalls for milliseconds now and then (shared/ENVIRONMENT.md); a flood that costs
 # more than this share of the periods has taken the loop's time.
 FLOOD_MAX_MISSED_SHARE = 0.10
@@ -375,9 +378,10 @@ def test_a_flood_on_a_foreign_identifier_is_ignored_and_the_loop_keeps_its_perio
     with CaptureRig(tmp_path, vcan) as rig:
         rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(RUN_S))
         rig.wait_state("RUNNING", RUNNING_TIMEOUT_S)
+        gap_ms = round(FLOOD_FRAME_BITS / 1e6 * vcan.time_scale * 1e3)
         subprocess.run([_tool("cangen"), vcan.config["channel"], "-I", f"{FOREIGN_ID:03X}", "-L", "8",
-                        "-D", "i", "-g", "0", "-p", "10", "-n", str(FLOOD_FRAMES)],
-                       check=True, timeout=60)
+                        "-D", "i", "-g", str(gap_ms), "-p", "10", "-n", str(FLOOD_FRAMES)],
+                       check=True, timeout=120)
         assert rig.finish() == 0, "no FAULT"
         summary = rig.summary()
         frames = rig.candump.frames()
