@@ -203,26 +203,27 @@ class LoopStats:
 
     Choice: a histogram rather than a ring of raw samples, because the percentiles must stay
     valid for a run of any length (a daemon runs for hours) in constant memory, and record()
-    is then one bin increment. Bins are RESOLUTION_NS = 100 ns wide up to RANGE_NS = 10 ms
-    (two periods at the slowest supported rate), plus one overflow bin; max and count are
-    kept exactly. 2 x 100,001 int64 bins = 1.6 MB, preallocated and pre-faulted.
+    is then one bin increment. BINS = 100,000 bins cover two periods but at least 10 ms: 100 ns
+    wide for any period up to 5 ms (200 Hz), wider only for the slow periods of slow motion
+    (realtime.time_scale: 800 ns at 40 ms); plus one overflow bin; max and count are kept
+    exactly. 2 x 100,001 int64 bins = 1.6 MB, preallocated and pre-faulted.
 
     A reported percentile is the upper edge of the bin holding the nearest-rank sample
     (numpy's method="inverted_cdf"), capped at the exact max: it overstates the true value
-    by at most 0.1 µs, never understates it. A percentile that falls in the overflow bin is
+    by at most one bin (0.1 µs up to 200 Hz), never understates it. A percentile that falls in the overflow bin is
     reported as the max (an upper bound).
 
     misses = overruns (cycles whose compute ended after the next deadline, i.e. late +
     compute > period) + skipped (cycles the clock never ran).
     """
 
-    RESOLUTION_NS = 100
-    RANGE_NS = 10_000_000
-    _BINS = RANGE_NS // RESOLUTION_NS  # index of the overflow bin
+    _BINS = 100_000                    # index of the overflow bin
+    MIN_RANGE_NS = 10_000_000
     _PERCENTILES_PER_MILLE = (("p50", 500), ("p99", 990), ("p99.9", 999))
 
     def __init__(self, period_s: float) -> None:
         self.period_ns = round(period_s * 1e9)
+        self.resolution_ns = -(-max(self.MIN_RANGE_NS, 2 * self.period_ns) // self._BINS)
         # np.full writes every element, so the pages are faulted in now, not in the loop.
         self._late_hist = np.full(self._BINS + 1, 0, dtype=np.int64)
         self._compute_hist = np.full(self._BINS + 1, 0, dtype=np.int64)
@@ -236,8 +237,8 @@ class LoopStats:
         """Add one cycle. `skipped`: cycles the clock skipped just before it
         (PeriodicClock.skipped_last)."""
         self.count += 1
-        self._late_hist[min(max(late_ns, 0) // self.RESOLUTION_NS, self._BINS)] += 1
-        self._compute_hist[min(max(compute_ns, 0) // self.RESOLUTION_NS, self._BINS)] += 1
+        self._late_hist[min(max(late_ns, 0) // self.resolution_ns, self._BINS)] += 1
+        self._compute_hist[min(max(compute_ns, 0) // self.resolution_ns, self._BINS)] += 1
         if late_ns > self.late_max_ns:
             self.late_max_ns = late_ns
         if compute_ns > self.compute_max_ns:
@@ -265,7 +266,7 @@ class LoopStats:
         for name, per_mille in self._PERCENTILES_PER_MILLE:
             rank = max(1, -(-self.count * per_mille // 1000))  # exact integer ceil
             b = int(np.searchsorted(cumulative, rank))  # first bin holding that sample
-            edge_ns = max_ns if b == self._BINS else min((b + 1) * self.RESOLUTION_NS, max_ns)
+            edge_ns = max_ns if b == self._BINS else min((b + 1) * self.resolution_ns, max_ns)
             out[name] = edge_ns / 1e3
         out["max"] = max_ns / 1e3
         return out

@@ -157,6 +157,17 @@ def test_percentiles_stay_valid_far_beyond_any_buffer_size():
     assert summary["count"] == 200_000
 
 
+def test_a_slow_motion_period_widens_the_bins_and_keeps_its_percentiles():
+    """40 ms of wall clock per period (250 Hz in slow motion x10): 80 ms in 800 ns bins."""
+    stats = rt.LoopStats(40e-3)
+    for i in range(1000):
+        stats.record(1_000_000, 30_000_000 if i % 2 else 20_000_000)
+    summary = stats.summary()
+    assert 20_000 <= summary["compute_us"]["p50"] <= 20_000.8
+    assert summary["compute_us"]["p99"] == summary["compute_us"]["max"] == 30_000.0
+    assert 1_000 <= summary["late_us"]["p50"] <= 1_000.8
+
+
 def test_a_percentile_beyond_the_histogram_range_is_reported_as_the_exact_max():
     stats = rt.LoopStats(5e-3)
     for _ in range(10):
