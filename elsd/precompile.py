@@ -19,8 +19,7 @@ import numba
 def compile_all() -> float:
     """Call each kernel once with the argument types production uses; return the seconds taken."""
     start = time.perf_counter()
-    from elsd.control import Controller
-    from elsd.control import GAIN_NAMES
+    from elsd.control import GAIN_NAMES, Controller
     from elsd.gains import default_gain_path, load_gain_file
     from elsd.sim.engine import SimSetup, simulate_batch, simulate_fast
     from elsd.sim.scenario import DEFAULT_TUNING_SCENARIO, get_scenario

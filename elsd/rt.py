@@ -210,8 +210,8 @@ class LoopStats:
 
     A reported percentile is the upper edge of the bin holding the nearest-rank sample
     (numpy's method="inverted_cdf"), capped at the exact max: it overstates the true value
-    by at most one bin (0.1 µs up to 200 Hz), never understates it. A percentile that falls in the overflow bin is
-    reported as the max (an upper bound).
+    by at most one bin (0.1 µs up to 200 Hz), never understates it. A percentile that falls
+    in the overflow bin is reported as the max (an upper bound).
 
     misses = overruns (cycles whose compute ended after the next deadline, i.e. late +
     compute > period) + skipped (cycles the clock never ran).

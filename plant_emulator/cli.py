@@ -18,9 +18,9 @@ from pathlib import Path
 import can
 
 from elsd.bus import INTERFACES, open_bus
+from elsd.protocol import default_protocol
 from elsd.rt import gc_suspended, prepare_realtime
 from plant_emulator.config import DEFAULT_PATH, MODES, load_config
-from elsd.protocol import default_protocol
 from plant_emulator.node import Bench, acceptance_filters, serve
 from plant_emulator.params import ConfigError
 

@@ -99,14 +99,14 @@ class DaemonConfig:
     can_log: bool
 
 
-# The schema: (key path, kind, default, check). kind: "int", "float", "bool", "str";
-# a trailing "?" allows null. check(value) returns None or what is wrong.
 def emulated_bus(interface: str, channel: str) -> bool:
     """No real drive can be on it: a virtual SocketCAN interface, the unix hub, python-can's
     in-process virtual bus."""
     return interface in ("unix", "virtual") or (interface == "socketcan" and channel.startswith("vcan"))
 
 
+# The schema: (key path, kind, default, check). kind: "int", "float", "bool", "str";
+# a trailing "?" allows null. check(value) returns None or what is wrong.
 def _between(lo, hi, unit=""):
     def check(v):
         return None if lo <= v <= hi else f"must be in [{lo:g}, {hi:g}]{unit}, got {v:g}"
