@@ -262,7 +262,10 @@ def report_segment(i: int, seg: dict) -> list[str]:
     print(f"  IAE {run['iae_nm_s']:.5g} N*m*s, max |e| {run['max_abs_error_nm']:.4g} N*m")
     if run["outcome"] != "completed":
         failed.append(f"run {run['outcome']}")
-    if seg["rss_start"] and seg["rss_end"]:
+    # a process that had already exited at a sample reads None: no growth figure from that run
+    if seg["rss_start"] and seg["rss_end"] and None not in (
+            *(seg["rss_start"][k] for k in ("daemon", "recorder")),
+            *(seg["rss_end"][k] for k in ("daemon", "recorder"))):
         growth = {k: seg["rss_end"][k] - seg["rss_start"][k] for k in ("daemon", "recorder")}
         print(f"  RSS kB: start {seg['rss_start']}, end {seg['rss_end']}, growth {growth}")
         if max(growth.values()) > RSS_GROWTH_LIMIT_KB:
