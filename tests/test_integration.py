@@ -204,21 +204,24 @@ def test_closed_loop_over_the_bus_has_the_offline_iae(tmp_path, bus_under_test, 
 
 @pytest.mark.slow
 def test_slow_motion_runs_the_same_closed_loop_on_a_slower_clock(tmp_path):
-    """realtime.time_scale 3 in the daemon and the real-time emulator: the SYNCs come every
-    3 x 4 ms of wall clock, and the closed loop is the offline one at 4 ms (as in real time)."""
+    """realtime.time_scale 5 in the daemon and the real-time emulator: the SYNCs come every
+    5 x 4 ms of wall clock, and the closed loop is the offline one at 4 ms (as in real time).
+    (x5: a stall of the host must pass 60 ms to trip the drive's CYCLE-gap watchdog; one of
+    51 ms was seen at x3 in a full suite run.)"""
+    scale = 5.0
     bus = BusUnderTest({"interface": "unix", "channel": f"@elsd-test-{uuid.uuid4().hex[:12]}"},
-                       LOGIC_PERIOD_S, 3.0)
-    duration = 2.0
+                       LOGIC_PERIOD_S, scale)
+    duration = 1.5
     with Rig(tmp_path, bus, daemon={"supervisor": {"torque_timeout_periods": 20}}) as rig:
         rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(duration))
-        assert rig.wait_exit(duration * 3.0 + 60) == 0
+        assert rig.wait_exit(duration * scale + 60) == 0
         summary = rig.summary()
         syncs = rig.sniffer.records("SYNC")
     run = summary["runs"][0]
     assert run["outcome"] == "completed" and run["samples"] == round(duration / LOGIC_PERIOD_S)
-    assert summary["realtime"]["time_scale"] == 3.0
+    assert summary["realtime"]["time_scale"] == scale
     spacing = sorted(b.timestamp - a.timestamp for a, b in zip(syncs, syncs[1:]))
-    assert spacing[len(spacing) // 2] == pytest.approx(3.0 * LOGIC_PERIOD_S, rel=0.05)
+    assert spacing[len(spacing) // 2] == pytest.approx(scale * LOGIC_PERIOD_S, rel=0.05)
     gains = load_gain_file(summary["gain_file"]).gains
     offline = simulate_fast(SimSetup(get_scenario(PROFILE).with_(duration_s=duration), load_params(),
                                      LOGIC_PERIOD_S), "stsmc", gains)
