@@ -58,12 +58,13 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
 # --- the bus the daemon's integration tests run on ----------------------------------------------
 
 # The QEMU guest's Python is ~10x slower than the host's (shared/ENVIRONMENT.md): the daemon's
-# own work per period is ~4 ms there and its wake-ups up to ~36 ms late (tests/vm/README.md), so
-# its loops run at 250 Hz of control time in slow motion x10 (one period every 40 ms of wall
-# clock; realtime.time_scale), the host's at the daemon's default 1 kHz in real time.
+# own work per period is ~4 ms there and it stalls now and then for up to ~140 ms
+# (tests/vm/README.md), so its loops run at 250 Hz of control time in slow motion x20 (one period
+# every 80 ms of wall clock; realtime.time_scale: the drive's CYCLE-gap watchdog then trips only
+# on a stall of more than 240 ms), the host's at the daemon's default 1 kHz in real time.
 HOST_PERIOD_S = 0.001
 VM_PERIOD_S = 0.004
-VM_TIME_SCALE = 10.0
+VM_TIME_SCALE = 20.0
 
 
 @dataclass(frozen=True)

@@ -43,14 +43,14 @@ FOREIGN_ID = 0x7FF           # not in the DBC: the flood
 UNKNOWN_ID = 0x123           # not in the DBC: single injected frames
 READY_TIMEOUT_S = 20.0
 RUNNING_TIMEOUT_S = 30.0
-EXIT_TIMEOUT_S = RUN_S + 60.0
+EXIT_TIMEOUT_S = RUN_S * VM_TIME_SCALE + 60.0
 INJECTED_EACH = 5
 ANSWERS = ("TORQUE", "DRIVE_STATUS", "ACT_FB")
 FROM_ELSD = ("ESTOP_ELSD", "ACT_CMD", "SYNC", "HEARTBEAT")
 # One 8-byte frame on a 1 Mbit/s bus takes >= 111 bits: a bus saturated by one sender carries
 # at most ~9000 of them per second of control time. The flood sends 9000 at that full rate,
-# slowed down with the run (slow motion x10 in the guest: one frame per ms of wall clock,
-# cangen -g 1; at -g 0 the guest's cangen outruns the Python receivers ~20x, which no real bus
+# slowed down with the run (slow motion x20 in the guest: one frame per 2 ms of wall clock,
+# cangen -g 2; at -g 0 the guest's cangen outruns the Python receivers ~20x, which no real bus
 # could, and answers queue behind the flood in the daemon's socket).
 FLOOD_FRAMES = 9000
 FLOOD_FRAME_BITS = 111
