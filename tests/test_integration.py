@@ -313,7 +313,9 @@ def test_operator_estop_sends_the_estop_frame_and_faults(tmp_path, bus_under_tes
 @pytest.mark.slow
 def test_bad_frames_are_dropped_and_counted_and_the_run_goes_on(tmp_path, bus_under_test):
     duration = 2.0
-    with Rig(tmp_path, bus_under_test) as rig:
+    # a late answer or two from a stalled host costs a stale sample, not the run (seen once:
+    # TORQUE_TIMEOUT at 3 periods in a full suite run); the timeout has its own test
+    with Rig(tmp_path, bus_under_test, daemon={"supervisor": {"torque_timeout_periods": 20}}) as rig:
         rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(duration))
         rig.wait_state("RUNNING")
         tx = Transmitter()
