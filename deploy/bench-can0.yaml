@@ -22,6 +22,8 @@ realtime:
   answer_wait_fraction: 0.5
   answer_wait: block       # with the isolated CPU in cpu: spin (no wake-up latency for the answers)
   time_scale: 1.0          # real time; slow motion is refused on can0 (a real drive)
+  cpu_latency_us: null     # no PM QoS request: the unit hides /dev/cpu_dma_latency (PrivateDevices);
+                           # limit C-states on the kernel command line instead (README, step 4)
 
 controller:
   type: stsmc

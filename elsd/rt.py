@@ -29,6 +29,7 @@ import ctypes
 import errno
 import gc
 import os
+import sys
 import time
 from collections.abc import Iterator
 
@@ -98,6 +99,53 @@ def prepare_realtime(priority: int | None, cpu: int | None, lock_memory: bool) -
                 f"stall the loop"
             )
     return warnings
+
+
+CPU_LATENCY_PATH = "/dev/cpu_dma_latency"
+
+
+class CpuLatencyRequest:
+    """A PM QoS request: while it is held, no CPU enters an idle state that takes longer than
+    `max_us` to leave (cpuidle reads /dev/cpu_dma_latency; cyclictest holds 0 the same way).
+
+    With 0, an idle CPU polls instead of halting. What that buys the loop, measured here
+    (docs/performance.md): a halted CPU wakes through the hypervisor, so every wake-up of the
+    loop and every frame to a process asleep on the other CPU costs an inter-processor
+    interrupt; a polling CPU takes both at once. The price is power: the idle CPUs stay busy.
+
+    The request lasts as long as the file stays open (the kernel drops it when the process
+    exits, however it exits). Opening needs root (the file is 0600); without it `warning`
+    says so and the loop runs with the machine's idle states.
+    """
+
+    def __init__(self, max_us: int | None, path: str = CPU_LATENCY_PATH):
+        self.max_us = max_us
+        self.warning: str | None = None
+        self._fd: int | None = None
+        if max_us is None:
+            return
+        try:
+            fd = os.open(path, os.O_WRONLY)
+        except OSError as exc:
+            self.warning = (f"CPU latency request {max_us} us not applied: {path}: {_reason(exc)}; "
+                            f"idle CPUs may halt and wake the loop late")
+            return
+        try:
+            os.write(fd, max_us.to_bytes(4, sys.byteorder, signed=True))   # s32, native order
+        except OSError as exc:
+            os.close(fd)
+            self.warning = f"CPU latency request {max_us} us not applied: {path}: {_reason(exc)}"
+            return
+        self._fd = fd
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
 
 
 @contextlib.contextmanager

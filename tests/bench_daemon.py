@@ -35,12 +35,13 @@ CASES = {
 
 def run_case(name: str, period_s: float, seconds: float, spin_s: float, cpu: int | None,
              keep: Path | None, relaxed: bool, answer_wait: str = "spin",
-             isolate: bool = True) -> dict:
+             isolate: bool = True, cpu_latency_us: int | None = 0) -> dict:
     out = Path(tempfile.mkdtemp(prefix=f"bench-daemon-{name}-", dir=keep))
     bus = {"interface": "unix", "channel": f"@elsd-bench-{os.getpid()}-{name}"}
     emulator = {"mode": "real-time", "period_s": period_s}
     daemon = {"period_s": period_s,
-              "realtime": {"spin_s": spin_s, "cpu": cpu, "answer_wait": answer_wait}}
+              "realtime": {"spin_s": spin_s, "cpu": cpu, "answer_wait": answer_wait,
+                           "cpu_latency_us": cpu_latency_us}}
     # the hub and the emulator on the other CPUs: the loop's CPU is its own
     nodes = set(range(os.cpu_count() or 1)) - {cpu} if isolate and cpu is not None else None
     if relaxed:     # a stall of the machine costs samples, not the run: the figures cover it all
@@ -93,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="the daemon's realtime.answer_wait (default spin)")
     parser.add_argument("--no-isolate", action="store_true",
                         help="let the hub and the emulator run on the loop's CPU too")
+    parser.add_argument("--no-cpu-latency", action="store_true",
+                        help="the daemon holds no CPU latency request (realtime.cpu_latency_us null)")
     parser.add_argument("--keep", type=Path, default=None, help="keep the run folders under DIR")
     parser.add_argument("--json", action="store_true", help="print the results as JSON too")
     parser.add_argument("--relaxed-watchdogs", action="store_true",
@@ -104,12 +107,14 @@ def main(argv: list[str] | None = None) -> int:
           f"{os.cpu_count()} CPUs, Python {platform.python_version()}, load {os.getloadavg()[0]:.2f}")
     print(f"# command: {' '.join([sys.executable, *sys.argv])}")
     print(f"# loop on CPU {args.cpu}, answer_wait {args.answer_wait}, hub and emulator "
-          f"{'on the other CPUs' if not args.no_isolate else 'on any CPU'}")
+          f"{'on the other CPUs' if not args.no_isolate else 'on any CPU'}, CPU latency request "
+          f"{'none' if args.no_cpu_latency else '0 us'}")
     results, status = [], 0
     for name in args.only or list(CASES):
         period, seconds, spin, targets = CASES[name]
         result = run_case(name, period, args.seconds or seconds, spin, args.cpu, args.keep,
-                          args.relaxed_watchdogs, args.answer_wait, not args.no_isolate)
+                          args.relaxed_watchdogs, args.answer_wait, not args.no_isolate,
+                          None if args.no_cpu_latency else 0)
         results.append(result)
         j, c, a = result["jitter_us"], result["compute_us"], result["answer_latency_us"]
         print(f"{name}: {result['outcome']}, {result['cycles']} cycles in {result['seconds']:g} s; "

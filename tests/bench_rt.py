@@ -5,8 +5,10 @@
 
 Runs the loop twice in one process under the same scheduling: first sleep-then-spin (the
 daemon's clock), then plain sleep to the same absolute deadlines (spin_s=0), so the two can
-be compared on the same machine state. Run as root for SCHED_FIFO and mlockall; without it
-the warnings say what was not applied and the loop still runs.
+be compared on the same machine state. Run as root for SCHED_FIFO, mlockall and the CPU
+latency request (0 us, as the daemon's realtime.cpu_latency_us: idle CPUs poll;
+--no-cpu-latency to compare); without root the warnings say what was not applied and the
+loop still runs.
 
 Targets the full daemon must meet later: 0 misses, wake-up p99.9 <= 20 us and max <= 200 us
 at 1 kHz; 0 misses at 5 kHz for 10 s.
@@ -18,7 +20,7 @@ import os
 import platform
 import time
 
-from elsd.rt import LoopStats, PeriodicClock, gc_suspended, prepare_realtime
+from elsd.rt import CpuLatencyRequest, LoopStats, PeriodicClock, gc_suspended, prepare_realtime
 
 
 def loop_body(x: float) -> float:
@@ -87,6 +89,8 @@ def main() -> None:
     parser.add_argument("--rate", type=float, default=1000.0, help="loop rate in Hz")
     parser.add_argument("--seconds", type=float, default=10.0, help="duration of each mode")
     parser.add_argument("--spin-us", type=float, default=150.0, help="spin margin in µs")
+    parser.add_argument("--no-cpu-latency", action="store_true",
+                        help="hold no CPU latency request (the daemon holds 0 us by default)")
     args = parser.parse_args()
 
     print(
@@ -94,9 +98,11 @@ def main() -> None:
         f"Linux {platform.release()}, Python {platform.python_version()}, "
         f"{os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.2f}"
     )
-    for warning in prepare_realtime(priority=50, cpu=LOOP_CPU, lock_memory=True):
+    latency = CpuLatencyRequest(None if args.no_cpu_latency else 0)
+    warnings = prepare_realtime(priority=50, cpu=LOOP_CPU, lock_memory=True)
+    for warning in warnings + ([latency.warning] if latency.warning else []):
         print(f"warning: {warning}")
-    print(applied_state())
+    print(applied_state() + f"; CPU latency request: {'0 us' if latency.held else 'none'}")
     print(f"rate {args.rate:g} Hz, {args.seconds:g} s per mode")
     print_summary(f"sleep+spin {args.spin_us:g}us", run(args.rate, args.seconds, args.spin_us * 1e-6))
     print_summary("plain sleep", run(args.rate, args.seconds, 0.0))

@@ -35,6 +35,11 @@ def test_defaults_are_the_documented_ones():
     assert c.limits.command_max_v == c.params.U_d_max
     assert c.supervisor.torque_timeout_periods == 3
     assert (c.realtime.answer_wait, c.realtime.time_scale) == ("block", 1.0)
+    assert c.realtime.cpu_latency_us == 0
+
+
+def test_the_cpu_latency_request_can_be_left_out(tmp_path):
+    assert load_config(write(tmp_path, {"realtime": {"cpu_latency_us": None}})).realtime.cpu_latency_us is None
 
 
 @pytest.mark.parametrize("bus", [{"interface": "socketcan", "channel": "vcan0"},
@@ -82,6 +87,8 @@ def test_gain_file_is_relative_to_the_configuration_file(tmp_path):
     ({"realtime": {"answer_wait_fraction": 1.0}}, "field realtime.answer_wait_fraction"),
     ({"realtime": {"answer_wait": "busy"}}, "field realtime.answer_wait"),
     ({"realtime": {"time_scale": 0.5}}, "field realtime.time_scale"),
+    ({"realtime": {"cpu_latency_us": -1}}, "field realtime.cpu_latency_us"),
+    ({"realtime": {"cpu_latency_us": 1.5}}, "field realtime.cpu_latency_us"),
     ({"bus": {"interface": "socketcan", "channel": "can0"}, "realtime": {"time_scale": 5.0}},
      "field realtime.time_scale: slow motion (5) is for emulated benches only"),
     ({"controller": {"type": "lqr"}}, "field controller.type"),

@@ -27,6 +27,7 @@ from elsd.daemon.demo import LocalBench, daemon_config, python_module, stop_proc
 from elsd.gains import default_gain_path, load_gain_file
 from elsd.protocol import Receiver, Transmitter
 from elsd.protocol.codec import crc8_register
+from elsd.rt import CPU_LATENCY_PATH
 from elsd.sim.engine import SimSetup, simulate_fast
 from elsd.sim.scenario import get_scenario
 from plant_emulator.params import load_params
@@ -198,6 +199,9 @@ def test_closed_loop_over_the_bus_has_the_offline_iae(tmp_path, bus_under_test, 
     offline = simulate_fast(SimSetup(get_scenario(PROFILE).with_(duration_s=duration), load_params(),
                                      period), "stsmc", gains)
     assert run["iae_nm_s"] == pytest.approx(offline.cost, rel=0.10), (run["loop"], offline.cost)
+    # the default PM QoS request (idle CPUs poll) is held where permitted, and recorded
+    held = os.access(CPU_LATENCY_PATH, os.W_OK)
+    assert summary["realtime"]["cpu_latency_us"] == (0 if held else None)
     for name in ("summary", "rrd", "can_log", "log"):
         assert Path(summary["files"][name]).exists(), name
 

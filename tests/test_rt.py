@@ -5,6 +5,7 @@ import errno
 import gc
 import os
 import random
+import sys
 import time
 
 import numpy as np
@@ -249,3 +250,29 @@ def test_gc_left_off_by_the_caller_stays_off_after():
         assert not gc.isenabled()
     finally:
         gc.enable()
+
+
+# --- CpuLatencyRequest ---------------------------------------------------------------------
+
+
+def test_a_cpu_latency_request_writes_the_s32_and_holds_it_until_released(tmp_path):
+    target = tmp_path / "cpu_dma_latency"
+    target.write_bytes(b"")
+    request = rt.CpuLatencyRequest(25, path=str(target))
+    assert request.held and request.warning is None
+    assert int.from_bytes(target.read_bytes(), sys.byteorder, signed=True) == 25
+    request.release()
+    assert not request.held
+    request.release()                     # twice is harmless
+
+
+def test_a_cpu_latency_request_that_cannot_open_is_a_warning_naming_the_file(tmp_path):
+    missing = tmp_path / "no" / "cpu_dma_latency"
+    request = rt.CpuLatencyRequest(0, path=str(missing))
+    assert not request.held
+    assert str(missing) in request.warning and "ENOENT" in request.warning
+
+
+def test_no_cpu_latency_request_opens_nothing(tmp_path):
+    request = rt.CpuLatencyRequest(None, path=str(tmp_path / "absent"))
+    assert not request.held and request.warning is None

@@ -51,7 +51,9 @@ class RealtimeConfig:
     time_scale: wall-clock seconds per second of control time (slow motion, >= 1): each period
     lasts period_s x time_scale on the clock, and so does the answer window. For emulated
     benches too slow for real time (the TCG test guest); refused on anything but a vcan, unix
-    or virtual bus, since a real drive and actuator run in real time."""
+    or virtual bus, since a real drive and actuator run in real time.
+    cpu_latency_us: PM QoS request held while the daemon runs (/dev/cpu_dma_latency): no CPU
+    enters an idle state slower than this to leave; 0 = idle CPUs poll, None = no request."""
     priority: int | None
     cpu: int | None
     lock_memory: bool
@@ -59,6 +61,7 @@ class RealtimeConfig:
     answer_wait_fraction: float
     answer_wait: str = "block"
     time_scale: float = 1.0
+    cpu_latency_us: int | None = 0
 
 
 @dataclass(frozen=True)
@@ -132,6 +135,7 @@ _FIELDS: tuple[tuple[str, str, object, object], ...] = (
     ("realtime.answer_wait_fraction", "float", 0.5, _between(0.05, 0.9)),
     ("realtime.answer_wait", "str", "block", _one_of("block", "spin")),
     ("realtime.time_scale", "float", 1.0, _between(1.0, MAX_TIME_SCALE)),
+    ("realtime.cpu_latency_us", "int?", 0, _between(0, 1_000_000, " us")),
     ("controller.type", "str", "stsmc", _one_of(*CONTROLLERS)),
     ("controller.gain_file", "str?", None, None),
     ("plant_params", "str?", None, None),
@@ -201,7 +205,8 @@ def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
         period_s=period,
         realtime=RealtimeConfig(v["realtime.priority"], v["realtime.cpu"], v["realtime.lock_memory"],
                                 v["realtime.spin_s"], v["realtime.answer_wait_fraction"],
-                                v["realtime.answer_wait"], v["realtime.time_scale"]),
+                                v["realtime.answer_wait"], v["realtime.time_scale"],
+                                v["realtime.cpu_latency_us"]),
         controller=controller,
         gain_file_path=gain_path,
         gain_file=gain_file,

@@ -38,7 +38,7 @@ from elsd.daemon.control_socket import ControlServer
 from elsd.daemon.drive import ElsCanDrive, drive_fault_names
 from elsd.daemon.loop import ROW_FIELDS, ControlLoop, Profile, Request, RunRecord
 from elsd.daemon.state import Fault, Limits, State, format_detail, utc_text
-from elsd.rt import LoopStats, PeriodicClock, gc_suspended, prepare_realtime
+from elsd.rt import CpuLatencyRequest, LoopStats, PeriodicClock, gc_suspended, prepare_realtime
 from elsd.sim.scenario import SCENARIOS, get_scenario
 from plant_emulator.params import ConfigError
 
@@ -139,6 +139,7 @@ class Service:
         self.loop_error: BaseException | None = None
         self.loop_ready = threading.Event()
         self.rt_warnings: list[str] = []
+        self.cpu_latency: CpuLatencyRequest | None = None
         self._reload_requested = False
         self._autostart_done = False
         self.runs_written = 0
@@ -178,6 +179,7 @@ class Service:
                                 ring=self.recorder.ring if self.recorder else None, t0_ns=self.t0_ns,
                                 time_scale=c.realtime.time_scale)
         self.server = ControlServer(self.socket_path, self.handle)
+        self.cpu_latency = CpuLatencyRequest(c.realtime.cpu_latency_us)
 
     def _close_recorders(self) -> None:
         """Finalize the .rrd and the CAN log, so their counters in summary.json are final."""
@@ -195,6 +197,8 @@ class Service:
                     closer()
                 except Exception as exc:          # report, and close the rest anyway
                     self.log(f"closing: {type(exc).__name__}: {exc}")
+        if self.cpu_latency:
+            self.cpu_latency.release()
         if self._log:
             self._log.close()
 
@@ -246,6 +250,8 @@ class Service:
     def _loop_main(self) -> None:
         c = self.config
         self.rt_warnings = prepare_realtime(c.realtime.priority, c.realtime.cpu, c.realtime.lock_memory)
+        if self.cpu_latency.warning:
+            self.rt_warnings.append(self.cpu_latency.warning)
         clock = PeriodicClock(c.period_s * c.realtime.time_scale, c.realtime.spin_s)
         try:
             with gc_suspended():
@@ -398,7 +404,10 @@ class Service:
                          "lock_memory": self.config.realtime.lock_memory,
                          "spin_s": self.config.realtime.spin_s,
                          "answer_wait": self.config.realtime.answer_wait,
-                         "time_scale": self.config.realtime.time_scale, "warnings": self.rt_warnings},
+                         "time_scale": self.config.realtime.time_scale,
+                         "cpu_latency_us": self.config.realtime.cpu_latency_us
+                         if self.cpu_latency and self.cpu_latency.held else None,
+                         "warnings": self.rt_warnings},
             "runs": [run_summary(r, self.config.period_s) for r in loop.runs],
             "frames": loop.drive.frame_counts(),
             "transitions": [t.as_dict(self.wall_start) | {"reason": self._describe(t)}

@@ -24,6 +24,8 @@ realtime:
                            # (give the loop a CPU of its own, realtime.cpu, before choosing spin)
   time_scale: 1.0          # slow motion for emulated benches too slow for real time (1..20):
                            # wall s per control s; refused unless the bus is vcan*, unix or virtual
+  cpu_latency_us: 0        # PM QoS (/dev/cpu_dma_latency) while running: idle CPUs must wake within
+                           # this many us; 0: they poll instead of halting; null: no request
 
 controller:
   type: stsmc              # stsmc | pid
