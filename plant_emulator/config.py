@@ -47,6 +47,7 @@ class EmulatorConfig:
     friction: bool                    # LuGre friction on the motor shaft
     disturbance: bool                 # unknown disturbance torque (BandLimitedRandom of params)
     watchdog_timeout_s: float         # no valid SYNC for this long while enabled: FAULT_WATCHDOG
+    max_cycle_gap: int                # ... or SYNC.CYCLE jumping by more than this
     heartbeat_timeout_s: float | None  # no HEARTBEAT for this long while enabled; None: not watched
     noise_std_nm: float               # white noise added to the measured torque
     noise_seed: int
@@ -96,6 +97,7 @@ _FIELDS: tuple[tuple[str, str, object], ...] = (
     ("plant.friction", "bool", None),
     ("plant.disturbance", "bool", None),
     ("drive.watchdog_timeout_s", "float", _between(0.0, 10.0, " s", open_low=True)),
+    ("drive.max_cycle_gap", "int", _between(1, 15)),
     ("drive.heartbeat_timeout_s", "float?", _between(0.0, 60.0, " s", open_low=True)),
     ("torque_sensor.noise_std_nm", "float", _between(0.0, 100.0, " N.m")),
     ("torque_sensor.noise_seed", "int", _between(0, 2**32 - 1)),
@@ -201,6 +203,7 @@ def _resolve(v: dict, where: str, base: Path) -> EmulatorConfig:
         friction=v["plant.friction"],
         disturbance=v["plant.disturbance"],
         watchdog_timeout_s=v["drive.watchdog_timeout_s"],
+        max_cycle_gap=v["drive.max_cycle_gap"],
         heartbeat_timeout_s=v["drive.heartbeat_timeout_s"],
         noise_std_nm=v["torque_sensor.noise_std_nm"],
         noise_seed=v["torque_sensor.noise_seed"],

@@ -19,9 +19,9 @@ models it (elsd/sim/engine.py); theta_ref(t_k) is sent ahead, in ACT_CMD(k), wit
 
 The loading drive (`LoadingDrive`) holds the last valid command; its watchdog zeroes the output
 and latches FAULT_WATCHDOG when, while enabled, no valid SYNC arrives for watchdog_timeout_s
-(or CYCLE jumps by more than MAX_CYCLE_GAP), or no HEARTBEAT for heartbeat_timeout_s. The
-timeout is applied at its exact instant in plant time (the integration is split there), in
-virtual time in lock-step, so one period is one cycle. Any ESTOP_* frame zeroes the output and
+(or CYCLE jumps by more than max_cycle_gap: 3 by default, the DBC's rule), or no HEARTBEAT for
+heartbeat_timeout_s. The timeout is applied at its exact instant in plant time (the
+integration is split there), in virtual time in lock-step, so one period is one cycle. Any ESTOP_* frame zeroes the output and
 latches FAULT_ESTOP. A SYNC with DRIVE_MODE = FAULT_RESET clears the latched faults whose cause
 is gone (an e-stop is gone when no ESTOP frame came for ESTOP_HOLD_REPEATS of its repeat time)
 and leaves the drive disabled; a later SYNC with DRIVE_ENABLE = 1 in VOLTAGE mode enables it,
@@ -49,7 +49,6 @@ from plant_emulator.model import (
     FRICTION, LIMITS, X_OMEGA_A, X_OMEGA_M, X_THETA_A, Plant,
 )
 
-MAX_CYCLE_GAP = 3            # DBC, FAULT_WATCHDOG: "a CYCLE gap of more than 3"
 CYCLE_MODULUS = 1 << 16      # SYNC.CYCLE wraps 65535 -> 0
 ESTOP_HOLD_REPEATS = 2.5     # an e-stop is still active until 2.5 repeat periods without one
 MAX_FRAME_AGE_S = 0.1        # a receive timestamp older than this (or in the future) is not trusted
@@ -89,11 +88,12 @@ class LoadingDrive:
 
     def __init__(self, protocol: Protocol, watchdog_timeout_s: float,
                  heartbeat_timeout_s: float | None, overspeed_rad_s: float | None,
-                 estop_hold_s: float):
+                 estop_hold_s: float, max_cycle_gap: int):
         self.STATE = protocol.enum("DRIVE_STATUS", "STATE")
         self.MODE = protocol.enum("SYNC", "DRIVE_MODE")
         self.RUNNING = protocol.enum("HEARTBEAT", "STATE").RUNNING
         self.watchdog_timeout_s = watchdog_timeout_s
+        self.max_cycle_gap = max_cycle_gap
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.overspeed_rad_s = overspeed_rad_s
         self.estop_hold_s = estop_hold_s
@@ -128,7 +128,7 @@ class LoadingDrive:
         self.supervise(now, self.omega_m)           # a timeout before this SYNC still counts
         gap = None if self.last_cycle is None else (cycle - self.last_cycle) % CYCLE_MODULUS
         self.last_cycle, self.last_command_s = cycle, now
-        if self.state == self.STATE.ENABLED and gap is not None and gap > MAX_CYCLE_GAP:
+        if self.state == self.STATE.ENABLED and gap is not None and gap > self.max_cycle_gap:
             self._trip("FAULT_WATCHDOG")
         if signals["DRIVE_MODE"] == self.MODE.FAULT_RESET:
             self.enabled, self.command_v, self.bad_command = False, 0.0, False
@@ -303,7 +303,7 @@ class Bench:
         estop_repeat_s = self.protocol.database.get_message_by_name("ESTOP_ELSD").cycle_time / 1e3
         self.drive = LoadingDrive(self.protocol, config.watchdog_timeout_s, config.heartbeat_timeout_s,
                                   OVERSPEED_TRIP * params.speed_max if config.limits else None,
-                                  ESTOP_HOLD_REPEATS * estop_repeat_s)
+                                  ESTOP_HOLD_REPEATS * estop_repeat_s, config.max_cycle_gap)
         self.sensor = TorqueSensor(self.protocol, config.noise_std_nm, config.noise_seed,
                                    config.resolution_nm)
         profile = (sine_profile(config.profile.amplitude_rad, config.profile.frequency_hz)
@@ -362,9 +362,9 @@ class Bench:
         if self.lockstep:
             if self._last_cycle is not None:
                 # SYNC(k) comes one period after SYNC(k-1); a lost SYNC is a period run with the
-                # held commands. A jump beyond MAX_CYCLE_GAP is a restart, not a loss: one period.
+                # held commands. A jump beyond max_cycle_gap is a restart, not a loss: one period.
                 gap = (cycle - self._last_cycle) % CYCLE_MODULUS
-                periods = gap if gap <= MAX_CYCLE_GAP else 1
+                periods = gap if gap <= self.drive.max_cycle_gap else 1
                 self.counts["periods_missed"] += periods - 1
                 self._advance(self.n + periods * self.per_period)
             now = self.t

@@ -93,8 +93,8 @@ def with_crc(frame_id: int, data: bytearray) -> can.Message:
 
 # -- loading drive: watchdog, e-stop, enable -----------------------------------------------------
 
-def enabled_bench(u_d=0.1):
-    b, sent = bench()
+def enabled_bench(u_d=0.1, **changes):
+    b, sent = bench(**changes)
     d = Daemon()
     b.on_frame(d.heartbeat(), 0.0)
     b.on_frame(d.act(0), 0.0005)
@@ -130,6 +130,14 @@ def test_watchdog_cuts_the_output_at_its_exact_instant_in_plant_time():
 def test_a_cycle_gap_of_more_than_three_trips_the_watchdog():
     b, _, d = enabled_bench()
     b.on_frame(d.sync(4, 0.1), 0.002)
+    assert "FAULT_WATCHDOG" in b.drive.faults and b.drive.output_v == 0.0
+
+
+def test_the_cycle_gap_a_drive_tolerates_is_its_setting():
+    b, _, d = enabled_bench(max_cycle_gap=10)
+    b.on_frame(d.sync(10, 0.1), 0.002)          # a jump of 10: tolerated
+    assert not b.drive.faults and b.drive.output_v == 0.1
+    b.on_frame(d.sync(21, 0.1), 0.003)          # of 11: not
     assert "FAULT_WATCHDOG" in b.drive.faults and b.drive.output_v == 0.0
 
 
@@ -479,6 +487,7 @@ PARAMS_PATH = str(Path(DEFAULT_PATH).with_name("els_params.yaml"))
     ({"mode": "fast"}, "field mode: must be one of"),
     ({"period_s": 0.1}, "field period_s: must be in"),
     ({"drive": {"watchdog_timeout_s": 0.0}}, "field drive.watchdog_timeout_s: must be in"),
+    ({"drive": {"max_cycle_gap": 16}}, "field drive.max_cycle_gap: must be in"),
     ({"drive": {"watchdog_timeout_s": 0.0005}}, "field drive.watchdog_timeout_s: must be longer than"),
     ({"torque_sensor": {"noise_std_nm": -1.0}}, "field torque_sensor.noise_std_nm: must be in"),
     ({"substep_s": 0.00015}, "field substep_s: period_s = 0.001 s must be a whole number"),

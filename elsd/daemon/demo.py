@@ -32,6 +32,14 @@ READY_TIMEOUT_S = 180.0    # a cold machine (or a TCG guest) compiles the numba 
 # cannot hold them off the CPU: SCHED_FIFO, below the daemon's loop (50 by default).
 NODE_PRIORITY = 40
 DEMO_EMULATOR_MODE = "real-time"
+# A desktop is not a bench: its scheduler can hold the loop off for milliseconds (on the
+# development VM a bare SCHED_FIFO clock misses about one deadline a second, up to 7 ms late;
+# docs/performance.md), and at the bench's defaults (3 periods without a torque answer, a
+# CYCLE gap of 3) every such stall ends the run in FAULT. The demo's emulated drive and its
+# daemon tolerate this many periods instead, so a stall costs samples, which the summary
+# counts, and not the run. Bench configurations keep the defaults.
+DEMO_TOLERANCE_PERIODS = 15
+DEMO_DRIVE = {"max_cycle_gap": DEMO_TOLERANCE_PERIODS, "watchdog_timeout_s": 0.02}
 STOP_TIMEOUT_S = 10.0
 
 
@@ -195,9 +203,11 @@ def run_demo(profile: str, duration_s: float, controller: str, out: Path | None)
     print(f"elsd demo: {profile}, {controller}, {duration_s:g} s; output in {out}", flush=True)
     loop_cpu, node_cpus = split_cpus()
     realtime = {} if loop_cpu is None else {"cpu": loop_cpu, "answer_wait": "spin"}
-    with LocalBench(out, bus, {"mode": DEMO_EMULATOR_MODE}, cpus=node_cpus) as bench:
+    emulator = {"mode": DEMO_EMULATOR_MODE, "drive": DEMO_DRIVE}
+    with LocalBench(out, bus, emulator, cpus=node_cpus) as bench:
         config = daemon_config(out / "elsd.yaml", bench.bus, controller={"type": controller},
-                               realtime=realtime)
+                               realtime=realtime,
+                               supervisor={"torque_timeout_periods": DEMO_TOLERANCE_PERIODS})
         daemon = subprocess.Popen(
             python_module("elsd.cli", "run", "--config", str(config), "--profile", profile,
                           "--duration", repr(duration_s), "--out", str(out), "--autostart"),
@@ -236,9 +246,9 @@ def print_summary(summary: dict, out: Path) -> None:
               f"late answers {loop['answers_missing']}")
         if loop["skipped"]:
             print(f"  the loop skipped {loop['skipped']} periods (woken up to {j['max'] / 1e3:.1f} ms "
-                  f"late): this machine does not keep a {1 / summary['period_s']:g} Hz loop, and the "
-                  f"drive trips its watchdog on a gap of more than 3 (python tests/bench_rt.py "
-                  f"measures the machine alone)")
+                  f"late): this machine does not keep a {1 / summary['period_s']:g} Hz loop "
+                  f"(python tests/bench_rt.py measures it alone); the demo tolerates gaps of "
+                  f"{DEMO_TOLERANCE_PERIODS} periods, a bench's drive and daemon 3")
     frames = summary["frames"]
     print(f"frames sent {sum(frames['sent'].values())}, received {sum(frames['received'].values())}, "
           f"dropped {frames['dropped_total']}")

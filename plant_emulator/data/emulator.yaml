@@ -27,6 +27,7 @@ plant:
 
 drive:                     # loading drive (node LOAD_DRIVE)
   watchdog_timeout_s: 0.01 # while enabled, no valid SYNC for this long: output 0, FAULT_WATCHDOG
+  max_cycle_gap: 3         # ... or SYNC.CYCLE jumps by more than this (1..15; the DBC's rule: 3)
   heartbeat_timeout_s: 0.5 # while enabled, no HEARTBEAT for this long: the same; null: not watched
 
 torque_sensor:             # node TORQUE_SENSOR
