@@ -1,6 +1,6 @@
 """Telemetry off the hot path: a preallocated ring of float64 rows that the control loop writes,
-and a thread that drains it every 50 ms into a rerun recording — always an .rrd file, and
-optionally a live viewer.
+and a thread that drains it every 50 ms into a rerun recording — always an .rrd file (in 1 s
+batches), and optionally a live viewer (every drain).
 
 The loop touches only `SampleRing.push` (one row copy and one int store, never a wait) and, for
 rare events, `Telemetry.post_event` (a deque append). Everything that can be slow — encoding,
@@ -26,6 +26,11 @@ tests/bench_telemetry.py):
   own thread, fed through a bounded queue that drops the oldest batches when the viewer is
   slow. The viewer thread may block for good; nothing waits on it longer than
   `VIEWER_CLOSE_WAIT_S`.
+- A recording stream's memory grows with the number of chunks it has written, not with their
+  size, and is given back only when the stream is dropped (rerun-io/rerun#12623): one
+  `send_columns` of 10 channels every 50 ms grew a process by 84 kB/s, every 0.5 s by
+  10.7 kB/s (2026-12-13, 45 s each). So the file gets the drained rows in batches of
+  FILE_BATCH_S (~5 kB/s, ~18 MB an hour at 1 kHz); the live viewer still gets every drain.
 """
 from __future__ import annotations
 
@@ -44,6 +49,7 @@ log = logging.getLogger("elsd.telemetry")
 
 APPLICATION_ID = "elsd"
 DRAIN_PERIOD_S = 0.05
+FILE_BATCH_S = 1.0                 # rows go to the .rrd in batches this long (see above)
 CYCLE_CHANNEL = "cycle"            # -> timeline "cycle" (sequence)
 TIME_CHANNEL = "t_s"               # seconds since the loop's t0 -> timeline "time" (duration)
 SAMPLES_ROOT = "loop"              # channel c is logged as entity loop/<c>
@@ -259,7 +265,8 @@ class _LiveViewer:
 
 class Telemetry:
     """Drains a SampleRing every DRAIN_PERIOD_S on a background thread into a rerun recording:
-    the .rrd file at `path` always, and a live viewer if `spawn` (start one, if the `rerun`
+    the .rrd file at `path` always (what was drained, every `file_batch_s`), and a live viewer,
+    every drain, if `spawn` (start one, if the `rerun`
     binary is on PATH) or `connect` (a viewer's address, e.g.
     "rerun+http://127.0.0.1:9876/proxy") is set. Neither a missing nor a stalled viewer can
     hold up the ring, the file or `close()` for more than VIEWER_CLOSE_WAIT_S.
@@ -271,13 +278,14 @@ class Telemetry:
 
     Threads and the GIL: create it before the loop thread goes real-time (threads inherit
     their creator's scheduling policy and CPU affinity). Its thread shares the GIL with the
-    loop: a batch takes ~1-2 ms of GIL time every 50 ms, handed back after each ~0.1 ms
-    send_columns call; what that costs the loop's wake-up is measured by
-    tests/bench_telemetry.py (section 3).
+    loop: a batch takes ~1-2 ms of GIL time, handed back after each ~0.1-0.2 ms send_columns
+    call; what that costs the loop's wake-up is measured by tests/bench_telemetry.py
+    (section 3). The daemon runs it in a recorder process of its own (elsd/daemon/recorder.py).
     """
 
     def __init__(self, ring: SampleRing, path: str | Path, *, recording_id: str,
-                 spawn: bool = False, connect: str | None = None) -> None:
+                 spawn: bool = False, connect: str | None = None,
+                 file_batch_s: float = FILE_BATCH_S) -> None:
         needed = {CYCLE_CHANNEL, TIME_CHANNEL}.union(*(c for _, c in LOOP_VIEWS))
         missing = sorted(needed - set(ring.channels))
         if missing:
@@ -293,6 +301,10 @@ class Telemetry:
         self._entities = [(i, f"{SAMPLES_ROOT}/{name}") for i, name in enumerate(ring.channels)
                           if name not in (CYCLE_CHANNEL, TIME_CHANNEL)]
         self._events: deque[tuple[int, float, str, str]] = deque()
+        self._file_batch_s = file_batch_s
+        self._pending_rows: list[np.ndarray] = []      # drained, not yet in the file
+        self._pending_events: list = []
+        self._file_sent_at = time.monotonic()
         self.batches_sent = 0
         self.samples_sent = 0
         self.events_sent = 0
@@ -334,17 +346,30 @@ class Telemetry:
 
     def _run(self) -> None:
         while not self._stop.wait(DRAIN_PERIOD_S):
-            self._forward()
-        self._forward()
+            self._forward(final=False)
+        self._forward(final=True)
 
-    def _forward(self) -> None:
+    def _forward(self, final: bool) -> None:
         rows = self.ring.drain()
         events = []
         while self._events:
             events.append(self._events.popleft())
-        if not len(rows) and not events:
+        if len(rows) or events:
+            if self._viewer is not None:
+                self._viewer.offer(_Batch(rows, self._cycle_index, self._time_index, events))
+            if len(rows):
+                self._pending_rows.append(rows)
+            self._pending_events += events
+        if not self._pending_rows and not self._pending_events:
             return
-        batch = _Batch(rows, self._cycle_index, self._time_index, events)
+        now = time.monotonic()
+        if not final and now - self._file_sent_at < self._file_batch_s:
+            return
+        self._file_sent_at = now
+        pending = (np.concatenate(self._pending_rows) if self._pending_rows
+                   else np.empty((0, len(self.ring.channels))))
+        batch = _Batch(pending, self._cycle_index, self._time_index, self._pending_events)
+        self._pending_rows, self._pending_events = [], []
         try:
             _send(self._file, batch, self._entities)
         except Exception:
@@ -355,9 +380,7 @@ class Telemetry:
         else:
             self.batches_sent += 1
             self.samples_sent += batch.samples
-            self.events_sent += len(events)
-        if self._viewer is not None:
-            self._viewer.offer(batch)
+            self.events_sent += len(batch.events)
 
     def close(self) -> None:
         """Stop the thread, send what is left, finalize the .rrd (footer included) and let go

@@ -226,7 +226,8 @@ def test_spawn_and_connect_together_are_rejected(tmp_path):
 
 def test_recording_passes_rrd_verify_and_holds_every_sample(tmp_path):
     ring = SampleRing(ROW_FIELDS, 512)      # smaller than the run: the ring wraps
-    with Telemetry(ring, tmp_path / "t.rrd", recording_id="run-1") as tel:
+    with Telemetry(ring, tmp_path / "t.rrd", recording_id="run-1",
+                   file_batch_s=telemetry.DRAIN_PERIOD_S) as tel:
         push_run(ring, 2000, burst=25)      # ~2.5 kHz: ~125 rows per drain
     assert_complete_recording(tmp_path / "t.rrd", 2000)
     assert recorded_values(tmp_path / "t.rrd", "/loop/torque_nm") == [
@@ -234,6 +235,19 @@ def test_recording_passes_rrd_verify_and_holds_every_sample(tmp_path):
     stats = tel.stats()
     assert (stats["samples_sent"], stats["samples_dropped"], stats["send_errors"]) == (2000, 0, 0)
     assert stats["batches_sent"] >= 10     # drained as it ran, not only at close
+
+
+def test_the_file_takes_the_drained_rows_in_batches_of_file_batch_s(tmp_path):
+    """A recording stream's memory grows per chunk written (rerun-io/rerun#12623): the file
+    gets one batch per file_batch_s, not one per 50 ms drain, and still every sample."""
+    ring = SampleRing(ROW_FIELDS, 512)
+    with Telemetry(ring, tmp_path / "t.rrd", recording_id="run-1", file_batch_s=0.4) as tel:
+        tel.post_event("IDLE -> ARMED: start", cycle=0, t_s=0.0)
+        push_run(ring, 2000, burst=25)      # ~0.9 s: ~18 drains
+    assert_complete_recording(tmp_path / "t.rrd", 2000, events=1)
+    assert recorded_values(tmp_path / "t.rrd", "/loop/torque_nm") == [
+        loop_row(k)[TORQUE] for k in range(2000)]
+    assert 2 <= tel.batches_sent <= 4, tel.batches_sent
 
 
 def test_recording_has_both_timelines_and_a_blueprint(tmp_path):
@@ -283,7 +297,8 @@ def test_a_failing_send_is_counted_and_draining_goes_on(tmp_path, monkeypatch):
 
     monkeypatch.setattr(telemetry, "_send", send_failing_once)
     ring = SampleRing(ROW_FIELDS, 64)
-    with Telemetry(ring, tmp_path / "t.rrd", recording_id="run-1") as tel:
+    with Telemetry(ring, tmp_path / "t.rrd", recording_id="run-1",
+                   file_batch_s=telemetry.DRAIN_PERIOD_S) as tel:
         ring.push(loop_row(0))
         time.sleep(3 * telemetry.DRAIN_PERIOD_S)    # the first batch fails
         push_run(ring, 10)
