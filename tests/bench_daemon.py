@@ -31,6 +31,8 @@ CASES = {
                                   "jitter_max_us": 200.0, "compute_p99_us": 100.0}),
     "5khz": (2e-4, 10.0, 50e-6, {"deadline_misses": 0}),
 }
+# --relaxed-watchdogs: SYNC watchdog 1 s, heartbeat 5 s, CYCLE gap 15 (the setting's maximum)
+RELAXED_DRIVE = {"watchdog_timeout_s": 1.0, "heartbeat_timeout_s": 5.0, "max_cycle_gap": 15}
 
 
 def run_case(name: str, period_s: float, seconds: float, spin_s: float, cpu: int | None,
@@ -45,7 +47,7 @@ def run_case(name: str, period_s: float, seconds: float, spin_s: float, cpu: int
     # the hub and the emulator on the other CPUs: the loop's CPU is its own
     nodes = set(range(os.cpu_count() or 1)) - {cpu} if isolate and cpu is not None else None
     if relaxed:     # a stall of the machine costs samples, not the run: the figures cover it all
-        emulator["drive"] = {"watchdog_timeout_s": 1.0, "heartbeat_timeout_s": 5.0}
+        emulator["drive"] = RELAXED_DRIVE
         daemon["supervisor"] = {"torque_timeout_periods": 1000}
     with LocalBench(out / "bench", bus, emulator, cpus=nodes or None):
         config = daemon_config(out / "elsd.yaml", bus, **daemon)
@@ -99,9 +101,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--keep", type=Path, default=None, help="keep the run folders under DIR")
     parser.add_argument("--json", action="store_true", help="print the results as JSON too")
     parser.add_argument("--relaxed-watchdogs", action="store_true",
-                        help="torque timeout 1000 periods, emulator SYNC watchdog 1 s: a stall "
-                             "of the machine does not end the run (the drive still trips on a "
-                             "CYCLE gap > 3)")
+                        help="torque timeout 1000 periods, emulator SYNC watchdog 1 s and "
+                             "CYCLE-gap limit 15: a stall of the machine up to 15 periods does "
+                             "not end the run")
     args = parser.parse_args(argv)
     print(f"# bench_daemon {time.strftime('%Y-%m-%d %H:%M:%S %Z')} on {platform.node()}, "
           f"{os.cpu_count()} CPUs, Python {platform.python_version()}, load {os.getloadavg()[0]:.2f}")

@@ -19,10 +19,10 @@ Host stalls: /proc/stat's steal time is sampled every 100 ms during the run; the
 in one 100 ms window and the total are printed next to the deadline misses, so a miss can be
 told from a host that descheduled the VM.
 
-Watchdogs: by default the daemon's torque timeout is 1000 periods and the emulator's SYNC
-watchdog 1 s (bench_daemon.py --relaxed-watchdogs), so a host stall of tens of ms costs
-samples, not the soak; the drive still trips on a CYCLE gap > 3 (4 ms). --shipped-watchdogs
-keeps the shipped 3 periods / 10 ms.
+Watchdogs: by default the daemon's torque timeout is 1000 periods, the emulator's SYNC
+watchdog 1 s and its CYCLE-gap limit 15, the most its setting allows (bench_daemon.py
+--relaxed-watchdogs), so a host stall of up to 15 ms costs samples, not the soak.
+--shipped-watchdogs keeps the shipped 3 periods / 10 ms / a gap of 3.
 Targets: completed, RSS growth <= 5 MB, books balanced. Exit status 0 if all are met.
 """
 from __future__ import annotations
@@ -49,6 +49,7 @@ PERIOD_S = 1e-3
 RSS_GROWTH_LIMIT_KB = 5 * 1024
 IN_FLIGHT_MAX = 3            # answers to the last SYNC the daemon may not have read before exit
 USER_HZ = os.sysconf("SC_CLK_TCK")
+RELAXED_DRIVE = {"watchdog_timeout_s": 1.0, "heartbeat_timeout_s": 5.0, "max_cycle_gap": 15}  # as bench_daemon's
 
 
 class VerboseHubBench(LocalBench):
@@ -143,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     daemon = {"period_s": PERIOD_S, "realtime": {"cpu": args.cpu, "answer_wait": "spin"}}
     nodes = set(range(os.cpu_count() or 1)) - {args.cpu} if args.cpu is not None else None
     if not args.shipped_watchdogs:
-        emulator["drive"] = {"watchdog_timeout_s": 1.0, "heartbeat_timeout_s": 5.0}
+        emulator["drive"] = RELAXED_DRIVE
         daemon["supervisor"] = {"torque_timeout_periods": 1000}
     steal = StealSampler()
     segments = []
