@@ -69,12 +69,19 @@ VM_TIME_SCALE = 20.0
 
 @dataclass(frozen=True)
 class BusUnderTest:
-    """A bus for cross-process tests: the open_bus() mapping, the control period to run, and
-    the slow motion (wall s per control s) to run it in."""
+    """A bus for cross-process tests: the open_bus() mapping, the control period to run, the
+    slow motion (wall s per control s) to run it in, and the daemon's CPU latency request."""
 
     config: dict
     period_s: float
     time_scale: float = 1.0
+    # No CPU latency request (realtime.cpu_latency_us) in these tests: on the development VM an
+    # idle CPU that polls looks busy to the hypervisor, and the runs saw more long stalls with
+    # it (3 of 20 closed-loop runs faulted after a stall of the daemon, two looked at: 20 and
+    # 151 ms; 0 of 8 without; docs/performance.md). In the TCG guest a polling idle CPU is a
+    # host thread that spins.
+    # The demo's test checks that the daemon holds its default request.
+    cpu_latency_us: int | None = None
 
     @property
     def interface(self) -> str:
@@ -87,5 +94,9 @@ def bus_under_test(request, socketcan_channel) -> BusUnderTest:
     if request.param == "unix":
         return BusUnderTest({"interface": "unix", "channel": f"@elsd-test-{uuid.uuid4().hex[:12]}"},
                             HOST_PERIOD_S)
-    return BusUnderTest({"interface": "socketcan", "channel": socketcan_channel}, VM_PERIOD_S,
-                        VM_TIME_SCALE)
+    return vm_bus(socketcan_channel)
+
+
+def vm_bus(channel: str) -> BusUnderTest:
+    """vcan in the QEMU guest: 250 Hz in slow motion (above)."""
+    return BusUnderTest({"interface": "socketcan", "channel": channel}, VM_PERIOD_S, VM_TIME_SCALE)

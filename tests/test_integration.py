@@ -90,7 +90,7 @@ class Rig:
             self.emulator_fields["realtime"] = {"time_scale": bus.time_scale}
         fields = {"period_s": period_s, "supervisor": {"ramp_down_s": RAMP_S},
                   "realtime": {"lock_memory": False, "answer_wait_fraction": 0.7,
-                               "time_scale": bus.time_scale}}
+                               "time_scale": bus.time_scale, "cpu_latency_us": bus.cpu_latency_us}}
         if period_s != 0.001:
             fields["controller"] = {"gain_file": str(self._vm_gain_file())}
         for key, value in (daemon or {}).items():
@@ -187,8 +187,11 @@ def sync_after(records, cycle: int):
 def test_closed_loop_over_the_bus_has_the_offline_iae(tmp_path, bus_under_test, mode, rate):
     duration = 5.0
     period = LOGIC_PERIOD_S if rate == "logic" else bus_under_test.period_s
-    # a late answer or two costs a stale sample, not the run: the timeout has its own test
-    with Rig(tmp_path, bus_under_test, period, emulator={"mode": mode},
+    # a late answer or a stall of the host costs a stale sample, not the run (a 20 ms stall of
+    # the daemon was seen once in a full suite): the timeouts have their own tests
+    with Rig(tmp_path, bus_under_test, period,
+             emulator={"mode": mode, "drive": {"watchdog_timeout_s": EMULATOR_WATCHDOG_S,
+                                               "max_cycle_gap": 15}},
              daemon={"supervisor": {"torque_timeout_periods": 20}}) as rig:
         rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(duration))
         assert rig.wait_exit(duration * bus_under_test.time_scale + 60) == 0
@@ -199,9 +202,6 @@ def test_closed_loop_over_the_bus_has_the_offline_iae(tmp_path, bus_under_test, 
     offline = simulate_fast(SimSetup(get_scenario(PROFILE).with_(duration_s=duration), load_params(),
                                      period), "stsmc", gains)
     assert run["iae_nm_s"] == pytest.approx(offline.cost, rel=0.10), (run["loop"], offline.cost)
-    # the default PM QoS request (idle CPUs poll) is held where permitted, and recorded
-    held = os.access(CPU_LATENCY_PATH, os.W_OK)
-    assert summary["realtime"]["cpu_latency_us"] == (0 if held else None)
     for name in ("summary", "rrd", "can_log", "log"):
         assert Path(summary["files"][name]).exists(), name
 
@@ -404,6 +404,10 @@ def test_demo_leaves_summary_recording_and_can_log(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["final"] and summary["runs"][0]["profile"] == PROFILE
     assert "IAE" in result.stdout and "jitter" in result.stdout
+    # the default PM QoS request (idle CPUs poll) is held where permitted, and recorded
+    held = os.access(CPU_LATENCY_PATH, os.W_OK)
+    assert summary["realtime"]["cpu_latency_us"] == (0 if held else None)
+    assert any("CPU latency request" in w for w in summary["realtime"]["warnings"]) != held
     for name in ("rrd", "can_log"):
         path = Path(summary["files"][name])
         assert path.exists() and path.stat().st_size > 0, name

@@ -31,7 +31,7 @@ from elsd.daemon.demo import python_module, stop_process
 from elsd.daemon.state import State
 from elsd.protocol import Receiver, Transmitter, default_protocol
 from plant_emulator.params import load_params
-from tests.conftest import VM_PERIOD_S, VM_TIME_SCALE, BusUnderTest
+from tests.conftest import VM_PERIOD_S, VM_TIME_SCALE, BusUnderTest, vm_bus
 from tests.test_integration import PROFILE, START_TIMEOUT_S, Rig
 
 pytestmark = [pytest.mark.socketcan, pytest.mark.slow]
@@ -163,8 +163,7 @@ def emulator_start_timeout():
 
 @pytest.fixture(scope="module")
 def vcan(socketcan_channel) -> BusUnderTest:
-    return BusUnderTest({"interface": "socketcan", "channel": socketcan_channel}, VM_PERIOD_S,
-                        VM_TIME_SCALE)
+    return vm_bus(socketcan_channel)
 
 
 @pytest.fixture(scope="module")
