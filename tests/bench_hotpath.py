@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import select
 import socket
 import tempfile
 import time
@@ -40,16 +39,8 @@ class PairBus(UnixSocketBus):
     """The unix bus's client on one end of a socket pair instead of a hub's socket."""
 
     def __init__(self, sock: socket.socket):
-        sock.setblocking(False)
-        self._sock = sock
-        self._readable = select.poll()
-        self._readable.register(sock, select.POLLIN)
-        self._writable = select.poll()
-        self._writable.register(sock, select.POLLOUT)
-        self._send_flags = 0
-        self.channel = "pair"
-        self.channel_info = "socket pair"
-        can.BusABC.__init__(self, "pair")
+        self._attach(sock, "socket pair", receive_own_messages=False)
+        can.BusABC.__init__(self, "socket pair")
 
 
 def percentiles(ns: list[int]) -> str:

@@ -48,6 +48,11 @@ class UnixSocketBus(can.BusABC):
             raise can.CanInitializationError(
                 f"unix bus: no hub at {channel!r} ({exc.strerror}); start one with "
                 f"`python -m elsd.bus.hub --path {channel}`") from exc
+        self._attach(sock, channel, receive_own_messages)
+        super().__init__(channel, can_filters=can_filters, **kwargs)
+
+    def _attach(self, sock: socket.socket, channel: str, receive_own_messages: bool) -> None:
+        """Use the connected `sock` (non-blocking from here on) as this bus's link to the hub."""
         sock.setblocking(False)
         self._sock = sock
         self._readable = select.poll()
@@ -57,7 +62,6 @@ class UnixSocketBus(can.BusABC):
         self._send_flags = FLAG_ECHO if receive_own_messages else 0
         self.channel = channel
         self.channel_info = f"unix socket bus on hub {channel}"
-        super().__init__(channel, can_filters=can_filters, **kwargs)
 
     def fileno(self) -> int:
         return self._sock.fileno()
