@@ -109,9 +109,10 @@ class CpuLatencyRequest:
     `max_us` to leave (cpuidle reads /dev/cpu_dma_latency; cyclictest holds 0 the same way).
 
     With 0, an idle CPU polls instead of halting. What that buys the loop, measured here
-    (docs/performance.md): a halted CPU wakes through the hypervisor, so every wake-up of the
-    loop and every frame to a process asleep on the other CPU costs an inter-processor
-    interrupt; a polling CPU takes both at once. The price is power: the idle CPUs stay busy.
+    (docs/performance.md): on a virtual machine a halted CPU is resumed by the hypervisor, and
+    both the loop's timer wake-up and a frame to a process asleep on the other CPU (an
+    inter-processor interrupt) wait for that; a polling CPU takes either at once. The price is
+    power, and on a VM a CPU that looks busy to the hypervisor (tests/conftest.py).
 
     The request lasts as long as the file stays open (the kernel drops it when the process
     exits, however it exits). Opening needs root (the file is 0600); without it `warning`

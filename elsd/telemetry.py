@@ -26,11 +26,11 @@ tests/bench_telemetry.py):
   own thread, fed through a bounded queue that drops the oldest batches when the viewer is
   slow. The viewer thread may block for good; nothing waits on it longer than
   `VIEWER_CLOSE_WAIT_S`.
-- A recording stream's memory grows with the number of chunks it has written, not with their
-  size, and is given back only when the stream is dropped (rerun-io/rerun#12623): one
-  `send_columns` of 10 channels every 50 ms grew a process by 84 kB/s, every 0.5 s by
-  10.7 kB/s (2026-12-13, 45 s each). So the file gets the drained rows in batches of
-  FILE_BATCH_S (~5 kB/s, ~18 MB an hour at 1 kHz); the live viewer still gets every drain.
+- A recording stream's memory grows with the number of chunks it has written, more than with
+  their size (rerun-io/rerun#12623, open): at 1 kHz, one `send_columns` per channel every
+  50 ms drain grew the process by 66.5 kB/s, in 1 s batches by 10.0 kB/s
+  (tests/bench_rrd_memory.py, 2026-12-13). So the file gets the drained rows every
+  FILE_BATCH_S; the live viewer still gets every drain.
 """
 from __future__ import annotations
 
