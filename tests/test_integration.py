@@ -187,8 +187,9 @@ def sync_after(records, cycle: int):
 def test_closed_loop_over_the_bus_has_the_offline_iae(tmp_path, bus_under_test, mode, rate):
     duration = 5.0
     period = LOGIC_PERIOD_S if rate == "logic" else bus_under_test.period_s
-    # a late answer or a stall of the host costs a stale sample, not the run (a 20 ms stall of
-    # the daemon was seen once in a full suite): the timeouts have their own tests
+    # a late answer or a stall of the host costs a stale sample, not the run (stalls of the
+    # daemon of 20 and 151 ms were seen in repeated runs of this test): the timeouts have their
+    # own tests
     with Rig(tmp_path, bus_under_test, period,
              emulator={"mode": mode, "drive": {"watchdog_timeout_s": EMULATOR_WATCHDOG_S,
                                                "max_cycle_gap": 15}},
