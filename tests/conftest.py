@@ -76,11 +76,10 @@ class BusUnderTest:
     period_s: float
     time_scale: float = 1.0
     # No CPU latency request (realtime.cpu_latency_us) in these tests: on the development VM an
-    # idle CPU that polls looks busy to the hypervisor, and the runs saw more long stalls with
-    # it (3 of 20 closed-loop runs faulted after a stall of the daemon, two looked at: 20 and
-    # 151 ms; 0 of 8 without; docs/performance.md). In the TCG guest a polling idle CPU is a
-    # host thread that spins.
-    # The demo's test checks that the daemon holds its default request.
+    # idle CPU that polls looks busy to the hypervisor (3 of 20 closed-loop runs with it ended
+    # after a long host stall, 1 of 9 without; docs/performance.md), and in the TCG guest a
+    # polling idle CPU is a host thread that spins. The demo's test checks that the daemon
+    # holds its default request.
     cpu_latency_us: int | None = None
 
     @property

@@ -7,6 +7,7 @@ time: its watchdog and the transport delay are wall-clock behaviour.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -168,6 +169,55 @@ class Rig:
         self.sniffer.bus.send(msg)
 
 
+HOST_STALL_ATTEMPTS = 3
+
+
+def ended_by_a_timeout(summary: dict) -> bool:
+    """The run ended on the daemon's torque timeout or the drive's watchdog. Here only stalls of
+    the host did that (the daemon's, or the hub's and emulator's: docs/performance.md), which
+    says nothing about what a test of the closed loop checks; a defect that does it every time
+    still fails every attempt."""
+    fault = summary.get("fault") or {}
+    return fault.get("kind") == "TORQUE_TIMEOUT" or (
+        fault.get("kind") == "DRIVE_FAULT" and "FAULT_WATCHDOG" in (fault.get("reason") or ""))
+
+
+def closed_loop_run(tmp_path: Path, bus: BusUnderTest, period: float, duration: float,
+                    mode: str) -> tuple[dict, list]:
+    """One autostarted run of PROFILE; the daemon's summary.json and the SYNCs a sniffer saw.
+
+    A late answer or a short stall of the host costs a stale sample, not the run (the timeouts
+    have their own tests): torque timeout 20 periods, the drive's CYCLE-gap limit 15. A run that
+    a longer stall ended on a timeout is run again, up to HOST_STALL_ATTEMPTS times (stalls of
+    the daemon of 20, 76 and 151 ms were seen in repeated runs here, with and without the CPU
+    latency request).
+    """
+    for attempt in range(HOST_STALL_ATTEMPTS):
+        folder = tmp_path / f"attempt{attempt}"
+        folder.mkdir()
+        with Rig(folder, fresh_bus(bus, attempt), period,
+                 emulator={"mode": mode, "drive": {"watchdog_timeout_s": EMULATOR_WATCHDOG_S,
+                                                   "max_cycle_gap": 15}},
+                 daemon={"supervisor": {"torque_timeout_periods": 20}}) as rig:
+            rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(duration))
+            status = rig.wait_exit(duration * bus.time_scale + 60)
+            summary = rig.summary()
+            syncs = rig.sniffer.records("SYNC")
+        if status == 0 or not ended_by_a_timeout(summary):
+            break
+        print(f"\nattempt {attempt}: the run ended on a timeout ({summary['fault']['reason']}), "
+              f"a stall of the host here; again")
+    assert status == 0, summary["fault"]
+    return summary, syncs
+
+
+def fresh_bus(bus: BusUnderTest, attempt: int) -> BusUnderTest:
+    """A private hub name per attempt on the unix bus (vcan0 is vcan0)."""
+    if bus.interface != "unix":
+        return bus
+    return dataclasses.replace(bus, config={**bus.config, "channel": f"{bus.config['channel']}-{attempt}"})
+
+
 def sync_after(records, cycle: int):
     return [r for r in records if r.name == "SYNC" and r.signals["CYCLE"] > cycle]
 
@@ -187,16 +237,7 @@ def sync_after(records, cycle: int):
 def test_closed_loop_over_the_bus_has_the_offline_iae(tmp_path, bus_under_test, mode, rate):
     duration = 5.0
     period = LOGIC_PERIOD_S if rate == "logic" else bus_under_test.period_s
-    # a late answer or a stall of the host costs a stale sample, not the run (stalls of the
-    # daemon of 20 and 151 ms were seen in repeated runs of this test): the timeouts have their
-    # own tests
-    with Rig(tmp_path, bus_under_test, period,
-             emulator={"mode": mode, "drive": {"watchdog_timeout_s": EMULATOR_WATCHDOG_S,
-                                               "max_cycle_gap": 15}},
-             daemon={"supervisor": {"torque_timeout_periods": 20}}) as rig:
-        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(duration))
-        assert rig.wait_exit(duration * bus_under_test.time_scale + 60) == 0
-        summary = rig.summary()
+    summary, _ = closed_loop_run(tmp_path, bus_under_test, period, duration, mode)
     run = summary["runs"][0]
     assert run["outcome"] == "completed" and run["samples"] == round(duration / period)
     gains = load_gain_file(summary["gain_file"]).gains
@@ -211,17 +252,13 @@ def test_closed_loop_over_the_bus_has_the_offline_iae(tmp_path, bus_under_test, 
 def test_slow_motion_runs_the_same_closed_loop_on_a_slower_clock(tmp_path):
     """realtime.time_scale 5 in the daemon and the real-time emulator: the SYNCs come every
     5 x 4 ms of wall clock, and the closed loop is the offline one at 4 ms (as in real time).
-    (x5: a stall of the host must pass 60 ms to trip the drive's CYCLE-gap watchdog; one of
-    51 ms was seen at x3 in a full suite run.)"""
+    (x5, with closed_loop_run's tolerances: a stall of the host must pass 250 ms of wall clock,
+    the drive's 50 ms SYNC watchdog in plant time, to end the run.)"""
     scale = 5.0
     bus = BusUnderTest({"interface": "unix", "channel": f"@elsd-test-{uuid.uuid4().hex[:12]}"},
                        LOGIC_PERIOD_S, scale)
     duration = 1.5
-    with Rig(tmp_path, bus, daemon={"supervisor": {"torque_timeout_periods": 20}}) as rig:
-        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(duration))
-        assert rig.wait_exit(duration * scale + 60) == 0
-        summary = rig.summary()
-        syncs = rig.sniffer.records("SYNC")
+    summary, syncs = closed_loop_run(tmp_path, bus, LOGIC_PERIOD_S, duration, "real-time")
     run = summary["runs"][0]
     assert run["outcome"] == "completed" and run["samples"] == round(duration / LOGIC_PERIOD_S)
     assert summary["realtime"]["time_scale"] == scale
