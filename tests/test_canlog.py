@@ -121,13 +121,22 @@ def test_record_never_waits_for_a_writer_stuck_on_the_disk(tmp_path):
     canlog._writer.on_message_received = stuck_write
     canlog.record(can.Message(timestamp=1.0, arbitration_id=0))
     time.sleep(0.3)                     # the writer has taken the first frame and is stuck
-    start = time.perf_counter()
-    for k in range(1, 10_001):
-        canlog.record(can.Message(timestamp=1.0, arbitration_id=k & 0x7FF))
-    elapsed = time.perf_counter() - start
+    recorded = threading.Event()
+
+    def produce():
+        for k in range(1, 10_001):
+            canlog.record(can.Message(timestamp=1.0, arbitration_id=k & 0x7FF))
+        recorded.set()
+
+    producer = threading.Thread(target=produce)
+    producer.start()
+    # All 10,000 calls return while the writer is still stuck (a record() that waited for it
+    # would return only after disk_free). How fast they return is tests/bench_telemetry.py's.
+    returned_while_stuck = recorded.wait(30.0)
     disk_free.set()
+    producer.join()
     canlog.close()
-    assert elapsed < 0.05, f"10,000 record() calls took {elapsed * 1e3:.1f} ms"
+    assert returned_while_stuck, "record() waited for the writer stuck on the disk"
     assert canlog.frames_written == 10_001 and canlog.frames_dropped == 0
 
 

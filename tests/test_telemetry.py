@@ -316,6 +316,9 @@ def test_close_is_idempotent(tmp_path):
     assert_complete_recording(tmp_path / "t.rrd", 1)
 
 
+PUSH_NEVER_WAITS_S = 1.0
+
+
 def test_unreachable_viewer_stalls_neither_push_nor_the_rrd(tmp_path, caplog):
     refused = free_port()
     url = f"rerun+http://127.0.0.1:{refused.getsockname()[1]}/proxy"
@@ -327,7 +330,9 @@ def test_unreachable_viewer_stalls_neither_push_nor_the_rrd(tmp_path, caplog):
         tel.close()
     closing = time.perf_counter() - start
     refused.close()
-    assert inside_push < 0.05, f"10,000 pushes took {inside_push * 1e3:.1f} ms"
+    # a push that waited for the viewer would take its timeouts (seconds) or forever; ~3 ms is
+    # usual, and 1 s leaves room for a stall of the host (tests/bench_telemetry.py times push)
+    assert inside_push < PUSH_NEVER_WAITS_S, f"10,000 pushes took {inside_push * 1e3:.1f} ms"
     assert closing < telemetry.VIEWER_CLOSE_WAIT_S + 1.0
     assert ring.dropped == 0
     assert_complete_recording(tmp_path / "t.rrd", 10_000)
@@ -344,7 +349,9 @@ def test_viewer_that_accepts_but_never_answers_stalls_neither_push_nor_the_rrd(t
     with caplog.at_level(logging.WARNING, logger="elsd.telemetry"):
         tel.close()
     closing = time.perf_counter() - start
-    assert inside_push < 0.05, f"10,000 pushes took {inside_push * 1e3:.1f} ms"
+    # a push that waited for the viewer would take its timeouts (seconds) or forever; ~3 ms is
+    # usual, and 1 s leaves room for a stall of the host (tests/bench_telemetry.py times push)
+    assert inside_push < PUSH_NEVER_WAITS_S, f"10,000 pushes took {inside_push * 1e3:.1f} ms"
     assert closing < telemetry.VIEWER_CLOSE_WAIT_S + 1.0
     assert tel.stats()["viewer"]["abandoned"]
     assert "abandoned" in caplog.text
