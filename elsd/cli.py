@@ -34,7 +34,9 @@ def _bounds(text: str) -> dict[str, tuple[float, float]]:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from elsd.gains import RISK_MEASURES
     from elsd.sim.scenario import DEFAULT_TUNING_SCENARIO, SCENARIOS
+    from elsd.tune.robust import DEFAULT_RISK, DEFAULT_SET, SCENARIO_SETS
 
     parser = argparse.ArgumentParser(prog="elsd", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -42,9 +44,15 @@ def build_parser() -> argparse.ArgumentParser:
     tune = sub.add_parser("tune", help="tune STSMC or PID gains offline and write a gain file")
     tune.add_argument("--controller", choices=("stsmc", "pid"), required=True)
     tune.add_argument("--method", choices=("gwo", "zn"), default="gwo")
-    tune.add_argument("--scenario", choices=sorted(SCENARIOS), default=DEFAULT_TUNING_SCENARIO,
+    tune.add_argument("--scenario", choices=sorted(SCENARIOS), default=None,
                       metavar="NAME", help=f"tuning scenario (default {DEFAULT_TUNING_SCENARIO}; "
                       f"one of {', '.join(sorted(SCENARIOS))})")
+    tune.add_argument("--set", dest="scenario_set", default=None, metavar="SET",
+                      help=f"robust tune over a scenario set x plant corners instead of one scenario "
+                      f"(sets: {', '.join(SCENARIO_SETS)}; the shipped gains: --set {DEFAULT_SET})")
+    tune.add_argument("--risk", default=None, metavar="MEASURE",
+                      help=f"risk measure over the set's runs, with --set: {' or '.join(RISK_MEASURES)} "
+                      f"(default {DEFAULT_RISK})")
     tune.add_argument("--agents", type=_positive_int, default=20)
     tune.add_argument("--iterations", type=_positive_int, default=20)
     tune.add_argument("--seed", type=int, default=None)
@@ -73,13 +81,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_tune(args) -> int:
+    from elsd.gains import RISK_MEASURES
     from elsd.sim.engine import SimSetup
-    from elsd.sim.scenario import get_scenario
-    from elsd.tune.tuner import tune_gwo, tune_zn, tuning_bounds, write_outputs
+    from elsd.sim.scenario import DEFAULT_TUNING_SCENARIO, get_scenario
+    from elsd.tune.robust import DEFAULT_RISK, SCENARIO_SETS
+    from elsd.tune.tuner import tune_gwo, tune_robust, tune_zn, tuning_bounds, write_outputs
     from plant_emulator.params import load_params
 
     if args.method == "zn" and args.controller != "pid":
         raise ConfigError("--method zn tunes a PID only (use --controller pid)")
+    robust = args.scenario_set is not None
+    if robust and args.scenario_set not in SCENARIO_SETS:
+        raise ConfigError(f"--set {args.scenario_set}: unknown scenario set (sets: {', '.join(SCENARIO_SETS)})")
+    if robust and (args.scenario is not None or args.method != "gwo"):
+        raise ConfigError("--set tunes with GWO over the set's own scenarios: drop "
+                          + ("--scenario" if args.scenario is not None else "--method zn"))
+    if args.risk is not None and not robust:
+        raise ConfigError("--risk applies to a robust tune only (add --set NAME)")
+    if args.risk is not None and args.risk not in RISK_MEASURES:
+        raise ConfigError(f"--risk {args.risk}: unknown risk measure (one of {', '.join(RISK_MEASURES)})")
     if not 1e-5 <= args.period <= 0.1:
         raise ConfigError(f"--period {args.period} outside [1e-05, 0.1] s")
     if args.out.exists() and args.out.is_dir():
@@ -87,7 +107,7 @@ def cmd_tune(args) -> int:
     if not args.out.parent.exists():
         raise ConfigError(f"--out {args.out}: folder {args.out.parent} does not exist")
     params = load_params(args.params)
-    setup = SimSetup(get_scenario(args.scenario), params, args.period)
+    setup = SimSetup(get_scenario(args.scenario or DEFAULT_TUNING_SCENARIO), params, args.period)
     if args.method == "zn":
         result = tune_zn(setup, args.cost)
         print(f"ultimate gain K_u = {result.cycle.K_u:.6g} V/(N*m), period P_u = {result.cycle.P_u:.6g} s "
@@ -99,8 +119,16 @@ def cmd_tune(args) -> int:
             raise ConfigError(str(exc)) from None
         progress = None if args.quiet else _progress_bar(args.iterations)
         try:
-            result = tune_gwo(setup, args.controller, args.cost, args.agents, args.iterations,
-                              args.seed, args.bounds, progress)
+            if robust:
+                try:
+                    result = tune_robust(params, args.controller, args.scenario_set, args.risk or DEFAULT_RISK,
+                                         args.cost, args.agents, args.iterations, args.seed, args.bounds,
+                                         progress, args.period)
+                except ValueError as exc:       # nothing feasible found: say so, write nothing
+                    raise ConfigError(f"{exc}; widen --bounds or give more --agents/--iterations") from None
+            else:
+                result = tune_gwo(setup, args.controller, args.cost, args.agents, args.iterations,
+                                  args.seed, args.bounds, progress)
         finally:
             if progress is not None:
                 progress.close()

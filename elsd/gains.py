@@ -56,13 +56,33 @@ CONTROLLER_GAINS: dict[str, tuple[GainSpec, ...]] = {
     ),
 }
 COST_METRICS = ("iae", "ise", "itae")
+# risk measures of a robust tune over a set of runs (elsd/tune/robust.py computes them)
+RISK_MEASURES = ("worst", "mean+2std")
 METHODS = ("gwo", "zn", "manual")
 DEFAULT_GAIN_FILES = ("stsmc_gwo", "pid_gwo", "pid_zn")
 
 _REQUIRED_KEYS = ("schema", "controller", "gains", "period_s", "scenario", "cost", "plant_params_sha256",
                   "seed", "method", "package_version", "created_utc")
-_OPTIONAL_KEYS = ("notes",)
+_OPTIONAL_KEYS = ("notes", "robust")
+_ROBUST_KEYS = ("set", "risk", "scenarios", "corners", "k1_margin")
 _DIGEST = re.compile(r"[0-9a-f]{16,64}")
+
+
+@dataclass(frozen=True)
+class RobustProvenance:
+    """How a robust tune's cost was made; in the file the optional `robust:` block.
+
+    set: name of the scenario set (also the file's `scenario`).
+    risk: one of RISK_MEASURES, taken over every scenario x corner run's cost.
+    scenarios, corners: the set's members, in order; corners name plant variants.
+    k1_margin: the loop had to stay stable with K1 multiplied by this (>= 1).
+    """
+
+    set: str
+    risk: str
+    scenarios: tuple[str, ...]
+    corners: tuple[str, ...]
+    k1_margin: float
 
 
 @dataclass(frozen=True)
@@ -74,6 +94,8 @@ class GainFile:
     plant_params_sha256: digest of the plant parameter set (PlantParams.digest), 16-64 hex digits.
     seed: seed of the tuning run, or None.
     created_utc: ISO-8601 UTC time ending in Z, e.g. "2025-01-31T12:00:00Z".
+    robust: for a robust tune, the set, risk measure and margin the cost was made with; None:
+        tuned on the one scenario `scenario` (files without the block load as before).
     """
 
     controller: str
@@ -88,6 +110,7 @@ class GainFile:
     package_version: str
     created_utc: str
     notes: str | None = None
+    robust: RobustProvenance | None = None
 
 
 def default_gain_path(name: str) -> Path:
@@ -182,6 +205,10 @@ def _document(gain_file: GainFile) -> dict:
     }
     if gain_file.notes is not None:
         doc["notes"] = gain_file.notes
+    if gain_file.robust is not None:
+        r = gain_file.robust
+        doc["robust"] = {"set": r.set, "risk": r.risk, "scenarios": list(r.scenarios),
+                         "corners": list(r.corners), "k1_margin": r.k1_margin}
     return doc
 
 
@@ -233,11 +260,13 @@ def _parse(doc: object, where: str, expect_controller: str | None) -> GainFile:
     notes = doc.get("notes")
     if notes is not None and not isinstance(notes, str):
         raise ConfigError(f"{where}: field 'notes' must be a string, got {notes!r}")
+    scenario = _text(where, "scenario", doc["scenario"])
+    robust = _robust(where, doc["robust"], scenario) if "robust" in doc else None
     return GainFile(
         controller=controller,
         gains=gains,
         period_s=period_s,
-        scenario=_text(where, "scenario", doc["scenario"]),
+        scenario=scenario,
         cost_metric=cost_metric,
         cost_value=cost_value,
         plant_params_sha256=digest,
@@ -246,7 +275,27 @@ def _parse(doc: object, where: str, expect_controller: str | None) -> GainFile:
         package_version=_text(where, "package_version", doc["package_version"]),
         created_utc=_utc_time(where, "created_utc", doc["created_utc"]),
         notes=notes,
+        robust=robust,
     )
+
+
+def _robust(where: str, value, scenario: str) -> RobustProvenance:
+    block = _mapping(where, "robust", value)
+    _check_keys(where, block, "robust.", _ROBUST_KEYS)
+    name = _text(where, "robust.set", block["set"])
+    if name != scenario:
+        raise ConfigError(f"{where}: field 'robust.set' must equal field 'scenario' ({scenario!r}), got {name!r}")
+    members = {}
+    for field in ("scenarios", "corners"):
+        items = block[field]
+        if not isinstance(items, list) or not items:
+            raise ConfigError(f"{where}: field 'robust.{field}' must be a non-empty list of names, got {items!r}")
+        members[field] = tuple(_text(where, f"robust.{field}[{i}]", item) for i, item in enumerate(items))
+    margin = _real(where, "robust.k1_margin", block["k1_margin"])
+    if not margin >= 1.0:
+        raise ConfigError(f"{where}: field 'robust.k1_margin' must be >= 1, got {margin:g}")
+    return RobustProvenance(set=name, risk=_choice(where, "robust.risk", block["risk"], RISK_MEASURES),
+                            scenarios=members["scenarios"], corners=members["corners"], k1_margin=margin)
 
 
 def _check_keys(where: str, block: dict, prefix: str, required: tuple[str, ...],

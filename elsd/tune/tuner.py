@@ -16,7 +16,9 @@ from elsd.gains import CONTROLLER_GAINS, GainFile, write_gain_file
 from elsd.sim.engine import SimSetup, simulate_batch, simulate_fast
 from elsd.sim.scenario import get_scenario
 from elsd.tune import gwo
+from elsd.tune.robust import DEFAULT_RISK, DEFAULT_SET, RobustCost
 from elsd.tune.zn import UltimateCycle, ultimate_cycle, zn_pid_gains
+from plant_emulator.params import PlantParams
 
 ZN_SCENARIO = "thesis-step"     # the ultimate-cycle test is a linear-loop test: no input limits
 
@@ -45,28 +47,67 @@ def tuning_bounds(controller: str, overrides: dict[str, tuple[float, float]] | N
 
 
 def _gain_file(controller, gains, setup, metric, cost, seed, method, notes=None) -> GainFile:
+    return _file(controller, gains, setup.dt, setup.scenario.name, setup.params, metric, cost, seed,
+                 method, notes)
+
+
+def _file(controller, gains, period_s, scenario, params, metric, cost, seed, method, notes=None,
+          robust=None) -> GainFile:
     return GainFile(
-        controller=controller, gains={k: float(v) for k, v in gains.items()}, period_s=setup.dt,
-        scenario=setup.scenario.name, cost_metric=metric, cost_value=float(cost),
-        plant_params_sha256=setup.params.digest, seed=seed, method=method,
+        controller=controller, gains={k: float(v) for k, v in gains.items()}, period_s=period_s,
+        scenario=scenario, cost_metric=metric, cost_value=float(cost),
+        plant_params_sha256=params.digest, seed=seed, method=method,
         package_version=elsd.__version__,
-        created_utc=datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"), notes=notes)
+        created_utc=datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"), notes=notes,
+        robust=robust)
+
+
+def _gwo_log(cost, controller, agents, iterations, seed, bounds, progress):
+    """GWO over log10 of the gains: the optimum gains on this plant lie 2-4 decades below Table
+    4.4's upper bounds (K1 = 1.6e5 N.m/s^2/V makes small gains strong), where a linear search
+    box of [1e-4, 25] puts almost no agents (docs/model.md, "Tuning").
+    Returns (gains by name, the GWO result, the notes naming the bounds)."""
+    lb, ub = tuning_bounds(controller, bounds)
+    result = gwo.minimize(lambda u: cost(10.0 ** u), np.log10(lb), np.log10(ub), agents=agents,
+                          iterations=iterations, seed=seed, callback=progress)
+    gains = dict(zip(GAIN_NAMES[controller], 10.0 ** np.asarray(result.x)))
+    notes = "bounds " + ", ".join(f"{n}=[{lo:g}, {hi:g}]" for n, lo, hi in zip(GAIN_NAMES[controller], lb, ub))
+    return gains, result, notes
 
 
 def tune_gwo(setup: SimSetup, controller: str, metric: str = "iae", agents: int = 20,
              iterations: int = 20, seed: int | None = None, bounds=None, progress=None) -> TuneResult:
-    """GWO over log10 of the gains: the optimum gains on this plant lie 2-4 decades below Table
-    4.4's upper bounds (K1 = 1.6e5 N.m/s^2/V makes small gains strong), where a linear search
-    box of [1e-4, 25] puts almost no agents (docs/model.md, "Tuning")."""
-    lb, ub = tuning_bounds(controller, bounds)
+    """GWO on the one scenario of `setup` (the thesis' nominal tune)."""
     sig = setup.signals()
-    result = gwo.minimize(lambda u: simulate_batch(setup, controller, 10.0 ** u, metric, sig),
-                          np.log10(lb), np.log10(ub), agents=agents, iterations=iterations,
-                          seed=seed, callback=progress)
-    gains = dict(zip(GAIN_NAMES[controller], 10.0 ** np.asarray(result.x)))
-    notes = "bounds " + ", ".join(f"{n}=[{lo:g}, {hi:g}]" for n, lo, hi in zip(GAIN_NAMES[controller], lb, ub))
+    gains, result, notes = _gwo_log(lambda pack: simulate_batch(setup, controller, pack, metric, sig),
+                                    controller, agents, iterations, seed, bounds, progress)
     return TuneResult(_gain_file(controller, gains, setup, metric, result.cost, seed, "gwo", notes),
                       np.asarray(result.history), result.evaluations)
+
+
+def tune_robust(params: PlantParams, controller: str, scenario_set=DEFAULT_SET, measure: str = DEFAULT_RISK,
+                metric: str = "iae", agents: int = 20, iterations: int = 20, seed: int | None = None,
+                bounds=None, progress=None, dt: float = 1e-3) -> TuneResult:
+    """GWO on the risk over a scenario set x plant corners (elsd/tune/robust.py); the gain file's
+    `robust` block names the set, the measure and the margin. An infeasible best (every gain
+    vector tried tripped, diverged or lost the margin) is refused."""
+    cost = RobustCost(params, controller, scenario_set, measure, metric, dt)
+    gains, result, notes = _gwo_log(cost, controller, agents, iterations, seed, bounds, progress)
+    if not math.isfinite(result.cost):
+        raise ValueError(f"robust tune of {controller} on set {cost.set.name}: no gain vector tried "
+                         f"keeps every run untripped and the K1 margin {cost.set.k1_margin:g}")
+    gf = _file(controller, gains, dt, cost.set.name, params, metric, result.cost, seed, "gwo",
+               f"{notes}; risk {measure} over {len(cost.cases)} runs", cost.provenance())
+    return TuneResult(gf, np.asarray(result.history), result.evaluations)
+
+
+def gain_file_cost(gf: GainFile, params: PlantParams) -> float:
+    """The cost of a gain file's gains recomputed as its provenance says it was made."""
+    if gf.robust is None:
+        setup = SimSetup(get_scenario(gf.scenario), params, gf.period_s)
+        return simulate_fast(setup, gf.controller, gf.gains, gf.cost_metric).cost
+    cost = RobustCost(params, gf.controller, gf.robust.set, gf.robust.risk, gf.cost_metric, gf.period_s)
+    return float(cost([gf.gains[n] for n in GAIN_NAMES[gf.controller]])[0])
 
 
 def tune_zn(setup: SimSetup, metric: str = "iae") -> TuneResult:
