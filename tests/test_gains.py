@@ -329,3 +329,52 @@ def test_refuses_a_file_for_another_controller_than_expected(tmp_path):
 def test_expect_controller_must_name_a_controller(tmp_path):
     with pytest.raises(ValueError, match="expect_controller"):
         load_gain_file(write_document(tmp_path, PID_DOCUMENT), expect_controller="PID")
+
+
+# --- robust provenance (optional block: files without it load as before) ----------------------
+
+ROBUST_DOCUMENT = {
+    **STSMC_DOCUMENT,
+    "scenario": "robust",
+    "robust": {"set": "robust", "risk": "mean+2std", "scenarios": ["rated-sine-1hz", "rated-chirp"],
+               "corners": ["nominal", "J_d-30%"], "k1_margin": 2.0},
+}
+
+
+def test_a_robust_block_loads_as_the_provenance_and_round_trips(tmp_path):
+    loaded = load_gain_file(write_document(tmp_path, ROBUST_DOCUMENT))
+    assert loaded.robust == gains.RobustProvenance(
+        set="robust", risk="mean+2std", scenarios=("rated-sine-1hz", "rated-chirp"),
+        corners=("nominal", "J_d-30%"), k1_margin=2.0)
+    path = tmp_path / "again.yaml"
+    write_gain_file(path, loaded)
+    assert yaml.safe_load(path.read_text()) == ROBUST_DOCUMENT
+    assert load_gain_file(path) == loaded
+
+
+def test_a_file_without_the_robust_block_has_no_provenance(tmp_path):
+    assert load_gain_file(write_document(tmp_path, PID_DOCUMENT)).robust is None
+    assert "robust" not in yaml.safe_load(default_gain_path("pid_zn").read_text())
+
+
+ROBUST_REFUSALS = [
+    ("not_mapping", edit("robust", "robust"), ["'robust'", "mapping"]),
+    ("unknown_key", edit("robust.agents", 20), ["'robust.agents'", "set, risk, scenarios, corners, k1_margin"]),
+    *[(f"missing_{key}", drop(f"robust.{key}"), [f"'robust.{key}'"]) for key in ROBUST_DOCUMENT["robust"]],
+    ("set_not_the_scenario", edit("robust.set", "rated"), ["'robust.set'", "'scenario'", "'robust'"]),
+    ("risk_other", edit("robust.risk", "cvar"), ["'robust.risk'", "worst, mean+2std"]),
+    ("scenarios_empty", edit("robust.scenarios", []), ["'robust.scenarios'", "non-empty list"]),
+    ("scenarios_a_string", edit("robust.scenarios", "rated-chirp"), ["'robust.scenarios'", "list"]),
+    ("corner_not_str", edit("robust.corners", ["nominal", 3]), ["'robust.corners[1]'", "string"]),
+    ("margin_below_1", edit("robust.k1_margin", 0.5), ["'robust.k1_margin'", ">= 1"]),
+    ("margin_bool", edit("robust.k1_margin", True), ["'robust.k1_margin'", "number"]),
+]
+
+
+@pytest.mark.parametrize("change, words", [r[1:] for r in ROBUST_REFUSALS], ids=[r[0] for r in ROBUST_REFUSALS])
+def test_refuses_a_wrong_robust_block_naming_the_field(tmp_path, change, words):
+    doc = copy.deepcopy(ROBUST_DOCUMENT)
+    change(doc)
+    message = refusal(write_document(tmp_path, doc))
+    for word in words:
+        assert word in message, message

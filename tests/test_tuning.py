@@ -11,7 +11,7 @@ from elsd.cli import main
 from elsd.gains import default_gain_path, load_gain_file
 from elsd.sim.engine import SimSetup, simulate_fast
 from elsd.sim.scenario import get_scenario
-from elsd.tune.tuner import ZN_SCENARIO, tune_gwo, tuning_bounds
+from elsd.tune.tuner import ZN_SCENARIO, gain_file_cost, tune_gwo, tuning_bounds
 from elsd.tune.zn import UltimateCycle, envelope_growth, ultimate_cycle, zn_pid_gains
 from plant_emulator.params import load_params
 
@@ -73,6 +73,7 @@ def test_tune_command_writes_a_loadable_gain_file_and_convergence_curve(tmp_path
     gf = load_gain_file(out, expect_controller="stsmc")
     assert gf.method == "gwo" and gf.seed == 5 and gf.period_s == 1e-3
     assert gf.plant_params_sha256 == P.digest and gf.scenario == "rated-sine-1hz"
+    assert gf.robust is None                   # the nominal tune stays the default
     curve = np.loadtxt(tmp_path / "g.convergence.csv", delimiter=",", skiprows=1)
     assert curve.shape == (3, 2) and np.all(np.diff(curve[:, 1]) <= 0)
     assert (tmp_path / "g.convergence.png").stat().st_size > 1000
@@ -103,8 +104,8 @@ def test_shipped_gain_files_load_and_match_the_shipped_parameters():
     for name in ("stsmc_gwo", "pid_gwo", "pid_zn"):
         gf = load_gain_file(default_gain_path(name), expect_controller=name.split("_")[0])
         assert gf.plant_params_sha256 == P.digest, f"{name} was tuned on another parameter set"
-        setup = SimSetup(get_scenario(gf.scenario), P, gf.period_s)
-        assert simulate_fast(setup, gf.controller, gf.gains).cost == pytest.approx(gf.cost_value, rel=1e-9)
+        # on its scenario, or for a robust file the risk over its set (tests/test_robust_tune.py)
+        assert gain_file_cost(gf, P) == pytest.approx(gf.cost_value, rel=1e-9)
 
 
 def test_experiment_compare_writes_results_keyed_by_frequency_then_controller(tmp_path):
