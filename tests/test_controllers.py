@@ -118,7 +118,7 @@ def test_controller_object_and_kernel_dispatch_agree():
         obj = stsmc() if name == "stsmc" else pid(Kd=0.01)
         state = np.zeros_like(obj.state)
         for k in range(50):
-            args = (np.sin(k * 0.1), 2.0, 0.5, 0.1)
+            args = (np.sin(k * 0.1), 2.0, 0.5, 0.1) + (0.0,) * 8
             assert obj.step(*args) == controller_step(kind, state, obj.coef, *args)
 
 

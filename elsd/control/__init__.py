@@ -2,52 +2,187 @@
 
 `Controller` is the object the daemon calls every period and the reference simulation calls in
 its loop; the batch engine calls the same numba kernels through `controller_step`.
+
+Each law (STSMC, PID) may be extended by two switches (`ControlOptions`, from the gain file):
+`compensation: motion` adds the feed-forward of the actuator's motion (elsd/control/motion.py),
+`observer: eso` subtracts the extended-state observer's estimate of what is left
+(elsd/control/observer.py). Both off, the command is the law's, bit for bit.
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
-from elsd.control.pid import N_STATE as PID_N_STATE, pid_coefficients, pid_step
-from elsd.control.stsmc import N_STATE as STSMC_N_STATE, stsmc_coefficients, stsmc_step
+from elsd.control.differentiator import (
+    N_COEF as SVF_N_COEF, N_STATE as SVF_N_STATE, svf_coefficients, svf_reset, svf_update,
+)
+from elsd.control.motion import (
+    MOTION_DEFAULT, MOTION_ENCODER, MOTION_MODEL, MOTION_NONE, MOTION_REFERENCE, MOTION_SOURCES,
+    N_ACTUATOR_COEF, actuator_model, actuator_predict,
+)
+from elsd.control.observer import (
+    DEFAULT_BANDWIDTH_HZ as DEFAULT_OBSERVER_BANDWIDTH_HZ, N_ESO_COEF, eso_coefficients, eso_reset,
+    eso_update,
+)
+from elsd.control.pid import N_COEF as PID_N_COEF, N_STATE as PID_N_STATE, pid_coefficients, pid_step
+from elsd.control.stsmc import (
+    N_COEF as STSMC_N_COEF, N_STATE as STSMC_N_STATE, stsmc_coefficients, stsmc_step,
+)
 
 KIND_STSMC, KIND_PID = 0, 1
 KINDS = {"stsmc": KIND_STSMC, "pid": KIND_PID}
 GAIN_NAMES = {"stsmc": ("q", "Y1", "Y2"), "pid": ("Kp", "Ki", "Kd")}
-N_STATE = max(PID_N_STATE, STSMC_N_STATE)
+COMPENSATIONS = ("none", "motion")
+OBSERVERS = ("none", "eso")
 DEFAULT_DIFF_BANDWIDTH_HZ = 250.0      # by measurement: tests/bench_differentiator.py, docs/model.md §8
+
+# Coefficient vector: the law's block, then the extension's.
+LAW_N_COEF = max(PID_N_COEF, STSMC_N_COEF)
+(C_MOTION, C_OBSERVER, C_FF_ACC, C_FF_VEL, C_K1, C_DT, C_UMAX) = range(LAW_N_COEF, LAW_N_COEF + 7)
+C_ACT = LAW_N_COEF + 7
+C_WSVF = C_ACT + N_ACTUATOR_COEF
+C_ESO = C_WSVF + SVF_N_COEF
+N_COEF = C_ESO + N_ESO_COEF
+# State vector: the law's block (its differentiator's T' estimate at index 1 for both laws), then
+# the observer's estimate (T, T', d), the observer inputs computed one and two periods ago, the
+# actuator-integrator estimate, the encoder-speed differentiator, the extension's init flag.
+LAW_N_STATE = max(PID_N_STATE, STSMC_N_STATE)
+S_LAW_DT = 1
+S_ESO = LAW_N_STATE
+S_V1, S_V2, S_ACT_I = S_ESO + 3, S_ESO + 4, S_ESO + 5
+S_WSVF = S_ESO + 6
+S_EXT_INIT = S_WSVF + SVF_N_STATE
+N_STATE = S_EXT_INIT + 1
+
+
+@dataclass(frozen=True)
+class ControlOptions:
+    """compensation: none | motion (the default motion source) | one of MOTION_SOURCES (for the
+    comparison in tests/bench_compensation.py). observer: none | eso, with its bandwidth."""
+    compensation: str = "none"
+    observer: str = "none"
+    observer_bandwidth_hz: float = DEFAULT_OBSERVER_BANDWIDTH_HZ
+
+    @property
+    def motion(self) -> int:
+        if self.compensation == "none":
+            return MOTION_NONE
+        if self.compensation == "motion":
+            return MOTION_DEFAULT
+        if self.compensation in MOTION_SOURCES:
+            return MOTION_SOURCES[self.compensation]
+        raise ValueError(f"compensation must be one of {', '.join(COMPENSATIONS + tuple(MOTION_SOURCES))}, "
+                         f"got {self.compensation!r}")
 
 
 @njit(cache=True)
-def controller_step(kind, state, coef, torque, t_ref, dt_ref, ddt_ref):
+def controller_step(kind, state, coef, torque, t_ref, dt_ref, ddt_ref,
+                    theta_a, omega_a, theta_ref0, omega_ref0, theta_ref1, omega_ref1,
+                    theta_ref2, omega_ref2):
+    """One period: the command to apply over [t_{k+1}, t_{k+2}) from the samples at t_k.
+
+    torque: measured at t_k; t_ref, dt_ref, ddt_ref: the torque reference and its derivatives at
+    t_k; theta_a, omega_a: the encoder at t_k; theta_ref0..2, omega_ref0..2: the actuator's
+    references acting over [t_k, t_{k+1}), [t_{k+1}, t_{k+2}) and from t_{k+2}."""
     if kind == KIND_STSMC:
-        return stsmc_step(state, coef, torque, t_ref, dt_ref, ddt_ref)
-    return pid_step(state, coef, torque, t_ref, dt_ref, ddt_ref)
+        u = stsmc_step(state, coef, torque, t_ref, dt_ref, ddt_ref)
+    else:
+        u = pid_step(state, coef, torque, t_ref, dt_ref, ddt_ref)
+    if state[S_EXT_INIT] == 0.0:
+        eso_reset(state, S_ESO, torque)
+        svf_reset(state, S_WSVF, omega_a)
+        state[S_EXT_INIT] = 1.0
+    # The observer and the integrator estimate run whatever the switches say, so that a reload
+    # turning them on finds them converged.
+    d_hat = eso_update(state, S_ESO, coef, C_ESO, torque, state[S_V2])
+    alpha_a = svf_update(state, S_WSVF, coef, C_WSVF, omega_a)
+    dt = coef[C_DT]
+    motion = coef[C_MOTION]
+    ff = 0.0
+    if motion == MOTION_MODEL:
+        # the shaft torque on the actuator over the prediction: the loading reference, not the
+        # measurement (through the measurement the feed-forward would close a delayed loop of
+        # stiffness K_s/J_a on T)
+        th1, w1, i1 = actuator_predict(theta_a, omega_a, state[S_ACT_I], theta_ref0, omega_ref0,
+                                       t_ref, dt_ref, 0.0, dt, coef, C_ACT)
+        th2, w2, _ = actuator_predict(th1, w1, i1, theta_ref1, omega_ref1, t_ref, dt_ref, dt, dt,
+                                      coef, C_ACT)
+        state[S_ACT_I] = i1
+        ff = (coef[C_FF_ACC] * (w2 - w1) + coef[C_FF_VEL] * (th2 - th1)) / dt
+    else:
+        state[S_ACT_I] += (theta_ref0 - theta_a) * dt
+        if motion == MOTION_REFERENCE:
+            ff = (coef[C_FF_ACC] * (omega_ref2 - omega_ref1) + coef[C_FF_VEL] * (theta_ref2 - theta_ref1)) / dt
+        elif motion == MOTION_ENCODER:
+            ff = coef[C_FF_ACC] * alpha_a + coef[C_FF_VEL] * (omega_a + 1.5 * dt * alpha_a)
+    if coef[C_OBSERVER] != 0.0:
+        u -= d_hat / coef[C_K1]
+    u_max = coef[C_UMAX]
+    u = max(-u_max, min(u_max, u + ff))
+    state[S_V2] = state[S_V1]
+    state[S_V1] = u - ff                  # what the observer is told the drive applies
+    return u
 
 
 def coefficients(controller: str, gains, loading_model, u_max: float, dt: float,
-                 diff_bandwidth_hz: float = DEFAULT_DIFF_BANDWIDTH_HZ) -> np.ndarray:
-    """Pack gains (mapping or sequence in GAIN_NAMES order) into the kernel's coefficient vector."""
+                 diff_bandwidth_hz: float = DEFAULT_DIFF_BANDWIDTH_HZ,
+                 options: ControlOptions = ControlOptions(), actuator=None) -> np.ndarray:
+    """Pack gains (mapping or sequence in GAIN_NAMES order) and the options into the kernels'
+    coefficient vector. actuator: `motion.actuator_model(params)`, needed by the motion model."""
     values = [gains[n] for n in GAIN_NAMES[controller]] if hasattr(gains, "keys") else list(gains)
     if controller == "stsmc":
-        return stsmc_coefficients(*values, loading_model, u_max, dt, diff_bandwidth_hz)
-    return pid_coefficients(*values, u_max, dt, diff_bandwidth_hz)
+        law = stsmc_coefficients(*values, loading_model, u_max, dt, diff_bandwidth_hz)
+    else:
+        law = pid_coefficients(*values, u_max, dt, diff_bandwidth_hz)
+    if options.observer not in OBSERVERS:
+        raise ValueError(f"observer must be one of {', '.join(OBSERVERS)}, got {options.observer!r}")
+    motion = options.motion
+    if actuator is None:
+        if motion == MOTION_MODEL:
+            raise ValueError("the motion model needs the actuator's parameters (actuator=)")
+        actuator = np.ones(N_ACTUATOR_COEF)
+    K1, _, _, K4, K5 = loading_model[:5]
+    coef = np.zeros(N_COEF)
+    coef[:law.size] = law
+    coef[C_MOTION] = motion
+    coef[C_OBSERVER] = 1.0 if options.observer == "eso" else 0.0
+    coef[C_FF_ACC], coef[C_FF_VEL] = K4 / K1, K5 / K1
+    coef[C_K1], coef[C_DT], coef[C_UMAX] = K1, dt, u_max
+    coef[C_ACT:C_WSVF] = actuator
+    coef[C_WSVF:C_ESO] = svf_coefficients(diff_bandwidth_hz, dt)
+    coef[C_ESO:] = eso_coefficients(loading_model, options.observer_bandwidth_hz, dt)
+    return coef
 
 
 class Controller:
-    """step(torque, reference) -> U_d command [V], with state held in a preallocated vector."""
+    """step(torque, reference, motion) -> U_d command [V], with state held in a preallocated vector."""
 
     def __init__(self, controller: str, gains, loading_model, u_max: float, dt: float,
-                 diff_bandwidth_hz: float = DEFAULT_DIFF_BANDWIDTH_HZ):
+                 diff_bandwidth_hz: float = DEFAULT_DIFF_BANDWIDTH_HZ,
+                 options: ControlOptions = ControlOptions(), actuator=None):
         if controller not in KINDS:
             raise ValueError(f"controller must be one of {sorted(KINDS)}, got {controller!r}")
         self.name = controller
         self.kind = KINDS[controller]
-        self.coef = coefficients(controller, gains, loading_model, u_max, dt, diff_bandwidth_hz)
+        self.options = options
+        self.coef = coefficients(controller, gains, loading_model, u_max, dt, diff_bandwidth_hz,
+                                 options, actuator)
         self.state = np.zeros(N_STATE)
 
-    def step(self, torque: float, t_ref: float, dt_ref: float, ddt_ref: float) -> float:
-        return controller_step(self.kind, self.state, self.coef, torque, t_ref, dt_ref, ddt_ref)
+    def step(self, torque: float, t_ref: float, dt_ref: float, ddt_ref: float,
+             theta_a: float = 0.0, omega_a: float = 0.0, theta_ref0: float = 0.0,
+             omega_ref0: float = 0.0, theta_ref1: float = 0.0, omega_ref1: float = 0.0,
+             theta_ref2: float = 0.0, omega_ref2: float = 0.0) -> float:
+        """The motion arguments (controller_step) matter only with compensation on."""
+        return controller_step(self.kind, self.state, self.coef, torque, t_ref, dt_ref, ddt_ref,
+                               theta_a, omega_a, theta_ref0, omega_ref0, theta_ref1, omega_ref1,
+                               theta_ref2, omega_ref2)
 
     def reset(self) -> None:
         self.state[:] = 0.0
+
+
+__all__ = ["COMPENSATIONS", "ControlOptions", "Controller", "DEFAULT_OBSERVER_BANDWIDTH_HZ",
+           "KINDS", "OBSERVERS", "actuator_model", "coefficients", "controller_step"]

@@ -20,12 +20,14 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from elsd.control import Controller, controller_step, N_STATE as CTRL_N_STATE, coefficients
+from elsd.control import (
+    Controller, ControlOptions, N_STATE as CTRL_N_STATE, actuator_model, coefficients, controller_step,
+)
 from elsd.sim.scenario import (
     SIG_DDT_REF, SIG_DT_REF, SIG_NOISE, SIG_OMEGA_REF, SIG_T_DIST, SIG_T_REF, SIG_THETA_REF,
     Scenario,
 )
-from plant_emulator.model import N_STATE, X_OMEGA_M, X_THETA_A, Plant, advance
+from plant_emulator.model import N_STATE, X_OMEGA_A, X_OMEGA_M, X_THETA_A, Plant, advance
 from plant_emulator.params import PlantParams
 
 METRICS = {"iae": 0, "ise": 1, "itae": 2}
@@ -61,8 +63,11 @@ def _closed_loop(kind, coef, p, flags, sig, dt, n_sub, metric, trace):
         if kind == KIND_OPEN_LOOP:
             u = 0.0
         else:
+            k1, k2 = min(k + 1, n - 1), min(k + 2, n - 1)
             u = controller_step(kind, cstate, coef, measured, sig[SIG_T_REF, k],
-                                sig[SIG_DT_REF, k], sig[SIG_DDT_REF, k])
+                                sig[SIG_DT_REF, k], sig[SIG_DDT_REF, k], x[X_THETA_A], x[X_OMEGA_A],
+                                sig[SIG_THETA_REF, k], sig[SIG_OMEGA_REF, k], sig[SIG_THETA_REF, k1],
+                                sig[SIG_OMEGA_REF, k1], sig[SIG_THETA_REF, k2], sig[SIG_OMEGA_REF, k2])
         term = _cost_term(metric, e, k * dt)
         if k > 0:
             cost += 0.5 * (prev + term) * dt
@@ -97,6 +102,7 @@ class SimSetup:
     params: PlantParams
     dt: float = 1e-3
     substep_s: float = 1e-4
+    options: ControlOptions = ControlOptions()     # compensation and observer of the controller
 
     @property
     def n_sub(self) -> int:
@@ -110,7 +116,8 @@ class SimSetup:
         return self.scenario.signals(self.dt, self.params)
 
     def coefficients(self, controller: str, gains) -> np.ndarray:
-        return coefficients(controller, gains, self.params.loading_model(), self.u_max, self.dt)
+        return coefficients(controller, gains, self.params.loading_model(), self.u_max, self.dt,
+                            options=self.options, actuator=actuator_model(self.params))
 
     def kind(self, controller: str | None) -> int:
         from elsd.control import KINDS
@@ -166,7 +173,8 @@ def simulate_reference(setup: SimSetup, controller: str | None, gains=None, metr
     plant = Plant(setup.params, setup.substep_s, setup.scenario.flags)
     ctrl = None
     if setup.kind(controller) != KIND_OPEN_LOOP:
-        ctrl = Controller(controller, gains, setup.params.loading_model(), setup.u_max, setup.dt)
+        ctrl = Controller(controller, gains, setup.params.loading_model(), setup.u_max, setup.dt,
+                          options=setup.options, actuator=actuator_model(setup.params))
     trace = np.zeros((TRACE_ROWS, n))
     weight = {"iae": lambda e, t: abs(e), "ise": lambda e, t: e * e, "itae": lambda e, t: t * abs(e)}[metric]
     cost = 0.0
@@ -175,7 +183,11 @@ def simulate_reference(setup: SimSetup, controller: str | None, gains=None, metr
         t = k * setup.dt
         measured = plant.torque + sig[SIG_NOISE, k]
         t_ref = sig[SIG_T_REF, k]
-        u = 0.0 if ctrl is None else ctrl.step(measured, t_ref, sig[SIG_DT_REF, k], sig[SIG_DDT_REF, k])
+        k1, k2 = min(k + 1, n - 1), min(k + 2, n - 1)
+        u = 0.0 if ctrl is None else ctrl.step(
+            measured, t_ref, sig[SIG_DT_REF, k], sig[SIG_DDT_REF, k], plant.x[X_THETA_A],
+            plant.x[X_OMEGA_A], sig[SIG_THETA_REF, k], sig[SIG_OMEGA_REF, k], sig[SIG_THETA_REF, k1],
+            sig[SIG_OMEGA_REF, k1], sig[SIG_THETA_REF, k2], sig[SIG_OMEGA_REF, k2])
         trace[:, k] = measured, u, t_ref - measured, plant.x[X_THETA_A], plant.x[X_OMEGA_M]
         if k > 0:
             cost += 0.5 * (weight(trace[TR_ERR, k - 1], t - setup.dt) + weight(trace[TR_ERR, k], t)) * setup.dt
