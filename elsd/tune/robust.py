@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from elsd.control import ControlOptions
 from elsd.gains import RobustProvenance
 from elsd.sim import engine
 from elsd.sim.engine import SimSetup
@@ -112,7 +113,8 @@ class RobustCost:
     """cost(pack) -> risk per gain vector, the function GWO minimizes (pack: agents x gains)."""
 
     def __init__(self, params: PlantParams, controller: str, scenario_set: str | ScenarioSet = DEFAULT_SET,
-                 measure: str = DEFAULT_RISK, metric: str = "iae", dt: float = 1e-3):
+                 measure: str = DEFAULT_RISK, metric: str = "iae", dt: float = 1e-3,
+                 options: ControlOptions = ControlOptions()):
         if isinstance(scenario_set, str):
             if scenario_set not in SCENARIO_SETS:
                 raise ValueError(f"scenario set must be one of {', '.join(SCENARIO_SETS)}, got {scenario_set!r}")
@@ -120,7 +122,7 @@ class RobustCost:
         if measure not in RISKS:
             raise ValueError(f"risk measure must be one of {', '.join(RISKS)}, got {measure!r}")
         self.set, self.measure, self.metric, self.controller = scenario_set, measure, metric, controller
-        self.params, self.dt = params, dt
+        self.params, self.dt, self.options = params, dt, options
         plants = corner_plants(params, scenario_set.corners)
         self.cases = [self._case(name, corner, plant)
                       for name in scenario_set.scenarios for corner, plant in plants.items()]
@@ -131,7 +133,7 @@ class RobustCost:
         sc = get_scenario(scenario)
         if self.set.duration_s is not None:
             sc = sc.with_(duration_s=self.set.duration_s)
-        setup = SimSetup(sc, self.params, self.dt)
+        setup = SimSetup(sc, self.params, self.dt, options=self.options)
         return Case(scenario, corner, setup, plant, sc.signals(self.dt, plant))
 
     def runs(self, pack) -> np.ndarray:

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 import elsd
-from elsd.control import GAIN_NAMES
+from elsd.control import GAIN_NAMES, ControlOptions
 from elsd.experiments.output import plot, write_csv
 from elsd.gains import CONTROLLER_GAINS, GainFile, write_gain_file
 from elsd.sim.engine import SimSetup, simulate_batch, simulate_fast
@@ -87,11 +87,12 @@ def tune_gwo(setup: SimSetup, controller: str, metric: str = "iae", agents: int 
 
 def tune_robust(params: PlantParams, controller: str, scenario_set=DEFAULT_SET, measure: str = DEFAULT_RISK,
                 metric: str = "iae", agents: int = 20, iterations: int = 20, seed: int | None = None,
-                bounds=None, progress=None, dt: float = 1e-3) -> TuneResult:
+                bounds=None, progress=None, dt: float = 1e-3,
+                options: ControlOptions = ControlOptions()) -> TuneResult:
     """GWO on the risk over a scenario set x plant corners (elsd/tune/robust.py); the gain file's
     `robust` block names the set, the measure and the margin. An infeasible best (every gain
     vector tried tripped, diverged or lost the margin) is refused."""
-    cost = RobustCost(params, controller, scenario_set, measure, metric, dt)
+    cost = RobustCost(params, controller, scenario_set, measure, metric, dt, options)
     gains, result, notes = _gwo_log(cost, controller, agents, iterations, seed, bounds, progress)
     if not math.isfinite(result.cost):
         raise ValueError(f"robust tune of {controller} on set {cost.set.name}: no gain vector tried "
