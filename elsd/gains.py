@@ -20,6 +20,7 @@ from pathlib import Path
 
 import yaml
 
+from elsd.control import COMPENSATIONS, OBSERVERS, ControlOptions, DEFAULT_OBSERVER_BANDWIDTH_HZ
 from plant_emulator.params import ConfigError, read_yaml
 
 SCHEMA = "els-gains/1"
@@ -61,7 +62,10 @@ DEFAULT_GAIN_FILES = ("stsmc_gwo", "pid_gwo", "pid_zn")
 
 _REQUIRED_KEYS = ("schema", "controller", "gains", "period_s", "scenario", "cost", "plant_params_sha256",
                   "seed", "method", "package_version", "created_utc")
-_OPTIONAL_KEYS = ("notes",)
+_OPTIONAL_KEYS = ("compensation", "observer", "observer_bandwidth_hz", "notes")
+# The observer's bandwidth: above a fifth of the sampling rate its discrete poles
+# exp(-2 pi f_o dt) crowd the origin and it passes the sensor's noise on one for one.
+OBSERVER_BANDWIDTH_MIN_HZ, OBSERVER_BANDWIDTH_MAX_PERIODS = 0.1, 0.2
 _DIGEST = re.compile(r"[0-9a-f]{16,64}")
 
 
@@ -74,6 +78,9 @@ class GainFile:
     plant_params_sha256: digest of the plant parameter set (PlantParams.digest), 16-64 hex digits.
     seed: seed of the tuning run, or None.
     created_utc: ISO-8601 UTC time ending in Z, e.g. "2025-01-31T12:00:00Z".
+    compensation: none | motion (elsd/control/motion.py); absent in a file: none.
+    observer: none | eso (elsd/control/observer.py); absent: none. observer_bandwidth_hz: only
+    with observer eso, in [0.1 Hz, 0.2 / period_s]; absent: DEFAULT_OBSERVER_BANDWIDTH_HZ.
     """
 
     controller: str
@@ -88,6 +95,15 @@ class GainFile:
     package_version: str
     created_utc: str
     notes: str | None = None
+    compensation: str = "none"
+    observer: str = "none"
+    observer_bandwidth_hz: float | None = None
+
+    @property
+    def options(self) -> ControlOptions:
+        """The controller's switches as the kernels take them."""
+        return ControlOptions(self.compensation, self.observer,
+                              self.observer_bandwidth_hz or DEFAULT_OBSERVER_BANDWIDTH_HZ)
 
 
 def default_gain_path(name: str) -> Path:
@@ -180,6 +196,13 @@ def _document(gain_file: GainFile) -> dict:
         "package_version": gain_file.package_version,
         "created_utc": gain_file.created_utc,
     }
+    # the switches are written only when set, so a file without them reads as the thesis' law
+    if gain_file.compensation != "none":
+        doc["compensation"] = gain_file.compensation
+    if gain_file.observer != "none":
+        doc["observer"] = gain_file.observer
+    if gain_file.observer_bandwidth_hz is not None:
+        doc["observer_bandwidth_hz"] = gain_file.observer_bandwidth_hz
     if gain_file.notes is not None:
         doc["notes"] = gain_file.notes
     return doc
@@ -233,6 +256,19 @@ def _parse(doc: object, where: str, expect_controller: str | None) -> GainFile:
     notes = doc.get("notes")
     if notes is not None and not isinstance(notes, str):
         raise ConfigError(f"{where}: field 'notes' must be a string, got {notes!r}")
+    compensation = _choice(where, "compensation", doc.get("compensation", "none"), COMPENSATIONS)
+    observer = _choice(where, "observer", doc.get("observer", "none"), OBSERVERS)
+    bandwidth = doc.get("observer_bandwidth_hz")
+    if bandwidth is not None:
+        if observer != "eso":
+            raise ConfigError(f"{where}: field 'observer_bandwidth_hz' is allowed only with "
+                              f"'observer: eso', got observer {observer!r}")
+        bandwidth = _real(where, "observer_bandwidth_hz", bandwidth)
+        upper = OBSERVER_BANDWIDTH_MAX_PERIODS / period_s
+        if not OBSERVER_BANDWIDTH_MIN_HZ <= bandwidth <= upper:
+            raise ConfigError(f"{where}: field 'observer_bandwidth_hz' = {bandwidth:g} outside the "
+                              f"admissible range [{OBSERVER_BANDWIDTH_MIN_HZ:g}, {upper:g}] Hz "
+                              f"(at most {OBSERVER_BANDWIDTH_MAX_PERIODS:g} / period_s)")
     return GainFile(
         controller=controller,
         gains=gains,
@@ -246,6 +282,9 @@ def _parse(doc: object, where: str, expect_controller: str | None) -> GainFile:
         package_version=_text(where, "package_version", doc["package_version"]),
         created_utc=_utc_time(where, "created_utc", doc["created_utc"]),
         notes=notes,
+        compensation=compensation,
+        observer=observer,
+        observer_bandwidth_hz=bandwidth,
     )
 
 

@@ -17,7 +17,8 @@ from importlib import resources
 from pathlib import Path
 
 
-from elsd.gains import GainFile, default_gain_path, load_gain_file
+from elsd.control import COMPENSATIONS, OBSERVERS, ControlOptions
+from elsd.gains import GainFile, OBSERVER_BANDWIDTH_MAX_PERIODS, OBSERVER_BANDWIDTH_MIN_HZ, default_gain_path, load_gain_file
 from plant_emulator.params import ConfigError, PlantParams, load_params, read_yaml, typed_value
 
 SCHEMA = "elsd-config/1"
@@ -92,6 +93,10 @@ class DaemonConfig:
     controller: str
     gain_file_path: Path
     gain_file: GainFile
+    # controller.compensation, .observer, .observer_bandwidth_hz; None: as the gain file says
+    compensation: str | None
+    observer: str | None
+    observer_bandwidth_hz: float | None
     plant_params_path: Path | None
     params: PlantParams
     limits: LimitsConfig
@@ -100,6 +105,17 @@ class DaemonConfig:
     output_dir: Path
     control_socket: Path | None  # None: <run dir>/elsd.sock
     can_log: bool
+
+
+def control_options(config: DaemonConfig, gain_file: GainFile) -> ControlOptions:
+    """The controller's switches: the configuration's where it sets them, else the gain file's
+    (at start and at every reload)."""
+    own = gain_file.options
+    observer = config.observer if config.observer is not None else own.observer
+    bandwidth = (config.observer_bandwidth_hz if config.observer_bandwidth_hz is not None
+                 else own.observer_bandwidth_hz)
+    return ControlOptions(config.compensation if config.compensation is not None else own.compensation,
+                          observer, bandwidth)
 
 
 def emulated_bus(interface: str, channel: str) -> bool:
@@ -138,6 +154,9 @@ _FIELDS: tuple[tuple[str, str, object, object], ...] = (
     ("realtime.cpu_latency_us", "int?", 0, _between(0, 1_000_000, " us")),
     ("controller.type", "str", "stsmc", _one_of(*CONTROLLERS)),
     ("controller.gain_file", "str?", None, None),
+    ("controller.compensation", "str?", None, _one_of(*COMPENSATIONS)),
+    ("controller.observer", "str?", None, _one_of(*OBSERVERS)),
+    ("controller.observer_bandwidth_hz", "float?", None, None),
     ("plant_params", "str?", None, None),
     ("limits.torque_margin", "float", 1.5, _between(1.0, 10.0)),
     ("supervisor.torque_timeout_periods", "int", 3, _between(1, 1000)),
@@ -187,6 +206,12 @@ def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
         gain_file = load_gain_file(gain_path, expect_controller=controller)
     except ConfigError as exc:
         fail("controller.gain_file", str(exc))
+    bandwidth = v["controller.observer_bandwidth_hz"]
+    if bandwidth is not None and not (OBSERVER_BANDWIDTH_MIN_HZ <= bandwidth
+                                      <= OBSERVER_BANDWIDTH_MAX_PERIODS / period):
+        fail("controller.observer_bandwidth_hz",
+             f"must be in [{OBSERVER_BANDWIDTH_MIN_HZ:g}, {OBSERVER_BANDWIDTH_MAX_PERIODS / period:g}] Hz "
+             f"(at most {OBSERVER_BANDWIDTH_MAX_PERIODS:g} / period_s), got {bandwidth:g}")
     params_path = None if v["plant_params"] is None else _input_path(base, v["plant_params"])
     try:
         params = load_params(params_path)
@@ -210,6 +235,9 @@ def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
         controller=controller,
         gain_file_path=gain_path,
         gain_file=gain_file,
+        compensation=v["controller.compensation"],
+        observer=v["controller.observer"],
+        observer_bandwidth_hz=bandwidth,
         plant_params_path=params_path,
         params=params,
         limits=LimitsConfig(params.T_rated * v["limits.torque_margin"], params.U_d_max),

@@ -286,7 +286,14 @@ class ControlLoop:
             self._fault(cycle, Fault.NOT_FINITE, {"torque_nm": torque, "t_ref_nm": t_ref,
                                                   "dt_ref_nm_s": dt_ref, "ddt_ref_nm_s2": ddt_ref})
             return
-        u = self.controller.step(torque, t_ref, dt_ref, ddt_ref)
+        # the motion compensation's inputs: the encoder at t_k (ACT_FB) and the actuator's
+        # references acting over this period, the next (the command's) and from the one after
+        last = p.samples - 1
+        j1 = j + 1 if j < last else last
+        j2 = j + 2 if j + 1 < last else last
+        u = self.controller.step(torque, t_ref, dt_ref, ddt_ref, m.theta_a_rad, m.omega_a_rad_s,
+                                 p.theta_ref[j], p.omega_ref[j], p.theta_ref[j1], p.omega_ref[j1],
+                                 p.theta_ref[j2], p.omega_ref[j2])
         e = t_ref - torque
         ae = abs(e)
         if j > 0:

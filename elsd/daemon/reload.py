@@ -15,6 +15,13 @@ What bumpless means for each controller:
   and the switching term is discontinuous by design anyway. So u may step once by the change of
   U_equ (through q) and of Y1 |s|^(1/2) at the current s; no state is reset, nothing re-converges
   from zero.
+- The switches (compensation, observer, its bandwidth), either law: the observer's estimate
+  (T, T', d), its record of the commands applied and the actuator-integrator estimate run in
+  every period whatever the switches say, so they are kept as they are and are valid under the
+  new coefficients (a new bandwidth changes only the observer's gain). Turning the observer on
+  adds its converged estimate -d/K1 at once, turning the motion compensation on adds U_Gamma at
+  once: these terms are the new law, so u steps by them once; the PID integrator is not shifted
+  to hide them (it would then cancel the compensation until Ki wound it back).
 """
 from __future__ import annotations
 
@@ -40,15 +47,24 @@ class PreparedGains:
     coef: np.ndarray
 
 
-def prepare(path: Path, controller: str, loading_model, u_max: float, dt: float) -> PreparedGains:
-    """Load and check a gain file for `controller`; ConfigError says why it cannot be used."""
+def prepare(path: Path, controller: str, loading_model, u_max: float, dt: float,
+            options_for=None, actuator=None) -> PreparedGains:
+    """Load and check a gain file for `controller`; ConfigError says why it cannot be used.
+
+    options_for(gain_file) -> ControlOptions: the switches to run it with (default: the file's,
+    the daemon's configuration may override them); actuator: `actuator_model(params)`."""
     gain_file = load_gain_file(path)
     if gain_file.controller != controller:
         raise ConfigError(f"{path}: field 'controller' is '{gain_file.controller}', but the daemon "
                           f"runs '{controller}'; a reload cannot change the controller type "
                           f"(restart the daemon with controller.type: {gain_file.controller})")
-    return PreparedGains(Path(path), gain_file,
-                         coefficients(controller, gain_file.gains, loading_model, u_max, dt))
+    options = gain_file.options if options_for is None else options_for(gain_file)
+    try:
+        coef = coefficients(controller, gain_file.gains, loading_model, u_max, dt,
+                            options=options, actuator=actuator)
+    except ValueError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    return PreparedGains(Path(path), gain_file, coef)
 
 
 def swap(ctrl: Controller, new_coef: np.ndarray, error: float, dt_ref: float) -> None:

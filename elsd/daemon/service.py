@@ -31,9 +31,9 @@ from pathlib import Path
 import can
 
 from elsd.bus import open_bus
-from elsd.control import Controller
+from elsd.control import Controller, actuator_model
 from elsd.daemon import reload as gain_reload
-from elsd.daemon.config import SOCKET_PATH_MAX, DaemonConfig
+from elsd.daemon.config import SOCKET_PATH_MAX, DaemonConfig, control_options
 from elsd.daemon.control_socket import ControlServer
 from elsd.daemon.drive import ElsCanDrive, drive_fault_names
 from elsd.daemon.loop import ROW_FIELDS, ControlLoop, Profile, Request, RunRecord
@@ -169,7 +169,8 @@ class Service:
                             spin=c.realtime.answer_wait == "spin")
         params = c.params
         controller = Controller(c.controller, c.gain_file.gains, params.loading_model(),
-                                c.limits.command_max_v, c.period_s)
+                                c.limits.command_max_v, c.period_s,
+                                options=control_options(c, c.gain_file), actuator=actuator_model(params))
         controller.step(0.0, 0.0, 0.0, 0.0)      # compile / load the kernel now, not in the loop
         controller.reset()
         limits = Limits(c.limits.torque_max_nm, c.limits.command_max_v,
@@ -342,7 +343,9 @@ class Service:
         old = self.loop.gain_file_path
         try:
             prepared = gain_reload.prepare(c.gain_file_path, c.controller, c.params.loading_model(),
-                                           c.limits.command_max_v, c.period_s)
+                                           c.limits.command_max_v, c.period_s,
+                                           lambda gain_file: control_options(c, gain_file),
+                                           actuator_model(c.params))
         except ConfigError as exc:
             self.log(f"reload refused, keeping the gains of {old}: {exc}")
             return {"ok": False, "error": str(exc), "gain_file": str(old)}

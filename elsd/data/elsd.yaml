@@ -30,6 +30,10 @@ realtime:
 controller:
   type: stsmc              # stsmc | pid
   gain_file: null          # els-gains/1 file; null: shipped stsmc_gwo.yaml or pid_gwo.yaml
+  compensation: null       # none | motion (feed-forward of the actuator's motion, from ACT_FB and
+                           # the profile); null: as the gain file says (absent there: none)
+  observer: null           # none | eso (extended-state observer of what is left); null: gain file's
+  observer_bandwidth_hz: null  # eso bandwidth, 0.1 Hz .. 0.2 / period_s; null: gain file's or 50 Hz
 
 plant_params: null         # els-params/1 file (K1..K3, U_d_max, T_rated); null: built-in
 
