@@ -34,6 +34,7 @@ def _bounds(text: str) -> dict[str, tuple[float, float]]:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from elsd.control import COMPENSATIONS, OBSERVERS
     from elsd.gains import RISK_MEASURES
     from elsd.sim.scenario import DEFAULT_TUNING_SCENARIO, SCENARIOS
     from elsd.tune.robust import DEFAULT_RISK, DEFAULT_SET, SCENARIO_SETS
@@ -53,6 +54,10 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--risk", default=None, metavar="MEASURE",
                       help=f"risk measure over the set's runs, with --set: {' or '.join(RISK_MEASURES)} "
                       f"(default {DEFAULT_RISK})")
+    tune.add_argument("--compensation", choices=COMPENSATIONS, default="none",
+                      help="motion feed-forward of the tuned controller (default none: the thesis' law)")
+    tune.add_argument("--observer", choices=OBSERVERS, default="none",
+                      help="disturbance observer of the tuned controller (default none)")
     tune.add_argument("--agents", type=_positive_int, default=20)
     tune.add_argument("--iterations", type=_positive_int, default=20)
     tune.add_argument("--seed", type=int, default=None)
@@ -81,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_tune(args) -> int:
+    from elsd.control import ControlOptions
     from elsd.gains import RISK_MEASURES
     from elsd.sim.engine import SimSetup
     from elsd.sim.scenario import DEFAULT_TUNING_SCENARIO, get_scenario
@@ -106,8 +112,12 @@ def cmd_tune(args) -> int:
         raise ConfigError(f"--out {args.out}: is a directory, expected a gain file path")
     if not args.out.parent.exists():
         raise ConfigError(f"--out {args.out}: folder {args.out.parent} does not exist")
+    if args.method == "zn" and (args.compensation, args.observer) != ("none", "none"):
+        raise ConfigError("--method zn tunes the thesis' PID: drop --compensation and --observer")
     params = load_params(args.params)
-    setup = SimSetup(get_scenario(args.scenario or DEFAULT_TUNING_SCENARIO), params, args.period)
+    options = ControlOptions(args.compensation, args.observer)
+    setup = SimSetup(get_scenario(args.scenario or DEFAULT_TUNING_SCENARIO), params, args.period,
+                     options=options)
     if args.method == "zn":
         result = tune_zn(setup, args.cost)
         print(f"ultimate gain K_u = {result.cycle.K_u:.6g} V/(N*m), period P_u = {result.cycle.P_u:.6g} s "
@@ -123,7 +133,7 @@ def cmd_tune(args) -> int:
                 try:
                     result = tune_robust(params, args.controller, args.scenario_set, args.risk or DEFAULT_RISK,
                                          args.cost, args.agents, args.iterations, args.seed, args.bounds,
-                                         progress, args.period)
+                                         progress, args.period, options)
                 except ValueError as exc:       # nothing feasible found: say so, write nothing
                     raise ConfigError(f"{exc}; widen --bounds or give more --agents/--iterations") from None
             else:

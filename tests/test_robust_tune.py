@@ -1,5 +1,7 @@
 """Robust tuning: the risk measures, the cost over a scenario set x corners, the K1-margin
 constraint, and `elsd tune --set/--risk` with the provenance it writes."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -61,11 +63,15 @@ def test_the_robust_tune_writes_its_provenance_and_its_cost_is_reproducible():
 def test_tune_set_writes_a_robust_gain_file_whose_cost_recomputes(tmp_path):
     out = tmp_path / "r.yaml"
     assert main(["tune", "--controller", "stsmc", "--set", "robust", "--risk", "mean+2std", "--agents", "3",
-                 "--iterations", "1", "--seed", "4", "--quiet", "--out", str(out)]) == 0
+                 "--iterations", "1", "--seed", "4", "--compensation", "motion", "--observer", "eso",
+                 "--quiet", "--out", str(out)]) == 0
     gf = load_gain_file(out, expect_controller="stsmc")
     assert gf.scenario == "robust" and gf.robust.risk == "mean+2std"
     assert gf.robust.scenarios == robust.SCENARIO_SETS["robust"].scenarios
+    assert (gf.compensation, gf.observer) == ("motion", "eso") and gf.observer_bandwidth_hz > 0
+    # recomputed with the file's switches: without them the cost would differ
     assert gain_file_cost(gf, P) == pytest.approx(gf.cost_value, rel=1e-12)
+    assert gain_file_cost(replace(gf, compensation="none"), P) != pytest.approx(gf.cost_value, rel=1e-3)
 
 
 @pytest.mark.parametrize("argv,message", [
@@ -74,6 +80,7 @@ def test_tune_set_writes_a_robust_gain_file_whose_cost_recomputes(tmp_path):
     (["--risk", "worst"], "--risk applies to a robust tune only"),
     (["--set", "robust", "--scenario", "rated-sine-5hz"], "drop --scenario"),
     (["--set", "robust", "--method", "zn"], "drop --method zn"),
+    (["--method", "zn", "--compensation", "motion"], "drop --compensation and --observer"),
 ])
 def test_tune_set_and_risk_reject_bad_values_with_one_line_and_exit_2(tmp_path, capsys, argv, message):
     out = tmp_path / "x.yaml"

@@ -47,19 +47,23 @@ def tuning_bounds(controller: str, overrides: dict[str, tuple[float, float]] | N
 
 
 def _gain_file(controller, gains, setup, metric, cost, seed, method, notes=None) -> GainFile:
-    return _file(controller, gains, setup.dt, setup.scenario.name, setup.params, metric, cost, seed,
-                 method, notes)
+    return _file(controller, gains, setup.dt, setup.scenario.name, setup.params, setup.options,
+                 metric, cost, seed, method, notes)
 
 
-def _file(controller, gains, period_s, scenario, params, metric, cost, seed, method, notes=None,
-          robust=None) -> GainFile:
+def _file(controller, gains, period_s, scenario, params, options: ControlOptions, metric, cost, seed,
+          method, notes=None, robust=None) -> GainFile:
+    """The gain file of a tune; it names the controller's switches the gains were tuned with (the
+    observer's bandwidth too, so that a later change of the default does not change this file)."""
+    eso = options.observer == "eso"
     return GainFile(
         controller=controller, gains={k: float(v) for k, v in gains.items()}, period_s=period_s,
         scenario=scenario, cost_metric=metric, cost_value=float(cost),
         plant_params_sha256=params.digest, seed=seed, method=method,
         package_version=elsd.__version__,
         created_utc=datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"), notes=notes,
-        robust=robust)
+        compensation=options.compensation, observer=options.observer,
+        observer_bandwidth_hz=options.observer_bandwidth_hz if eso else None, robust=robust)
 
 
 def _gwo_log(cost, controller, agents, iterations, seed, bounds, progress):
@@ -97,7 +101,7 @@ def tune_robust(params: PlantParams, controller: str, scenario_set=DEFAULT_SET, 
     if not math.isfinite(result.cost):
         raise ValueError(f"robust tune of {controller} on set {cost.set.name}: no gain vector tried "
                          f"keeps every run untripped and the K1 margin {cost.set.k1_margin:g}")
-    gf = _file(controller, gains, dt, cost.set.name, params, metric, result.cost, seed, "gwo",
+    gf = _file(controller, gains, dt, cost.set.name, params, options, metric, result.cost, seed, "gwo",
                f"{notes}; risk {measure} over {len(cost.cases)} runs", cost.provenance())
     return TuneResult(gf, np.asarray(result.history), result.evaluations)
 
@@ -105,9 +109,10 @@ def tune_robust(params: PlantParams, controller: str, scenario_set=DEFAULT_SET, 
 def gain_file_cost(gf: GainFile, params: PlantParams) -> float:
     """The cost of a gain file's gains recomputed as its provenance says it was made."""
     if gf.robust is None:
-        setup = SimSetup(get_scenario(gf.scenario), params, gf.period_s)
+        setup = SimSetup(get_scenario(gf.scenario), params, gf.period_s, options=gf.options)
         return simulate_fast(setup, gf.controller, gf.gains, gf.cost_metric).cost
-    cost = RobustCost(params, gf.controller, gf.robust.set, gf.robust.risk, gf.cost_metric, gf.period_s)
+    cost = RobustCost(params, gf.controller, gf.robust.set, gf.robust.risk, gf.cost_metric, gf.period_s,
+                      gf.options)
     return float(cost([gf.gains[n] for n in GAIN_NAMES[gf.controller]])[0])
 
 
