@@ -20,15 +20,25 @@ Triple = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 @dataclass(frozen=True)
 class Sine:
+    """amplitude sin(2 pi f t + phase); ramp_s > 0 fades the amplitude in over ramp_s with a
+    raised cosine, so the motion starts from rest (no step in speed at t = 0)."""
     amplitude: float
     frequency_hz: float
     phase_rad: float = 0.0
+    ramp_s: float = 0.0
 
     def sample(self, t: np.ndarray) -> Triple:
         w = 2.0 * math.pi * self.frequency_hz
         arg = w * t + self.phase_rad
-        return (self.amplitude * np.sin(arg), self.amplitude * w * np.cos(arg),
-                -self.amplitude * w * w * np.sin(arg))
+        s, c = self.amplitude * np.sin(arg), self.amplitude * np.cos(arg)
+        if self.ramp_s <= 0.0:
+            return s, w * c, -w * w * s
+        r = math.pi / self.ramp_s
+        ramping = t < self.ramp_s
+        env = np.where(ramping, 0.5 * (1.0 - np.cos(r * t)), 1.0)
+        denv = np.where(ramping, 0.5 * r * np.sin(r * t), 0.0)
+        ddenv = np.where(ramping, 0.5 * r * r * np.cos(r * t), 0.0)
+        return env * s, denv * s + env * w * c, ddenv * s + 2.0 * denv * w * c - env * w * w * s
 
 
 @dataclass(frozen=True)

@@ -52,7 +52,6 @@ from plant_emulator.model import (
 CYCLE_MODULUS = 1 << 16      # SYNC.CYCLE wraps 65535 -> 0
 ESTOP_HOLD_REPEATS = 2.5     # an e-stop is still active until 2.5 repeat periods without one
 MAX_FRAME_AGE_S = 0.1        # a receive timestamp older than this (or in the future) is not trusted
-OVERSPEED_TRIP = 1.2         # the drive trips at 120 % of the rated motor speed (with limits)
 LATCHED_FAULTS = ("FAULT_WATCHDOG", "FAULT_ESTOP", "FAULT_OVERCURRENT", "FAULT_OVERSPEED")
 
 
@@ -302,7 +301,7 @@ class Bench:
         self.transmitter = Transmitter(self.protocol)
         estop_repeat_s = self.protocol.database.get_message_by_name("ESTOP_ELSD").cycle_time / 1e3
         self.drive = LoadingDrive(self.protocol, config.watchdog_timeout_s, config.heartbeat_timeout_s,
-                                  OVERSPEED_TRIP * params.speed_max if config.limits else None,
+                                  params.overspeed_rad_s if config.limits else None,
                                   ESTOP_HOLD_REPEATS * estop_repeat_s, config.max_cycle_gap)
         self.sensor = TorqueSensor(self.protocol, config.noise_std_nm, config.noise_seed,
                                    config.resolution_nm)

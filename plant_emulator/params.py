@@ -16,6 +16,11 @@ import numpy as np
 import yaml
 
 SCHEMA = "els-params/1"
+
+# The bench's protections, one definition each (the emulator's drive, the daemon's supervisor
+# and the offline engine all read them from here, with the parameter file's ratings):
+OVERSPEED_TRIP = 1.2    # the loading drive trips at 120 % of the rated motor speed
+TORQUE_MARGIN = 1.5     # the daemon faults at |T| > T_rated x margin (limits.torque_margin default)
 DEFAULT_PATH = resources.files("plant_emulator") / "data" / "els_params.yaml"
 
 
@@ -135,6 +140,15 @@ class PlantParams:
 
     def vector(self) -> np.ndarray:
         return np.array([getattr(self, name) for name in VECTOR_FIELDS], dtype=np.float64)
+
+    @property
+    def overspeed_rad_s(self) -> float:
+        """|omega_m| beyond this latches the drive's FAULT_OVERSPEED (output 0, disabled)."""
+        return OVERSPEED_TRIP * self.speed_max
+
+    def torque_limit_nm(self, margin: float = TORQUE_MARGIN) -> float:
+        """|T| beyond this is the daemon's OVERTORQUE fault (drive disabled)."""
+        return margin * self.T_rated
 
     def loading_model(self) -> tuple[float, float, float, float, float, float]:
         """K1..K6 of thesis eq. 3.21 (which the consistent derivation confirms, docs/model.md)."""

@@ -49,7 +49,7 @@ def test_fast_engine_matches_interpreted_reference(tmp_path, name, ctrl, gains):
 def test_batch_costs_equal_single_runs():
     setup = SimSetup(get_scenario("rated-sine-1hz").with_(duration_s=2.0), P)
     batch = np.array([[200.0, 0.04, 0.003], [5.0, 0.1, 0.01], [50.0, 0.02, 0.2]])
-    costs = simulate_batch(setup, "stsmc", batch)
+    costs = simulate_batch(setup, "stsmc", batch).costs
     for row, cost in zip(batch, costs):
         assert cost == simulate_fast(setup, "stsmc", row).cost
 
@@ -112,6 +112,8 @@ def test_rated_scenarios_stay_within_ratings_by_construction():
             t = np.arange(0, 2.0, 1e-4)
             theta, omega, acc = sc.actuator.sample(t)
             assert np.max(np.abs(omega)) * P.N < P.speed_max
+            # the motor's speed when T tracks C theta_a: N (w_a + T'/K_s) = N w_a (1 + C/K_s)
+            assert np.max(np.abs(omega)) * P.N * (1.0 + sc.torque.C_nm_per_rad / P.K_s) < P.speed_max
             assert np.max(np.abs(sc.torque.torque((theta, omega, acc))[0])) <= P.T_rated + 1e-9
             actuator_torque = P.J_a * np.abs(acc) + P.B_a * np.abs(omega) + P.T_rated
             assert np.max(actuator_torque) < P.K_a * P.U_a_max

@@ -48,8 +48,12 @@ def test_zn_pid_rule_of_table_4_3():
 
 def test_gwo_tuning_improves_on_the_initial_pack_and_stays_in_bounds():
     setup = SimSetup(get_scenario("rated-sine-1hz").with_(duration_s=2.0), P)
-    result = tune_gwo(setup, "pid", agents=8, iterations=6, seed=3)
-    lb, ub = tuning_bounds("pid")
+    # With the bench's protections on, 87 % of the default box trips (tripped runs cost +inf),
+    # so a pack of 8 may start with no feasible agent; 54 % of this box is feasible (400
+    # log-uniform agents).
+    bounds = {"Kp": (1e-4, 1.0), "Ki": (1e-4, 15.0), "Kd": (1e-4, 1e-2)}
+    result = tune_gwo(setup, "pid", agents=8, iterations=6, seed=3, bounds=bounds)
+    lb, ub = tuning_bounds("pid", bounds)
     gains = np.array(list(result.gain_file.gains.values()))
     assert np.all(gains >= lb * (1 - 1e-12)) and np.all(gains <= ub * (1 + 1e-12))
     assert result.history[-1] < result.history[0]
@@ -111,10 +115,16 @@ def test_experiment_compare_writes_results_keyed_by_frequency_then_controller(tm
     assert main(["experiment", "compare", "--out", str(tmp_path)]) == 0
     results = json.loads((tmp_path / "results.json").read_text())
     assert set(results) == {"1", "5", "10"}
-    for entry in results.values():
+    for f, entry in results.items():
         assert set(entry) == {"stsmc_gwo", "pid_gwo", "pid_zn"}
-        for metrics in entry.values():
-            assert metrics["iae"] > 0 and metrics["max_abs_error"] > 0
+        for name, metrics in entry.items():
+            # a run the bench's protections stop is reported as tripped, as the engine says
+            run = simulate_fast(SimSetup(get_scenario(f"rated-sine-{f}hz"), P), name.split("_")[0],
+                                load_gain_file(default_gain_path(name)).gains)
+            if run.tripped:
+                assert metrics == {"tripped": run.trip_name, "trip_time_s": run.t[-1]}
+            else:
+                assert metrics["iae"] > 0 and metrics["max_abs_error"] > 0
     assert (tmp_path / "tracking_1hz.png").exists() and (tmp_path / "compare_5hz.csv").exists()
 
 
@@ -129,5 +139,11 @@ def test_experiment_extra_torque_components_sum_to_the_total(tmp_path):
 def test_experiment_step_and_random_run(tmp_path):
     assert main(["experiment", "step", "--out", str(tmp_path / "s")]) == 0
     step = json.loads((tmp_path / "s" / "results.json").read_text())
-    assert all(0 < v["rise_time_s"] < 1.0 for v in step.values())
+    for name, v in step.items():
+        run = simulate_fast(SimSetup(get_scenario("rated-step"), P), name.split("_")[0],
+                            load_gain_file(default_gain_path(name)).gains)
+        if run.tripped:         # the 100 N.m step overshot the 150 N.m torque limit
+            assert v == {"tripped": run.trip_name, "trip_time_s": run.t[-1]}
+        else:
+            assert 0 < v["rise_time_s"] < 1.0
     assert main(["experiment", "random", "--out", str(tmp_path / "r")]) == 0

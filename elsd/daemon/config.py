@@ -18,7 +18,9 @@ from pathlib import Path
 
 
 from elsd.gains import GainFile, default_gain_path, load_gain_file
-from plant_emulator.params import ConfigError, PlantParams, load_params, read_yaml, typed_value
+from plant_emulator.params import (
+    TORQUE_MARGIN, ConfigError, PlantParams, load_params, read_yaml, typed_value,
+)
 
 SCHEMA = "elsd-config/1"
 DEFAULT_PATH = Path(resources.files("elsd").joinpath("data", "elsd.yaml"))
@@ -139,7 +141,7 @@ _FIELDS: tuple[tuple[str, str, object, object], ...] = (
     ("controller.type", "str", "stsmc", _one_of(*CONTROLLERS)),
     ("controller.gain_file", "str?", None, None),
     ("plant_params", "str?", None, None),
-    ("limits.torque_margin", "float", 1.5, _between(1.0, 10.0)),
+    ("limits.torque_margin", "float", TORQUE_MARGIN, _between(1.0, 10.0)),
     ("supervisor.torque_timeout_periods", "int", 3, _between(1, 1000)),
     ("supervisor.ramp_down_s", "float", 0.05, _between(0.0, 10.0, " s")),
     ("telemetry.rrd", "bool", True, None),
@@ -212,7 +214,7 @@ def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
         gain_file=gain_file,
         plant_params_path=params_path,
         params=params,
-        limits=LimitsConfig(params.T_rated * v["limits.torque_margin"], params.U_d_max),
+        limits=LimitsConfig(params.torque_limit_nm(v["limits.torque_margin"]), params.U_d_max),
         supervisor=SupervisorConfig(v["supervisor.torque_timeout_periods"], v["supervisor.ramp_down_s"]),
         telemetry=TelemetryConfig(v["telemetry.rrd"], v["telemetry.spawn"], v["telemetry.connect"]),
         output_dir=Path(v["output_dir"]),

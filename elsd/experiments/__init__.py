@@ -3,6 +3,8 @@
 Each takes the plant parameters, the controllers to compare as {label: (controller, gains)},
 the scenario set ("rated" or "thesis") and an output folder, and writes results.json, a
 Markdown table (results.md), CSV time series and PNG plots there. Pure of any CLI concern.
+The runs apply the bench's protections (elsd/sim/engine.py): a run that trips is reported as
+tripped (which protection, when) instead of its metrics; its series end there (NaN after).
 """
 from __future__ import annotations
 
@@ -12,13 +14,34 @@ import numpy as np
 
 from elsd.experiments.output import markdown_table, plot, write_csv, write_json
 from elsd.metrics import iae, max_abs, step_info
-from elsd.sim.engine import SimSetup, simulate_fast
+from elsd.sim.engine import Run, SimSetup, simulate_fast
 from elsd.sim.scenario import get_scenario
 from plant_emulator.params import PlantParams
 
 FREQUENCIES = (1, 5, 10)
 LABELS = {"stsmc_gwo": "GWO-STSMC", "pid_gwo": "GWO-PID", "pid_zn": "ZN-PID"}
 Controllers = dict[str, tuple[str, dict]]
+
+
+def tripped(run: Run) -> dict | None:
+    """{"tripped": protection, "trip_time_s": t} for a run the bench would have stopped."""
+    if not run.tripped:
+        return None
+    return {"tripped": run.trip_name, "trip_time_s": float(run.t[-1])}
+
+
+def tripped_text(entry: dict) -> str:
+    return f"tripped: {entry['tripped']} at {entry['trip_time_s']:.3f} s"
+
+
+def padded(y: np.ndarray, n: int) -> np.ndarray:
+    """A series of a run that stopped early, NaN to the full length n."""
+    return np.concatenate([y, np.full(n - y.size, np.nan)]) if y.size < n else y
+
+
+def tracking(run: Run, dt: float) -> dict:
+    """IAE and max |e| of a run, or its trip."""
+    return tripped(run) or {"iae": iae(run.error, dt), "max_abs_error": max_abs(run.error)}
 
 
 def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 1e-3) -> dict:
@@ -59,32 +82,36 @@ def compare(params: PlantParams, controllers: Controllers, scenario_set: str, ou
     for f in FREQUENCIES:
         setup = SimSetup(get_scenario(f"{scenario_set}-sine-{f}hz"), params, dt)
         entry, series = {}, {}
+        sig = setup.signals()
+        n, t, ref = sig.shape[1], np.arange(sig.shape[1]) * dt, sig[2]
         for label, (kind, gains) in controllers.items():
-            run = simulate_fast(setup, kind, gains)
-            entry[label] = {"iae": iae(run.error, dt), "max_abs_error": max_abs(run.error)}
+            run = simulate_fast(setup, kind, gains, sig=sig)
+            entry[label] = tracking(run, dt)
             series[label] = run
         results[str(f)] = entry
-        t = series[next(iter(series))].t
-        ref = series[next(iter(series))].sig[2]
         write_csv(out / f"compare_{f}hz.csv", {"t_s": t, "torque_ref_nm": ref,
-                  **{f"torque_{k}_nm": r.torque for k, r in series.items()},
-                  **{f"error_{k}_nm": r.error for k, r in series.items()},
-                  **{f"command_{k}_v": r.command for k, r in series.items()}})
-        plot(out / f"tracking_{f}hz.png", t, {"reference": ref, **{LABELS.get(k, k): r.torque for k, r in series.items()}},
+                  **{f"torque_{k}_nm": padded(r.torque, n) for k, r in series.items()},
+                  **{f"error_{k}_nm": padded(r.error, n) for k, r in series.items()},
+                  **{f"command_{k}_v": padded(r.command, n) for k, r in series.items()}})
+        plot(out / f"tracking_{f}hz.png", t, {"reference": ref, **{LABELS.get(k, k): padded(r.torque, n) for k, r in series.items()}},
              f"Loading torque tracking, {setup.scenario.description}", "torque [N.m]", t_max=2.0)
-        plot(out / f"error_{f}hz.png", t, {LABELS.get(k, k): r.error for k, r in series.items()},
+        plot(out / f"error_{f}hz.png", t, {LABELS.get(k, k): padded(r.error, n) for k, r in series.items()},
              f"Tracking error, {f} Hz", "error [N.m]", t_max=2.0)
         for label in controllers:
-            rows.append([f"{f} Hz", LABELS.get(label, label), entry[label]["iae"], entry[label]["max_abs_error"]])
+            e = entry[label]
+            rows.append([f"{f} Hz", LABELS.get(label, label)]
+                        + ([tripped_text(e), "-"] if "tripped" in e else [e["iae"], e["max_abs_error"]]))
     supp_rows = []
     if "stsmc_gwo" in controllers:
         for f in FREQUENCIES:
             e = results[str(f)]
-            supp = {other: 1.0 - e["stsmc_gwo"]["iae"] / e[other]["iae"]
+            supp = {other: (1.0 - e["stsmc_gwo"]["iae"] / e[other]["iae"]
+                            if "iae" in e["stsmc_gwo"] and "iae" in e[other] else None)
                     for other in ("pid_zn", "pid_gwo") if other in e}
             for other, v in supp.items():
                 e["stsmc_gwo"][f"suppression_vs_{other}"] = v
-            supp_rows.append([f"{f} Hz"] + [f"{100 * v:.2f} %" for v in supp.values()])
+            supp_rows.append([f"{f} Hz"] + ["- (a run tripped)" if v is None else f"{100 * v:.2f} %"
+                                            for v in supp.values()])
     text = f"# Controller comparison ({scenario_set} set)\n\n"
     text += markdown_table(["frequency", "controller", "IAE [N.m.s]", "max |e| [N.m]"], rows)
     if supp_rows:
@@ -100,18 +127,25 @@ def step(params: PlantParams, controllers: Controllers, scenario_set: str, out: 
     """Table 5.9: 100 N.m step, actuator held; rise time, settling time (2 %), overshoot."""
     setup = SimSetup(get_scenario(f"{scenario_set}-step"), params, dt)
     results, rows, series = {}, [], {}
+    sig = setup.signals()
+    n = sig.shape[1]
+    t = np.arange(n) * dt
     for label, (kind, gains) in controllers.items():
-        run = simulate_fast(setup, kind, gains)
-        info = step_info(run.t, run.torque, 100.0)
-        info["iae"] = iae(run.error, dt)
+        run = simulate_fast(setup, kind, gains, sig=sig)
+        info = tripped(run)
+        if info is None:
+            info = step_info(run.t, run.torque, 100.0)
+            info["iae"] = iae(run.error, dt)
+            rows.append([LABELS.get(label, label), info["rise_time_s"], info["settling_time_s"],
+                         info["overshoot_pct"]])
+        else:
+            rows.append([LABELS.get(label, label), tripped_text(info), "-", "-"])
         results[label] = info
         series[label] = run
-        rows.append([LABELS.get(label, label), info["rise_time_s"], info["settling_time_s"], info["overshoot_pct"]])
-    t = next(iter(series.values())).t
-    write_csv(out / "step.csv", {"t_s": t, **{f"torque_{k}_nm": r.torque for k, r in series.items()}})
-    plot(out / "step.png", t, {"reference": np.full_like(t, 100.0), **{LABELS.get(k, k): r.torque for k, r in series.items()}},
+    write_csv(out / "step.csv", {"t_s": t, **{f"torque_{k}_nm": padded(r.torque, n) for k, r in series.items()}})
+    plot(out / "step.png", t, {"reference": np.full_like(t, 100.0), **{LABELS.get(k, k): padded(r.torque, n) for k, r in series.items()}},
          f"Step response, {setup.scenario.description}", "torque [N.m]")
-    plot(out / "step_error.png", t, {LABELS.get(k, k): r.error for k, r in series.items()},
+    plot(out / "step_error.png", t, {LABELS.get(k, k): padded(r.error, n) for k, r in series.items()},
          "Step response tracking error", "error [N.m]")
     (out / "results.md").write_text(f"# Step response ({scenario_set} set)\n\n" + markdown_table(
         ["controller", "rise time [s]", "settling time [s]", "overshoot [%]"], rows))
@@ -124,15 +158,18 @@ def random(params: PlantParams, controllers: Controllers, scenario_set: str, out
     """Fig. 5.17: band-limited random reference tracking."""
     setup = SimSetup(get_scenario(f"{scenario_set}-random"), params, dt)
     results, rows, series = {}, [], {}
+    sig = setup.signals()
+    n = sig.shape[1]
+    t = np.arange(n) * dt
     for label, (kind, gains) in controllers.items():
-        run = simulate_fast(setup, kind, gains)
-        results[label] = {"iae": iae(run.error, dt), "max_abs_error": max_abs(run.error)}
+        run = simulate_fast(setup, kind, gains, sig=sig)
+        e = results[label] = tracking(run, dt)
         series[label] = run
-        rows.append([LABELS.get(label, label), results[label]["iae"], results[label]["max_abs_error"]])
-    first = next(iter(series.values()))
-    write_csv(out / "random.csv", {"t_s": first.t, "torque_ref_nm": first.sig[2],
-              **{f"torque_{k}_nm": r.torque for k, r in series.items()}})
-    plot(out / "random.png", first.t, {"reference": first.sig[2], **{LABELS.get(k, k): r.torque for k, r in series.items()}},
+        rows.append([LABELS.get(label, label)]
+                    + ([tripped_text(e), "-"] if "tripped" in e else [e["iae"], e["max_abs_error"]]))
+    write_csv(out / "random.csv", {"t_s": t, "torque_ref_nm": sig[2],
+              **{f"torque_{k}_nm": padded(r.torque, n) for k, r in series.items()}})
+    plot(out / "random.png", t, {"reference": sig[2], **{LABELS.get(k, k): padded(r.torque, n) for k, r in series.items()}},
          f"Random reference tracking, {setup.scenario.description}", "torque [N.m]")
     (out / "results.md").write_text(f"# Random reference ({scenario_set} set)\n\n" + markdown_table(
         ["controller", "IAE [N.m.s]", "max |e| [N.m]"], rows))

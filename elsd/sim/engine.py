@@ -12,10 +12,20 @@ controller computes u_k; u_k reaches the drive with the next SYNC and is held ov
 because the loading-drive command rides on the SYNC frame (docs/protocol.md). The actuator's
 position reference is a known profile and is sent one period ahead, so theta_ref(t_k) acts
 over [t_k, t_{k+1}) without delay.
+
+Protections (scenarios with limits on, as the bench runs): the limits of plant_emulator/params.py
+from the same parameter file as the emulator and the daemon, checked where the bench checks
+them, at each sample t_k: |T_measured| > T_rated x torque margin (the daemon's OVERTORQUE),
+|U_d| > U_d_max on the command being applied (COMMAND_LIMIT), |omega_m| > 1.2 speed_max (the
+drive's FAULT_OVERSPEED, which the emulator checks at the end of each period and reports in
+DRIVE_STATUS(k); the daemon faults on it in the same cycle). The drive's reaction is to disable
+(U_d = 0); the run stops there, is reported as tripped at sample k, and costs +inf (infeasible
+for the tuner). A non-finite or |T| > 1e6 N.m torque (diverged) stops every run, limits or not.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
@@ -31,6 +41,10 @@ from plant_emulator.params import PlantParams
 METRICS = {"iae": 0, "ise": 1, "itae": 2}
 KIND_OPEN_LOOP = -1
 DIVERGED_NM = 1e6       # |T| beyond this: the run is unstable, stop and cost +inf
+# Why a run stopped (Run.trip, Batch.trips); 0: it ran to the end.
+TRIP_NONE, TRIP_DIVERGED, TRIP_OVERTORQUE, TRIP_COMMAND_LIMIT, TRIP_OVERSPEED = range(5)
+TRIP_NAMES = ("none", "diverged", "overtorque", "command_limit", "overspeed")
+LIM_TORQUE, LIM_COMMAND, LIM_SPEED = range(3)       # rows of the protection-limit vector
 TRACE_ROWS = 5          # torque (measured), command, error, actuator angle, motor speed
 TR_TORQUE, TR_U, TR_ERR, TR_THETA_A, TR_OMEGA_M = range(TRACE_ROWS)
 
@@ -45,7 +59,24 @@ def _cost_term(metric, e, t):
 
 
 @njit(cache=True)
-def _closed_loop(kind, coef, p, flags, sig, dt, n_sub, metric, trace):
+def protection_trip(measured, u_applied, omega_m, lim):
+    """The first protection the sample trips (TRIP_*), in the daemon's order of checks."""
+    if measured != measured:
+        return TRIP_DIVERGED
+    if abs(measured) > lim[LIM_TORQUE]:
+        return TRIP_OVERTORQUE
+    if abs(u_applied) > lim[LIM_COMMAND]:
+        return TRIP_COMMAND_LIMIT
+    if abs(omega_m) > lim[LIM_SPEED]:
+        return TRIP_OVERSPEED
+    if not abs(measured) < DIVERGED_NM:
+        return TRIP_DIVERGED
+    return TRIP_NONE
+
+
+@njit(cache=True)
+def _closed_loop(kind, coef, p, flags, lim, sig, dt, n_sub, metric, trace):
+    """(cost, trip code, trip sample); trace rows are filled up to the trip sample."""
     x = np.zeros(N_STATE)
     cstate = np.zeros(CTRL_N_STATE)
     h = dt / n_sub
@@ -58,6 +89,14 @@ def _closed_loop(kind, coef, p, flags, sig, dt, n_sub, metric, trace):
     for k in range(n):
         measured = torque + sig[SIG_NOISE, k]
         e = sig[SIG_T_REF, k] - measured
+        trip = protection_trip(measured, u_applied, x[X_OMEGA_M], lim)
+        if trip != TRIP_NONE:           # the drive disables: U_d = 0 from here, the run stops
+            if record:
+                trace[TR_TORQUE, k] = measured
+                trace[TR_ERR, k] = e
+                trace[TR_THETA_A, k] = x[X_THETA_A]
+                trace[TR_OMEGA_M, k] = x[X_OMEGA_M]
+            return np.inf, trip, k
         if kind == KIND_OPEN_LOOP:
             u = 0.0
         else:
@@ -76,27 +115,53 @@ def _closed_loop(kind, coef, p, flags, sig, dt, n_sub, metric, trace):
         torque = advance(x, p, u_applied, sig[SIG_THETA_REF, k], sig[SIG_OMEGA_REF, k],
                          sig[SIG_T_DIST, k], h, n_sub, flags)
         u_applied = u
-        if not abs(torque) < DIVERGED_NM:       # also catches NaN
-            return np.inf
-    return cost
+    return cost, TRIP_NONE, n
 
 
 @njit(parallel=True, cache=True)
-def _batch(kind, coefs, p, flags, sig, dt, n_sub, metric):
-    out = np.empty(coefs.shape[0])
+def _batch(kind, coefs, p, flags, lim, sig, dt, n_sub, metric):
+    costs = np.empty(coefs.shape[0])
+    trips = np.empty(coefs.shape[0], dtype=np.int64)
+    samples = np.empty(coefs.shape[0], dtype=np.int64)
     empty = np.zeros((TRACE_ROWS, 0))
     for a in prange(coefs.shape[0]):
-        out[a] = _closed_loop(kind, coefs[a], p, flags, sig, dt, n_sub, metric, empty)
-    return out
+        costs[a], trips[a], samples[a] = _closed_loop(kind, coefs[a], p, flags, lim, sig, dt,
+                                                      n_sub, metric, empty)
+    return costs, trips, samples
 
 
 @dataclass(frozen=True)
 class SimSetup:
-    """Everything fixed across the runs of one tuning or experiment."""
+    """Everything fixed across the runs of one tuning or experiment.
+
+    params is the plant simulated; model, the plant the controller is designed for (its
+    loading model K1..K6 and saturation): None means params itself. A plant corner is a setup
+    whose params differ from its model. protect: apply the bench's protections (on scenarios
+    with limits on; the thesis' idealized set has none)."""
     scenario: Scenario
     params: PlantParams
     dt: float = 1e-3
     substep_s: float = 1e-4
+    model: PlantParams | None = None
+    protect: bool = True
+
+    @property
+    def controller_model(self) -> PlantParams:
+        return self.params if self.model is None else self.model
+
+    def limits(self) -> np.ndarray:
+        """Protection limits (LIM_* rows): the daemon's from the controller's parameter file,
+        the drive's overspeed from the plant's; inf where the protection is off."""
+        lim = np.full(3, np.inf)
+        if self.protect and self.scenario.limits:
+            lim[LIM_TORQUE] = self.controller_model.torque_limit_nm()
+            lim[LIM_COMMAND] = self.controller_model.U_d_max
+            lim[LIM_SPEED] = self.params.overspeed_rad_s
+        return lim
+
+    def on(self, params: PlantParams) -> "SimSetup":
+        """The same setup with the plant replaced, the controller's model kept."""
+        return replace(self, params=params, model=self.controller_model)
 
     @property
     def n_sub(self) -> int:
@@ -104,13 +169,14 @@ class SimSetup:
 
     @property
     def u_max(self) -> float:
-        return self.params.U_d_max if self.scenario.limits else np.inf
+        return self.controller_model.U_d_max if self.scenario.limits else np.inf
 
     def signals(self) -> np.ndarray:
         return self.scenario.signals(self.dt, self.params)
 
     def coefficients(self, controller: str, gains) -> np.ndarray:
-        return coefficients(controller, gains, self.params.loading_model(), self.u_max, self.dt)
+        return coefficients(controller, gains, self.controller_model.loading_model(), self.u_max,
+                            self.dt)
 
     def kind(self, controller: str | None) -> int:
         from elsd.control import KINDS
@@ -119,13 +185,33 @@ class SimSetup:
         return KINDS[controller]
 
 
+class Batch(NamedTuple):
+    costs: np.ndarray       # +inf where the run tripped
+    trips: np.ndarray       # TRIP_* code per run
+    samples: np.ndarray     # sample index of the trip (the run's length if none)
+
+
 def simulate_batch(setup: SimSetup, controller: str, gains_batch: np.ndarray,
-                   metric: str = "iae", sig: np.ndarray | None = None) -> np.ndarray:
-    """Cost of each gain vector (rows of gains_batch, in GAIN_NAMES order)."""
+                   metric: str = "iae", sig: np.ndarray | None = None) -> Batch:
+    """Cost and trip of each gain vector (rows of gains_batch, in GAIN_NAMES order)."""
     sig = setup.signals() if sig is None else sig
     coefs = np.stack([setup.coefficients(controller, g) for g in np.atleast_2d(gains_batch)])
-    return _batch(setup.kind(controller), coefs, setup.params.vector(), setup.scenario.flags,
-                  sig, setup.dt, setup.n_sub, METRICS[metric])
+    return Batch(*_batch(setup.kind(controller), coefs, setup.params.vector(), setup.scenario.flags,
+                         setup.limits(), sig, setup.dt, setup.n_sub, METRICS[metric]))
+
+
+def simulate_grid(setups, controller: str, gains_batch: np.ndarray, metric: str = "iae") -> Batch:
+    """simulate_batch over several setups (scenarios x plant corners): arrays of shape
+    (len(setups), agents). Signals are sampled once per scenario (a corner changes no input)."""
+    signals: dict = {}
+    rows = []
+    for setup in setups:
+        p = setup.params
+        key = (id(setup.scenario), setup.dt, p.rms, p.f_low, p.f_high, p.seed)
+        if key not in signals:
+            signals[key] = setup.signals()
+        rows.append(simulate_batch(setup, controller, gains_batch, metric, signals[key]))
+    return Batch(*(np.stack([r[i] for r in rows]) for i in range(3)))
 
 
 @dataclass(frozen=True)
@@ -134,6 +220,16 @@ class Run:
     sig: np.ndarray
     trace: np.ndarray
     cost: float
+    trip: int = TRIP_NONE       # TRIP_*: why the run stopped early
+    trip_sample: int = -1       # the sample it tripped at (the arrays end there), -1: none
+
+    @property
+    def tripped(self) -> bool:
+        return self.trip != TRIP_NONE
+
+    @property
+    def trip_name(self) -> str:
+        return TRIP_NAMES[self.trip]
 
     @property
     def torque(self) -> np.ndarray:
@@ -148,15 +244,23 @@ class Run:
         return self.trace[TR_U]
 
 
-def simulate_fast(setup: SimSetup, controller: str | None, gains=None, metric: str = "iae") -> Run:
+def _run(sig: np.ndarray, trace: np.ndarray, dt: float, cost: float, trip: int, k: int) -> Run:
+    """A Run whose arrays end at the trip sample (inclusive) if it tripped."""
+    if trip == TRIP_NONE:
+        return Run(np.arange(sig.shape[1]) * dt, sig, trace, cost)
+    return Run(np.arange(k + 1) * dt, sig[:, :k + 1], trace[:, :k + 1], cost, trip, k)
+
+
+def simulate_fast(setup: SimSetup, controller: str | None, gains=None, metric: str = "iae",
+                  sig: np.ndarray | None = None) -> Run:
     """One run with its traces, compiled engine. controller None: open loop (U_d = 0)."""
-    sig = setup.signals()
+    sig = setup.signals() if sig is None else sig
     kind = setup.kind(controller)
     coef = setup.coefficients(controller, gains) if kind != KIND_OPEN_LOOP else np.zeros(1)
     trace = np.zeros((TRACE_ROWS, sig.shape[1]))
-    cost = _closed_loop(kind, coef, setup.params.vector(), setup.scenario.flags, sig, setup.dt,
-                        setup.n_sub, METRICS[metric], trace)
-    return Run(np.arange(sig.shape[1]) * setup.dt, sig, trace, cost)
+    cost, trip, k = _closed_loop(kind, coef, setup.params.vector(), setup.scenario.flags,
+                                 setup.limits(), sig, setup.dt, setup.n_sub, METRICS[metric], trace)
+    return _run(sig, trace, setup.dt, cost, trip, k)
 
 
 def simulate_reference(setup: SimSetup, controller: str | None, gains=None, metric: str = "iae") -> Run:
@@ -166,7 +270,9 @@ def simulate_reference(setup: SimSetup, controller: str | None, gains=None, metr
     plant = Plant(setup.params, setup.substep_s, setup.scenario.flags)
     ctrl = None
     if setup.kind(controller) != KIND_OPEN_LOOP:
-        ctrl = Controller(controller, gains, setup.params.loading_model(), setup.u_max, setup.dt)
+        m = setup.controller_model
+        ctrl = Controller(controller, gains, m.loading_model(), setup.u_max, setup.dt)
+    lim = setup.limits()
     trace = np.zeros((TRACE_ROWS, n))
     weight = {"iae": lambda e, t: abs(e), "ise": lambda e, t: e * e, "itae": lambda e, t: t * abs(e)}[metric]
     cost = 0.0
@@ -175,12 +281,14 @@ def simulate_reference(setup: SimSetup, controller: str | None, gains=None, metr
         t = k * setup.dt
         measured = plant.torque + sig[SIG_NOISE, k]
         t_ref = sig[SIG_T_REF, k]
+        trip = protection_trip(measured, u_applied, plant.x[X_OMEGA_M], lim)
+        if trip != TRIP_NONE:
+            trace[:, k] = measured, 0.0, t_ref - measured, plant.x[X_THETA_A], plant.x[X_OMEGA_M]
+            return _run(sig, trace, setup.dt, np.inf, trip, k)
         u = 0.0 if ctrl is None else ctrl.step(measured, t_ref, sig[SIG_DT_REF, k], sig[SIG_DDT_REF, k])
         trace[:, k] = measured, u, t_ref - measured, plant.x[X_THETA_A], plant.x[X_OMEGA_M]
         if k > 0:
             cost += 0.5 * (weight(trace[TR_ERR, k - 1], t - setup.dt) + weight(trace[TR_ERR, k], t)) * setup.dt
         plant.advance(u_applied, sig[SIG_THETA_REF, k], sig[SIG_OMEGA_REF, k], sig[SIG_T_DIST, k], setup.dt)
         u_applied = u
-        if not abs(plant.torque) < DIVERGED_NM:
-            return Run(np.arange(n) * setup.dt, sig, trace, np.inf)
-    return Run(np.arange(n) * setup.dt, sig, trace, cost)
+    return _run(sig, trace, setup.dt, cost, TRIP_NONE, n)

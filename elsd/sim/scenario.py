@@ -4,8 +4,11 @@ Two sets (docs/model.md, "Scenarios"):
 - `thesis-*`: the thesis' protocol, theta_ref = 50 sin(2 pi f t) rad, C = 2 N.m/rad, no input
   limits. Idealized: it is far beyond the hardware's ratings.
 - `rated-*`: the same protocol scaled so every rating holds with the limits on:
-  theta_ref amplitude 0.5 rad (motor speed N*0.5*2*pi*10 = 1100 rad/s < 1500 rad/s at 10 Hz) and
-  C = 200 N.m/rad (T_ref amplitude 100 N.m = rated torque), actuator torque <= 280 N.m.
+  C = 200 N.m/rad (T_ref amplitude 100 N.m = rated torque), actuator torque <= 280 N.m, and
+  theta_ref amplitude 0.5 rad. The motor runs at N (w_a + T'/K_s), which tracking T = C theta_a
+  makes N w_a (1 + C/K_s): 35 * 0.5 * 2 pi 10 * 1.2 = 1319 rad/s < 1500 rad/s at 10 Hz
+  (docs/model.md section 6). The sines fade in over RATED_RAMP_S: a sine starting at full speed
+  is a speed step the loop answers with start-up peaks past the 1800 rad/s overspeed trip.
 """
 from __future__ import annotations
 
@@ -67,6 +70,7 @@ class Scenario:
 
 THESIS_AMPLITUDE_RAD, THESIS_C = 50.0, 2.0
 RATED_AMPLITUDE_RAD, RATED_C = 0.5, 200.0
+RATED_RAMP_S = 0.5      # raised-cosine fade-in of the rated sines' amplitude
 
 
 def _build() -> dict[str, Scenario]:
@@ -76,17 +80,21 @@ def _build() -> dict[str, Scenario]:
             f"thesis-sine-{f}hz", f"thesis protocol: theta_ref = 50 sin(2 pi {f} t) rad, C = 2, no limits",
             Sine(THESIS_AMPLITUDE_RAD, f), LoadCalculator(THESIS_C), limits=False, tags=("thesis",))
         out[f"rated-sine-{f}hz"] = Scenario(
-            f"rated-sine-{f}hz", f"within ratings: theta_ref = 0.5 sin(2 pi {f} t) rad, C = 200 N.m/rad, limits on",
-            Sine(RATED_AMPLITUDE_RAD, f), LoadCalculator(RATED_C), limits=True, tags=("rated",))
+            f"rated-sine-{f}hz",
+            f"within ratings: theta_ref = 0.5 sin(2 pi {f} t) rad faded in over {RATED_RAMP_S:g} s, "
+            f"C = 200 N.m/rad, limits on",
+            Sine(RATED_AMPLITUDE_RAD, f, ramp_s=RATED_RAMP_S), LoadCalculator(RATED_C), limits=True,
+            tags=("rated",))
         out[f"thesis-extra-{f}hz"] = out[f"thesis-sine-{f}hz"].with_(
             name=f"thesis-extra-{f}hz", loading_enabled=False, disturbance=True,
             description=f"open loop, U_d = 0, T_ref = 0, actuator follows 50 sin(2 pi {f} t) rad")
         out[f"rated-extra-{f}hz"] = out[f"rated-sine-{f}hz"].with_(
             name=f"rated-extra-{f}hz", loading_enabled=False, disturbance=True, limits=False,
-            description=f"open loop, U_d = 0, T_ref = 0, actuator follows 0.5 sin(2 pi {f} t) rad")
+            description=f"open loop, U_d = 0, T_ref = 0, actuator follows 0.5 sin(2 pi {f} t) rad "
+                        f"faded in over {RATED_RAMP_S:g} s")
     out["thesis-step"] = Scenario("thesis-step", "100 N.m torque step at t = 0, actuator held, no limits",
                                   Hold(), Step(100.0), limits=False, duration_s=3.0, tags=("thesis",))
-    out["rated-step"] = out["thesis-step"].with_(name="rated-step", limits=True,
+    out["rated-step"] = out["thesis-step"].with_(name="rated-step", limits=True, tags=("rated",),
                                                  description="100 N.m torque step, actuator held, limits on")
     out["rated-random"] = Scenario(
         "rated-random", "band-limited random theta_ref (0.25 rad rms, 0.1-3 Hz, seed 3), C = 200, limits on",

@@ -60,7 +60,7 @@ def tune_gwo(setup: SimSetup, controller: str, metric: str = "iae", agents: int 
     box of [1e-4, 25] puts almost no agents (docs/model.md, "Tuning")."""
     lb, ub = tuning_bounds(controller, bounds)
     sig = setup.signals()
-    result = gwo.minimize(lambda u: simulate_batch(setup, controller, 10.0 ** u, metric, sig),
+    result = gwo.minimize(lambda u: simulate_batch(setup, controller, 10.0 ** u, metric, sig).costs,
                           np.log10(lb), np.log10(ub), agents=agents, iterations=iterations,
                           seed=seed, callback=progress)
     gains = dict(zip(GAIN_NAMES[controller], 10.0 ** np.asarray(result.x)))

@@ -14,10 +14,10 @@ period_s: 0.001
 scenario: rated-sine-1hz
 cost:
   metric: iae
-  value: 5.98782948138879
+  value: 5.4112511822716876
 plant_params_sha256: 9954ac30301114ce
 seed: 1
 method: gwo
 package_version: 0.1.0
 created_utc: '2026-12-13T04:24:17Z'
-notes: bounds Kp=[0.0001, 25], Ki=[0.0001, 15], Kd=[0.0001, 10]
+notes: "bounds Kp=[0.0001, 25], Ki=[0.0001, 15], Kd=[0.0001, 10]; cost re-evaluated on rated-sine-1hz with its 0.5 s fade-in (tuned before it)"

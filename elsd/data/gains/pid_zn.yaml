@@ -14,10 +14,10 @@ period_s: 0.001
 scenario: rated-sine-1hz
 cost:
   metric: iae
-  value: 10.590791232794624
+  value: 8.980864794063622
 plant_params_sha256: 9954ac30301114ce
 seed: null
 method: zn
 package_version: 0.1.0
 created_utc: '2026-12-13T04:24:19Z'
-notes: 'Ziegler-Nichols closed loop: K_u = 0.0929788 V/(N*m), P_u = 0.0513699 s'
+notes: "Ziegler-Nichols closed loop: K_u = 0.0929788 V/(N*m), P_u = 0.0513699 s; cost re-evaluated on rated-sine-1hz with its 0.5 s fade-in (tuned before it)"

@@ -14,10 +14,10 @@ period_s: 0.001
 scenario: rated-sine-1hz
 cost:
   metric: iae
-  value: 1.688322521132261
+  value: 1.2351173114375171
 plant_params_sha256: 9954ac30301114ce
 seed: 1
 method: gwo
 package_version: 0.1.0
 created_utc: '2026-12-13T04:24:07Z'
-notes: bounds q=[0.0001, 1000], Y1=[0.0001, 15], Y2=[0.0001, 30]
+notes: "bounds q=[0.0001, 1000], Y1=[0.0001, 15], Y2=[0.0001, 30]; cost re-evaluated on rated-sine-1hz with its 0.5 s fade-in (tuned before it)"

@@ -1,0 +1,27 @@
+"""Plant corners: the parameters we know only roughly, each moved to the edge of its range.
+
+J_d, K_s, K_d by +-30 % and the actuator's inertia J_a by x1.3 (a heavier surface than the one
+identified), one at a time. The controller keeps its model of the nominal plant
+(`SimSetup.on`): a corner is the plant the bench really is, not one the controller knows.
+K1 = K_s K_d / (N J_d), the loop gain, moves by x0.7..x1.43 across them; the gain margin scan
+(elsd/sim/margin.py) covers any combination beyond, by scaling K_d alone.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+from plant_emulator.params import PlantParams
+
+SPREAD = 0.3                      # +-30 % on J_d, K_s, K_d
+J_A_FACTOR = 1.3                  # the actuator's inertia only grows (a heavier control surface)
+CORNER_FIELDS = ("J_d", "K_s", "K_d")
+
+
+def corners(params: PlantParams, nominal: bool = True) -> dict[str, PlantParams]:
+    """{name: params}, e.g. "J_d x0.7"; "nominal" first when asked for."""
+    out = {"nominal": params} if nominal else {}
+    for name in CORNER_FIELDS:
+        for factor in (1.0 - SPREAD, 1.0 + SPREAD):
+            out[f"{name} x{factor:g}"] = replace(params, **{name: getattr(params, name) * factor})
+    out[f"J_a x{J_A_FACTOR:g}"] = replace(params, J_a=params.J_a * J_A_FACTOR)
+    return out
