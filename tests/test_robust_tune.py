@@ -10,14 +10,15 @@ from elsd.gains import RISK_MEASURES, default_gain_path, load_gain_file
 from elsd.sim.engine import SimSetup, simulate_fast
 from elsd.sim.scenario import get_scenario
 from elsd.tune import robust
-from elsd.tune.robust import RISKS, RobustCost, ScenarioSet, corner_plants, risk
+from elsd.sim.corners import corners
+from elsd.tune.robust import RISKS, RobustCost, ScenarioSet, risk
 from elsd.tune.tuner import gain_file_cost, tune_robust
 from plant_emulator.params import load_params
 
 P = load_params()
 STSMC = load_gain_file(default_gain_path("stsmc_gwo")).gains
-TINY = ScenarioSet("tiny", "two short sines", ("rated-sine-1hz", "rated-sine-5hz"), robust.SCENARIO_SETS["robust"].corners,
-                   margin_scenario="rated-sine-1hz", duration_s=1.0)
+TINY = ScenarioSet("tiny", "two short sines on two corners", ("rated-sine-1hz", "rated-sine-5hz"),
+                   ("nominal", "J_d x0.7"), margin_scenario="rated-sine-1hz", duration_s=1.0)
 
 
 def test_the_risk_measures_are_the_ones_a_gain_file_may_name():
@@ -31,33 +32,61 @@ def test_worst_is_the_largest_run_cost_and_mean_plus_2std_uses_the_population_st
     np.testing.assert_allclose(risk(costs, "mean+2std"), [4.0 + 2 * sigma, 4.0], rtol=1e-15)
 
 
-@pytest.mark.parametrize("measure", RISK_MEASURES)
-def test_one_infeasible_run_makes_the_gain_vector_infeasible(measure):
-    costs = np.array([[1.0, 2.0, np.inf], [1.0, np.inf, np.inf]])
-    np.testing.assert_array_equal(risk(costs, measure)[1:], [np.inf, np.inf])
-    assert np.isfinite(risk(costs, measure)[0])
-
-
 def test_the_robust_cost_is_the_risk_over_every_scenario_on_every_corner():
     pack = np.array([[STSMC[n] for n in ("q", "Y1", "Y2")], [100.0, 0.01, 10.0]])
     cost = RobustCost(P, "stsmc", TINY, "worst")
-    plants = corner_plants(P, TINY.corners)
-    assert [(c.scenario, c.corner) for c in cost.cases] == [(s, c) for s in TINY.scenarios for c in plants]
-    expected = np.array([[simulate_fast(SimSetup(get_scenario(s).with_(duration_s=1.0), plants[c]), "stsmc",
-                                        gains).cost for gains in pack] for s, c in
-                         ((case.scenario, case.corner) for case in cost.cases)])
+    plants = corners(P)
+    assert [(c.scenario, c.corner) for c in cost.cases] == [(s, c) for s in TINY.scenarios for c in TINY.corners]
+    # each run: the corner plant under a controller designed for the nominal one
+    expected = np.array([[simulate_fast(SimSetup(get_scenario(c.scenario).with_(duration_s=1.0), P).on(plants[c.corner]),
+                                        "stsmc", gains).cost for gains in pack] for c in cost.cases])
+    assert np.all(expected[1] != expected[0])                 # the corner is another plant
     np.testing.assert_allclose(cost.runs(pack), expected, rtol=1e-12)
-    np.testing.assert_allclose(cost(pack), expected.max(axis=0), rtol=1e-12)
+    # the second gain vector trips on one run (5 Hz, nominal): infeasible, whatever the others cost
+    assert np.all(np.isfinite(expected[:, 0])) and np.isinf(expected[:, 1]).sum() == 1
+    assert np.isfinite(expected[:, 1]).sum() == 3
+    assert cost(pack)[0] == pytest.approx(expected[:, 0].max(), rel=1e-12) and cost.feasible(cost(pack)[0])
+    assert not cost.feasible(cost(pack)[1])
+
+
+@pytest.mark.parametrize("measure", RISK_MEASURES)
+def test_an_infeasible_vector_ranks_after_every_feasible_one_by_the_share_of_runs_it_lost(measure):
+    cost = RobustCost(P, "stsmc", TINY, measure)
+    # an untripped run's |e| stays below the torque limit + max |T_ref|: IAE <= 250 N.m x 1 s
+    bound = max(P.torque_limit_nm() + np.max(np.abs(c.sig[2])) for c in cost.cases) * 1.0
+    assert cost.infeasible_floor == pytest.approx(2 * bound)
+    pack = np.array([[100.0, 0.01, 10.0], [1000.0, 15.0, 30.0]])      # trips once; trips everywhere
+    lost = []
+    for gains in pack:
+        runs = [simulate_fast(c.setup, "stsmc", gains, sig=c.sig) for c in (*cost.cases, cost.margin_case)]
+        lost.append(np.mean([1 - r.trip_sample / c.sig.shape[1] if r.tripped else 0.0
+                             for r, c in zip(runs, (*cost.cases, cost.margin_case))]))
+    assert 0 < lost[0] < lost[1] <= 1
+    np.testing.assert_allclose(cost(pack), cost.infeasible_floor * (1 + np.array(lost)), rtol=1e-12)
+
+
+def test_a_gain_vector_that_loses_the_k1_margin_is_infeasible():
+    # today's GWO-PID has a gain margin of about 1.14 on K1: every run of the set passes, the
+    # K1 x 2 run trips; the STSMC keeps the margin
+    nominal = replace(TINY, corners=("nominal",))
+    pid = [load_gain_file(default_gain_path("pid_gwo")).gains[n] for n in ("Kp", "Ki", "Kd")]
+    cost = RobustCost(P, "pid", nominal, "worst")
+    assert np.all(np.isfinite(cost.runs([pid]))) and not cost.margin_kept([pid])[0]
+    assert not cost.feasible(cost([pid])[0])
+    assert np.isfinite(RobustCost(P, "pid", replace(nominal, k1_margin=1.0), "worst")([pid])[0])
+    stsmc = RobustCost(P, "stsmc", nominal, "worst")
+    assert stsmc.margin_kept([[STSMC[n] for n in ("q", "Y1", "Y2")]])[0]
 
 
 def test_the_robust_tune_writes_its_provenance_and_its_cost_is_reproducible():
-    result = tune_robust(P, "pid", TINY, "mean+2std", agents=4, iterations=2, seed=2)
+    result = tune_robust(P, "stsmc", TINY, "mean+2std", agents=6, iterations=3, seed=2,
+                         bounds={"q": (1e-4, 1000.0)})
     gf = result.gain_file
     assert gf.scenario == "tiny" and gf.robust.set == "tiny" and gf.robust.risk == "mean+2std"
     assert gf.robust.scenarios == TINY.scenarios and gf.robust.corners == TINY.corners
     assert gf.robust.k1_margin == 2.0
-    pack = [[gf.gains[n] for n in ("Kp", "Ki", "Kd")]]
-    assert RobustCost(P, "pid", TINY, "mean+2std")(pack)[0] == pytest.approx(gf.cost_value, rel=1e-12)
+    pack = [[gf.gains[n] for n in ("q", "Y1", "Y2")]]
+    assert RobustCost(P, "stsmc", TINY, "mean+2std")(pack)[0] == pytest.approx(gf.cost_value, rel=1e-12)
 
 
 def test_tune_set_writes_a_robust_gain_file_whose_cost_recomputes(tmp_path):

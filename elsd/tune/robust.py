@@ -8,11 +8,20 @@ declared risk measure (`RISKS`):
 - worst:      the largest run cost (min-max tuning);
 - mean+2std:  mean + 2 standard deviations (population) over the runs.
 
-A run that trips a protection or diverges makes the gain vector infeasible (+inf) under either
-measure: GWO never follows it. The stability-margin constraint (gain margin >= k1_margin on
-K1 = K_s K_d / (N J_d)) is one more run per gain vector, the set's margin scenario on the nominal
-plant with K1 multiplied by k1_margin, which must not trip; its cost does not enter the risk
-(docs/model.md, "Robust tuning", has the measurement behind this choice).
+A run that trips a protection or diverges makes the gain vector infeasible under either measure.
+The stability-margin constraint (gain margin >= k1_margin on K1 = K_s K_d / (N J_d)) is one more
+run per gain vector, the set's margin scenario on the nominal plant with K1 multiplied by
+k1_margin, which must not trip; its cost does not enter the risk (docs/model.md, "Robust
+tuning", has the measurement behind this choice).
+
+Infeasible is not +inf for the optimizer: in the default box almost no PID passes every run (0
+of 100 random ones without compensation), and a pack of +inf wolves has nothing to follow. An
+infeasible vector costs `infeasible_floor * (1 + lost)`, lost in (0, 1] the mean fraction of
+the runs (margin run included) cut short by their trip, so the pack is led toward feasibility
+(Deb's rule: any feasible vector beats any infeasible one, and among infeasible ones, the
+smaller violation wins). The floor is above every feasible risk: an untripped run never sees
+|T| above the torque limit, so |e| <= limit + max|T_ref| bounds each run's cost by M, and both
+measures by 2 M (a population std of values in [0, M] is at most M / 2).
 """
 from __future__ import annotations
 
@@ -24,13 +33,10 @@ import numpy as np
 
 from elsd.control import ControlOptions
 from elsd.gains import RobustProvenance
-from elsd.sim import engine
-from elsd.sim.engine import SimSetup
-from elsd.sim.scenario import get_scenario
+from elsd.sim.corners import corners
+from elsd.sim.engine import LIM_TORQUE, TRIP_NONE, Batch, SimSetup, simulate_batch
+from elsd.sim.scenario import SIG_T_REF, get_scenario
 from plant_emulator.params import PlantParams
-
-NOMINAL = "nominal"
-
 
 def _worst(costs: np.ndarray) -> np.ndarray:
     return costs.max(axis=0)
@@ -45,13 +51,8 @@ RISKS: dict[str, Callable[[np.ndarray], np.ndarray]] = {"worst": _worst, "mean+2
 
 
 def risk(costs: np.ndarray, measure: str) -> np.ndarray:
-    """Risk of each column of costs (runs x gain vectors); +inf where any run is infeasible."""
-    costs = np.asarray(costs, dtype=np.float64)
-    feasible = np.all(np.isfinite(costs), axis=0)
-    out = np.full(costs.shape[1], np.inf)
-    if feasible.any():
-        out[feasible] = RISKS[measure](costs[:, feasible])
-    return out
+    """Risk of each column of costs (runs x gain vectors)."""
+    return RISKS[measure](np.asarray(costs, dtype=np.float64))
 
 
 @dataclass(frozen=True)
@@ -63,7 +64,7 @@ class ScenarioSet:
     name: str
     description: str
     scenarios: tuple[str, ...]
-    corners: tuple[str, ...]
+    corners: tuple[str, ...] | None     # names in elsd/sim/corners.py; None: all of them
     margin_scenario: str
     k1_margin: float = 2.0
     duration_s: float | None = None
@@ -73,39 +74,23 @@ SCENARIO_SETS = {
     "robust": ScenarioSet(
         "robust", "rated 1, 5, 10 Hz sines and the rated chirp on the nominal plant and its corners",
         ("rated-sine-1hz", "rated-sine-5hz", "rated-sine-10hz", "rated-chirp"),
-        (NOMINAL,), margin_scenario="rated-sine-1hz"),
+        None, margin_scenario="rated-sine-1hz"),
 }
 DEFAULT_SET = "robust"
 DEFAULT_RISK = "worst"
 
 
-def corner_plants(params: PlantParams, names: tuple[str, ...]) -> dict[str, PlantParams]:
-    """SEAM (wt-prot): the plant of each named corner of `params`."""
-    if names != (NOMINAL,):
-        raise ValueError(f"unknown corners {names}")
-    return {NOMINAL: params}
-
-
 def k1_scaled(params: PlantParams, factor: float) -> PlantParams:
-    """SEAM (wt-prot): the plant with K1 multiplied by factor (K_d enters K1 only)."""
+    """SEAM (wt-prot's margin scan): the plant with K1 multiplied by factor (K_d enters K1 only)."""
     return dataclasses.replace(params, K_d=params.K_d * factor)
-
-
-def run_costs(setup: SimSetup, plant: PlantParams, controller: str, pack: np.ndarray,
-              metric: str, sig: np.ndarray) -> np.ndarray:
-    """SEAM (wt-prot): cost of each gain vector on `plant`, the controller built on setup.params'
-    model; +inf for a run that trips or diverges."""
-    coefs = np.stack([setup.coefficients(controller, g) for g in pack])
-    return engine._batch(setup.kind(controller), coefs, plant.vector(), setup.scenario.flags, sig,
-                         setup.dt, setup.n_sub, engine.METRICS[metric])
 
 
 @dataclass(frozen=True)
 class Case:
+    """One run of the set: a scenario on a plant (setup.params), the controller on the nominal model."""
     scenario: str
     corner: str
     setup: SimSetup
-    plant: PlantParams
     sig: np.ndarray
 
 
@@ -123,32 +108,60 @@ class RobustCost:
             raise ValueError(f"risk measure must be one of {', '.join(RISKS)}, got {measure!r}")
         self.set, self.measure, self.metric, self.controller = scenario_set, measure, metric, controller
         self.params, self.dt, self.options = params, dt, options
-        plants = corner_plants(params, scenario_set.corners)
+        every = corners(params)
+        names = tuple(every) if scenario_set.corners is None else scenario_set.corners
+        unknown = [n for n in names if n not in every]
+        if unknown:
+            raise ValueError(f"unknown plant corner(s) {', '.join(unknown)} (corners: {', '.join(every)})")
+        plants = {n: every[n] for n in names}
         self.cases = [self._case(name, corner, plant)
                       for name in scenario_set.scenarios for corner, plant in plants.items()]
         self.margin_case = self._case(scenario_set.margin_scenario, f"K1 x {scenario_set.k1_margin:g}",
                                       k1_scaled(params, scenario_set.k1_margin))
+        self.infeasible_floor = 2.0 * max(self._cost_bound(c) for c in self.cases)
 
     def _case(self, scenario: str, corner: str, plant: PlantParams) -> Case:
         sc = get_scenario(scenario)
         if self.set.duration_s is not None:
             sc = sc.with_(duration_s=self.set.duration_s)
-        setup = SimSetup(sc, self.params, self.dt, options=self.options)
-        return Case(scenario, corner, setup, plant, sc.signals(self.dt, plant))
+        setup = SimSetup(sc, self.params, self.dt, options=self.options).on(plant)
+        return Case(scenario, corner, setup, setup.signals())
+
+        self.infeasible_floor = 2.0 * max(self._cost_bound(c) for c in self.cases)
+
+    def _cost_bound(self, case: Case) -> float:
+        """The largest cost an untripped run of the case can have (inf without protections)."""
+        e_max = case.setup.limits()[LIM_TORQUE] + np.max(np.abs(case.sig[SIG_T_REF]))
+        duration = case.sig.shape[1] * case.setup.dt
+        return {"iae": e_max * duration, "ise": e_max**2 * duration, "itae": e_max * duration**2 / 2}[self.metric]
+
+    def _batches(self, pack) -> list[Batch]:
+        pack = np.atleast_2d(pack)
+        return [simulate_batch(c.setup, self.controller, pack, self.metric, c.sig)
+                for c in (*self.cases, self.margin_case)]
 
     def runs(self, pack) -> np.ndarray:
-        """Cost of every run (cases x gain vectors), in self.cases' order."""
-        pack = np.atleast_2d(pack)
-        return np.stack([run_costs(c.setup, c.plant, self.controller, pack, self.metric, c.sig)
-                         for c in self.cases])
+        """Cost of every run (cases x gain vectors), in self.cases' order; +inf where it tripped."""
+        return np.stack([b.costs for b in self._batches(pack)[:-1]])
 
     def margin_kept(self, pack) -> np.ndarray:
-        c = self.margin_case
-        return np.isfinite(run_costs(c.setup, c.plant, self.controller, np.atleast_2d(pack), self.metric, c.sig))
+        """True where the K1 x k1_margin run neither trips nor diverges."""
+        return self._batches(pack)[-1].trips == TRIP_NONE
 
     def __call__(self, pack) -> np.ndarray:
-        return np.where(self.margin_kept(pack), risk(self.runs(pack), self.measure), np.inf)
+        batches = self._batches(pack)
+        lost = np.stack([np.where(b.trips == TRIP_NONE, 0.0, 1.0 - b.samples / c.sig.shape[1])
+                         for b, c in zip(batches, (*self.cases, self.margin_case))])
+        tripped = np.any(np.stack([b.trips for b in batches]) != TRIP_NONE, axis=0)
+        costs = np.stack([b.costs for b in batches[:-1]])
+        feasible_risk = risk(np.where(tripped, 0.0, costs), self.measure)
+        return np.where(tripped, self.infeasible_floor * (1.0 + np.maximum(lost.mean(axis=0), 1e-12)),
+                        feasible_risk)
+
+    def feasible(self, cost: float) -> bool:
+        return cost < self.infeasible_floor
 
     def provenance(self) -> RobustProvenance:
         return RobustProvenance(set=self.set.name, risk=self.measure, scenarios=self.set.scenarios,
-                                corners=self.set.corners, k1_margin=self.set.k1_margin)
+                                corners=tuple(dict.fromkeys(c.corner for c in self.cases)),
+                                k1_margin=self.set.k1_margin)

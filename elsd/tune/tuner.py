@@ -83,7 +83,7 @@ def tune_gwo(setup: SimSetup, controller: str, metric: str = "iae", agents: int 
              iterations: int = 20, seed: int | None = None, bounds=None, progress=None) -> TuneResult:
     """GWO on the one scenario of `setup` (the thesis' nominal tune)."""
     sig = setup.signals()
-    gains, result, notes = _gwo_log(lambda pack: simulate_batch(setup, controller, pack, metric, sig),
+    gains, result, notes = _gwo_log(lambda pack: simulate_batch(setup, controller, pack, metric, sig).costs,
                                     controller, agents, iterations, seed, bounds, progress)
     return TuneResult(_gain_file(controller, gains, setup, metric, result.cost, seed, "gwo", notes),
                       np.asarray(result.history), result.evaluations)
@@ -98,7 +98,7 @@ def tune_robust(params: PlantParams, controller: str, scenario_set=DEFAULT_SET, 
     vector tried tripped, diverged or lost the margin) is refused."""
     cost = RobustCost(params, controller, scenario_set, measure, metric, dt, options)
     gains, result, notes = _gwo_log(cost, controller, agents, iterations, seed, bounds, progress)
-    if not math.isfinite(result.cost):
+    if not cost.feasible(result.cost):
         raise ValueError(f"robust tune of {controller} on set {cost.set.name}: no gain vector tried "
                          f"keeps every run untripped and the K1 margin {cost.set.k1_margin:g}")
     gf = _file(controller, gains, dt, cost.set.name, params, options, metric, result.cost, seed, "gwo",
