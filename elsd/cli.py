@@ -57,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--quiet", action="store_true", help="no progress bar")
 
     exp = sub.add_parser("experiment", help="run one of the thesis' experiments on the model")
-    exp.add_argument("name", choices=("compare", "step", "extra-torque", "random"))
+    exp.add_argument("name", choices=("compare", "step", "extra-torque", "random", "bandwidth"))
     exp.add_argument("--set", dest="scenario_set", choices=("rated", "thesis"), default="rated",
                      help="scenario set: within ratings (default) or the thesis' idealized one")
     exp.add_argument("--gains-dir", type=Path, default=None,

@@ -33,3 +33,21 @@ def step_info(t: np.ndarray, y: np.ndarray, final: float, settling_band: float =
         "overshoot_pct": float(max(0.0, (peak - final) / final * 100.0)),
         "peak": peak,
     }
+
+
+def sine_fit(t: np.ndarray, y: np.ndarray, f_hz: float) -> tuple[float, float]:
+    """(amplitude, phase [rad]) of y ~ a sin(2 pi f t + phase) + offset, least squares over the
+    samples given (pass whole periods: then the fit is the Fourier coefficient at f, and the
+    harmonics and a constant do not leak into it)."""
+    w = 2.0 * np.pi * f_hz
+    basis = np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t)])
+    (s, c, _), *_ = np.linalg.lstsq(basis, np.asarray(y, dtype=float), rcond=None)
+    return float(np.hypot(s, c)), float(np.arctan2(c, s))
+
+
+def whole_periods(n: int, dt: float, f_hz: float, span_s: float) -> slice:
+    """The last samples of an n-sample record covering a whole number of periods of f_hz, as
+    close to span_s as whole periods allow (at least one)."""
+    periods = max(1, int(round(span_s * f_hz)))
+    m = int(round(periods / f_hz / dt))
+    return slice(max(0, n - m), n)

@@ -13,10 +13,14 @@ from pathlib import Path
 import numpy as np
 
 from elsd.experiments.output import markdown_table, plot, write_csv, write_json
-from elsd.metrics import iae, max_abs, step_info
+from elsd.metrics import iae, max_abs, sine_fit, step_info, whole_periods
+from elsd.sim.corners import corners
 from elsd.sim.engine import Run, SimSetup, simulate_fast
-from elsd.sim.scenario import get_scenario
-from plant_emulator.params import PlantParams
+from elsd.sim.margin import gain_margin
+from elsd.sim.scenario import (
+    RATED_AMPLITUDE_RAD, RATED_C, RATED_RAMP_S, get_scenario, rated_sine, speed_limited_amplitude,
+)
+from plant_emulator.params import ConfigError, PlantParams
 
 FREQUENCIES = (1, 5, 10)
 LABELS = {"stsmc_gwo": "GWO-STSMC", "pid_gwo": "GWO-PID", "pid_zn": "ZN-PID"}
@@ -177,4 +181,142 @@ def random(params: PlantParams, controllers: Controllers, scenario_set: str, out
     return results
 
 
-EXPERIMENTS = {"extra-torque": extra_torque, "compare": compare, "step": step, "random": random}
+BANDWIDTH_HZ = (0.5, 1, 2, 3, 5, 7, 10, 12, 15, 20, 25, 30)
+DUAL_TEN_AMPLITUDE, DUAL_TEN_PHASE_DEG = 0.10, 10.0
+SPEED_HEADROOM = 0.9          # the amplitude keeps the motor 10 % below its rating when tracking
+MARGIN_SCENARIO = "rated-sine-1hz"
+
+
+def frequency_point(setup: SimSetup, controller: str, gains, f_hz: float, measure_s: float) -> dict:
+    """Amplitude ratio and phase of T against T_ref at f_hz, sine fits over the run's last
+    whole periods (about measure_s), or the run's trip."""
+    run = simulate_fast(setup, controller, gains)
+    out = tripped(run)
+    if out is not None:
+        return out
+    window = whole_periods(run.t.size, setup.dt, f_hz, measure_s)
+    t = run.t[window]
+    amp_t, ph_t = sine_fit(t, run.torque[window], f_hz)
+    amp_r, ph_r = sine_fit(t, run.sig[2][window], f_hz)
+    phase = float(np.degrees(np.angle(np.exp(1j * (ph_t - ph_r)))))
+    ratio = amp_t / amp_r
+    return {"amplitude_ratio": ratio, "amplitude_error_pct": 100.0 * (ratio - 1.0),
+            "phase_deg": phase, "max_motor_speed_rad_s": float(np.max(np.abs(run.trace[4]))),
+            "dual_ten": bool(abs(ratio - 1.0) <= DUAL_TEN_AMPLITUDE and abs(phase) <= DUAL_TEN_PHASE_DEG)}
+
+
+def dual_ten_bandwidth(freqs, points) -> float:
+    """The highest frequency up to which every point meets the dual-ten (0 if the first fails)."""
+    bandwidth = 0.0
+    for f, point in zip(freqs, points):
+        if not point.get("dual_ten", False):
+            break
+        bandwidth = float(f)
+    return bandwidth
+
+
+def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, out: Path,
+              dt: float = 1e-3, frequencies=BANDWIDTH_HZ, settle_s: float = 1.5,
+              measure_s: float = 2.0, plants: dict[str, PlantParams] | None = None) -> dict:
+    """Closed-loop loading frequency response with the actuator moving: stepped sines under
+    gradient loading T_ref = C theta_ref (C = 200 N.m/rad), each controller on the nominal plant
+    and every corner (the controller keeps the nominal model), protections on. The amplitude
+    is 0.5 rad, reduced where the motor's speed rating forbids it (speed_limited_amplitude,
+    SPEED_HEADROOM). Per frequency: amplitude ratio and phase of T against T_ref by sine fits
+    over whole periods after the fade-in and settle_s; the dual-ten bandwidth; the gain margin
+    on K1 of each controller (on MARGIN_SCENARIO, nominal)."""
+    if scenario_set != "rated":
+        raise ConfigError("experiment bandwidth: only the rated set (--set rated): the thesis set's "
+                          "50 rad sines are beyond every rating of the bench")
+    plants = corners(params) if plants is None else plants
+    freqs = list(frequencies)
+    # the admissible amplitude falls as 1/f: it is the full one at speed_max / (N 2 pi A (1 + C/K_s))
+    full_hz = speed_limited_amplitude(params, 1.0) / RATED_AMPLITUDE_RAD
+    reduced_hz = SPEED_HEADROOM * full_hz
+    amplitudes = [min(RATED_AMPLITUDE_RAD, SPEED_HEADROOM * speed_limited_amplitude(params, f)) for f in freqs]
+    duration = {f: RATED_RAMP_S + settle_s + max(measure_s, 1.0 / f) for f in freqs}
+    results: dict = {"frequencies_hz": freqs, "amplitudes_rad": amplitudes,
+                     "full_amplitude_limit_hz": full_hz, "amplitude_reduced_from_hz": reduced_hz,
+                     "controllers": {}}
+    bw_rows, point_rows = [], []
+    margin_setup = SimSetup(get_scenario(MARGIN_SCENARIO).with_(duration_s=4.0), params, dt)
+    for label, (kind, gains) in controllers.items():
+        margin = gain_margin(margin_setup, kind, gains)
+        entry = {"gain_margin_k1": margin, "plants": {}}
+        for plant_name, plant in plants.items():
+            points = []
+            for f, a in zip(freqs, amplitudes):
+                setup = SimSetup(rated_sine(f, a, duration[f]), params, dt).on(plant)
+                points.append({"f_hz": f, "amplitude_rad": a,
+                               **frequency_point(setup, kind, gains, f, measure_s)})
+            bw = dual_ten_bandwidth(freqs, points)
+            entry["plants"][plant_name] = {"bandwidth_hz": bw, "points": points}
+            trips = [f"{p['f_hz']:g} Hz: {p['tripped']}" for p in points if "tripped" in p]
+            bw_rows.append([LABELS.get(label, label), plant_name, f"{bw:g} Hz",
+                            ", ".join(trips) or "none"])
+        nominal = entry["plants"][next(iter(plants))]["points"]
+        for p in nominal:
+            point_rows.append([LABELS.get(label, label), f"{p['f_hz']:g} Hz", f"{p['amplitude_rad']:.3g}"]
+                              + ([tripped_text(p), "-", "-"] if "tripped" in p else
+                                 [f"{p['amplitude_error_pct']:+.2f} %", f"{-p['phase_deg']:.2f}",
+                                  "yes" if p["dual_ten"] else "no"]))
+        results["controllers"][label] = entry
+    _bode(out / "bode.png", results, plants)
+    margin_rows = [[LABELS.get(k, k), f"{v['gain_margin_k1']:.3g}"] for k, v in results["controllers"].items()]
+    text = (f"# Loading bandwidth (rated set, gradient loading C = {RATED_C:g} N.m/rad)\n\n"
+            f"Dual-ten: |amplitude error| <= {100 * DUAL_TEN_AMPLITUDE:g} % and |phase lag| <= "
+            f"{DUAL_TEN_PHASE_DEG:g} deg at every frequency up to the bandwidth. The full "
+            f"{RATED_AMPLITUDE_RAD:g} rad actuator amplitude is impossible within the motor's speed "
+            f"rating above {full_hz:.2f} Hz (N A 2 pi f (1 + C/K_s) <= speed_max); from "
+            f"{reduced_hz:.2f} Hz the amplitude is {SPEED_HEADROOM:g} x that limit.\n\n"
+            + markdown_table(["controller", "plant", "dual-ten bandwidth", "tripped runs"], bw_rows)
+            + "\nGain margin on K1 (plant K_d scaled, controller model nominal, "
+            f"{MARGIN_SCENARIO}):\n\n" + markdown_table(["controller", "gain margin"], margin_rows)
+            + "\nNominal plant, per frequency (lag > 0: T behind T_ref):\n\n"
+            + markdown_table(["controller", "f", "amplitude [rad]", "amplitude error", "phase lag [deg]",
+                              "dual-ten"], point_rows))
+    (out / "results.md").write_text(text)
+    write_json(out / "results.json", results)
+    return results
+
+
+def _bode(path: Path, results: dict, plants: dict) -> None:
+    """Amplitude ratio and phase per controller (columns), nominal and corners, band drawn."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = list(results["controllers"])
+    fig, axes = plt.subplots(2, len(labels), figsize=(4.2 * len(labels), 6.0), dpi=110,
+                             sharex=True, squeeze=False)
+    for col, label in enumerate(labels):
+        amp_ax, ph_ax = axes[0, col], axes[1, col]
+        for name, data in results["controllers"][label]["plants"].items():
+            ok = [p for p in data["points"] if "tripped" not in p]
+            style = dict(linewidth=2.0, color="k") if name == "nominal" else dict(linewidth=0.9)
+            f = [p["f_hz"] for p in ok]
+            amp_ax.plot(f, [p["amplitude_ratio"] for p in ok], marker=".", label=name, **style)
+            ph_ax.plot(f, [p["phase_deg"] for p in ok], marker=".", label=name, **style)
+            for p in data["points"]:
+                if "tripped" in p:
+                    amp_ax.axvline(p["f_hz"], color="r", alpha=0.15)
+        amp_ax.axhspan(1.0 - DUAL_TEN_AMPLITUDE, 1.0 + DUAL_TEN_AMPLITUDE, color="g", alpha=0.12)
+        ph_ax.axhspan(-DUAL_TEN_PHASE_DEG, DUAL_TEN_PHASE_DEG, color="g", alpha=0.12)
+        for ax in (amp_ax, ph_ax):
+            ax.set_xscale("log")
+            ax.axvline(results["full_amplitude_limit_hz"], color="grey", linestyle="--", linewidth=0.8)
+            ax.grid(True, which="both", alpha=0.3)
+        amp_ax.set_title(LABELS.get(label, label))
+        amp_ax.set_ylabel("|T| / |T_ref|")
+        ph_ax.set_ylabel("phase of T vs T_ref [deg]")
+        ph_ax.set_xlabel("frequency [Hz]")
+    axes[0, 0].legend(fontsize=7, loc="best")
+    fig.suptitle("Closed-loop loading response (green: dual-ten band; dashed: full amplitude limit; "
+                 "red: a run tripped)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+EXPERIMENTS = {"extra-torque": extra_torque, "compare": compare, "step": step, "random": random,
+               "bandwidth": bandwidth}

@@ -108,6 +108,25 @@ def _build() -> dict[str, Scenario]:
     return out
 
 
+def speed_limited_amplitude(params: PlantParams, f_hz: float, c_nm_per_rad: float = RATED_C) -> float:
+    """The largest actuator amplitude a sine of f_hz may have under gradient loading C with the
+    motor within its speed rating: tracking T = C theta_a, the motor turns at
+    N (w_a + T'/K_s) = N w_a (1 + C/K_s), so N A 2 pi f (1 + C/K_s) <= speed_max
+    (docs/model.md section 6)."""
+    return params.speed_max / (params.N * 2.0 * np.pi * f_hz * (1.0 + c_nm_per_rad / params.K_s))
+
+
+def rated_sine(f_hz: float, amplitude_rad: float, duration_s: float) -> Scenario:
+    """The rated protocol at any frequency and amplitude: gradient loading C = 200 N.m/rad,
+    the sine faded in over RATED_RAMP_S, limits on (the bandwidth experiment's step)."""
+    return Scenario(
+        f"rated-sine-{f_hz:g}hz-{amplitude_rad:.3g}rad",
+        f"theta_ref = {amplitude_rad:.3g} sin(2 pi {f_hz:g} t) rad faded in over {RATED_RAMP_S:g} s, "
+        f"C = {RATED_C:g} N.m/rad, limits on",
+        Sine(amplitude_rad, f_hz, ramp_s=RATED_RAMP_S), LoadCalculator(RATED_C), limits=True,
+        duration_s=duration_s, tags=("rated",))
+
+
 SCENARIOS = _build()
 DEFAULT_TUNING_SCENARIO = "rated-sine-1hz"
 
