@@ -22,7 +22,7 @@ import pytest
 import yaml
 
 from elsd.bus import open_bus
-from elsd.control import Controller
+from elsd.control import ControlOptions, Controller, actuator_model
 from elsd.gains import default_gain_path, load_gain_file
 from elsd.protocol import Receiver, Transmitter, default_protocol
 from elsd.protocol.codec import CRC8_TABLE
@@ -32,7 +32,7 @@ from elsd.sim.scenario import (
     SIG_DDT_REF, SIG_DT_REF, SIG_OMEGA_REF, SIG_T_DIST, SIG_T_REF, SIG_THETA_REF, get_scenario,
 )
 from plant_emulator.config import DEFAULT_PATH, load_config
-from plant_emulator.model import ALL_EFFECTS, Plant
+from plant_emulator.model import ALL_EFFECTS, X_OMEGA_A, X_THETA_A, Plant
 from plant_emulator.node import Bench, Disturbance
 from plant_emulator.params import ConfigError, load_params
 
@@ -350,6 +350,15 @@ def _await_answers(bus, rx, cycle, timeout=10.0):
     return got
 
 
+def _step(ctrl: Controller, sig, k: int, torque: float, theta_a: float, omega_a: float) -> float:
+    """The controller on the samples of period k, as the daemon's loop calls it: the torque and
+    the encoder at t_k, the profile's references for this period and the two after it."""
+    k1, k2 = min(k + 1, sig.shape[1] - 1), min(k + 2, sig.shape[1] - 1)
+    return ctrl.step(torque, sig[SIG_T_REF, k], sig[SIG_DT_REF, k], sig[SIG_DDT_REF, k], theta_a,
+                     omega_a, sig[SIG_THETA_REF, k], sig[SIG_OMEGA_REF, k], sig[SIG_THETA_REF, k1],
+                     sig[SIG_OMEGA_REF, k1], sig[SIG_THETA_REF, k2], sig[SIG_OMEGA_REF, k2])
+
+
 def drive_lock_step(bus, setup: SimSetup, controller, enable):
     """A minimal daemon: per cycle ACT_CMD(k), SYNC(k) with the command computed from the
     answers to SYNC(k-1), then the answers to SYNC(k). Returns the torque trace."""
@@ -363,16 +372,18 @@ def drive_lock_step(bus, setup: SimSetup, controller, enable):
             bus.send(d.heartbeat())
         bus.send(d.act(k, sig[SIG_THETA_REF, k], sig[SIG_OMEGA_REF, k]))
         bus.send(d.sync(k, u, enable=enable))
-        torque[k] = _await_answers(bus, rx, k)["TORQUE"]["T_S"]
+        answers = _await_answers(bus, rx, k)
+        torque[k] = answers["TORQUE"]["T_S"]
         if ctrl is not None:
-            u = ctrl.step(torque[k], sig[SIG_T_REF, k], sig[SIG_DT_REF, k], sig[SIG_DDT_REF, k])
+            u = _step(ctrl, sig, k, torque[k], answers["ACT_FB"]["THETA_A"], answers["ACT_FB"]["OMEGA_A"])
     assert rx.counts.dropped() == 0
     return torque
 
 
 def _controller(setup: SimSetup, name: str) -> Controller:
     gains = load_gain_file(default_gain_path(f"{name}_gwo")).gains
-    return Controller(name, gains, PARAMS.loading_model(), setup.u_max, setup.dt)
+    return Controller(name, gains, PARAMS.loading_model(), setup.u_max, setup.dt,
+                      options=setup.options, actuator=actuator_model(PARAMS))
 
 
 def _via_dbc(message: str, signal: str, value: float) -> float:
@@ -391,8 +402,9 @@ def offline_through_the_dbc(setup: SimSetup, controller) -> np.ndarray:
     u_applied = 0.0                                 # the command computed one period earlier
     for k in range(sig.shape[1]):
         torque[k] = _via_dbc("TORQUE", "T_S", plant.torque)
-        u = 0.0 if ctrl is None else ctrl.step(torque[k], sig[SIG_T_REF, k], sig[SIG_DT_REF, k],
-                                               sig[SIG_DDT_REF, k])
+        u = 0.0 if ctrl is None else _step(ctrl, sig, k, torque[k],
+                                           _via_dbc("ACT_FB", "THETA_A", plant.x[X_THETA_A]),
+                                           _via_dbc("ACT_FB", "OMEGA_A", plant.x[X_OMEGA_A]))
         plant.advance(u_applied, _via_dbc("ACT_CMD", "THETA_A_REF", sig[SIG_THETA_REF, k]),
                       _via_dbc("ACT_CMD", "OMEGA_A_REF", sig[SIG_OMEGA_REF, k]), sig[SIG_T_DIST, k], setup.dt)
         u_applied = _via_dbc("SYNC", "U_D", u)
@@ -404,13 +416,16 @@ def offline_through_the_dbc(setup: SimSetup, controller) -> np.ndarray:
 # back, theta_ref in 10 urad steps (+-5 mN.m through K_s = 1000 N.m/rad). The bound, 10 mN.m,
 # is one theta_ref step of shaft torque; measured: closed loop 0.65 mN.m max (0.16 rms) on a
 # 100 N.m sine.
-@pytest.mark.parametrize("scenario, controller, enable, config", [
-    ("rated-sine-1hz", "stsmc", 1, {}),
-    ("rated-extra-1hz", None, 0, {"plant": {"limits": False, "disturbance": True}}),
+@pytest.mark.parametrize("scenario, controller, enable, config, options", [
+    ("rated-sine-1hz", "stsmc", 1, {}, ControlOptions()),
+    ("rated-extra-1hz", None, 0, {"plant": {"limits": False, "disturbance": True}}, ControlOptions()),
+    ("rated-sine-5hz", "stsmc", 1, {}, ControlOptions("motion", "eso", 50.0)),
+    ("rated-sine-10hz", "pid", 1, {}, ControlOptions("motion")),
+    ("rated-sine-5hz", "pid", 1, {}, ControlOptions(observer="eso")),
 ])
 def test_lock_step_over_the_bus_reproduces_the_offline_engine(hub, tmp_path, scenario, controller,
-                                                             enable, config):
-    setup = SimSetup(get_scenario(scenario).with_(duration_s=1.0), PARAMS)
+                                                             enable, config, options):
+    setup = SimSetup(get_scenario(scenario).with_(duration_s=1.0), PARAMS, options=options)
     process = _emulator(hub, tmp_path, {"mode": "lock-step", **config})
     try:
         with open_bus({"interface": "unix", "channel": hub}) as bus:

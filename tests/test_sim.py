@@ -7,6 +7,7 @@ import sys
 import numpy as np
 import pytest
 
+from elsd.control import ControlOptions
 from elsd.metrics import iae, step_info
 from elsd.reference import BandLimitedRandom, Chirp, CsvProfile, Sine
 from elsd.sim.engine import SimSetup, simulate_batch, simulate_fast
@@ -20,28 +21,32 @@ PID = {"Kp": 0.3, "Ki": 0.3, "Kd": 0.002}
 INTERPRETED = r"""
 import json, sys
 import numpy as np
+from elsd.control import ControlOptions
 from elsd.sim.engine import SimSetup, simulate_reference
 from elsd.sim.scenario import get_scenario
 from plant_emulator.params import load_params
 name, ctrl, gains, out = sys.argv[1], sys.argv[2], json.loads(sys.argv[3]), sys.argv[4]
-setup = SimSetup(get_scenario(name).with_(duration_s=1.0), load_params())
+options = ControlOptions(*json.loads(sys.argv[5]))
+setup = SimSetup(get_scenario(name).with_(duration_s=1.0), load_params(), options=options)
 run = simulate_reference(setup, None if ctrl == "none" else ctrl, gains)
 np.save(out, run.torque)
 """
 
 
-@pytest.mark.parametrize("name,ctrl,gains", [
-    ("rated-sine-1hz", "stsmc", STSMC), ("rated-sine-5hz", "pid", PID),
-    ("thesis-extra-1hz", "none", None)])
-def test_fast_engine_matches_interpreted_reference(tmp_path, name, ctrl, gains):
+@pytest.mark.parametrize("name,ctrl,gains,options", [
+    ("rated-sine-1hz", "stsmc", STSMC, ()), ("rated-sine-5hz", "pid", PID, ()),
+    ("thesis-extra-1hz", "none", None, ()),
+    ("rated-sine-5hz", "stsmc", STSMC, ("motion", "eso", 50.0)), ("rated-sine-10hz", "pid", PID, ("motion",)),
+    ("rated-sine-5hz", "pid", PID, ("reference", "eso", 20.0)), ("rated-sine-5hz", "stsmc", STSMC, ("encoder",))])
+def test_fast_engine_matches_interpreted_reference(tmp_path, name, ctrl, gains, options):
     # The reference loop runs with NUMBA_DISABLE_JIT=1: every kernel executes as plain Python,
     # so this also checks that compilation does not change the arithmetic.
     out = tmp_path / "ref.npy"
     env = dict(os.environ, NUMBA_DISABLE_JIT="1")
-    subprocess.run([sys.executable, "-c", INTERPRETED, name, ctrl, json.dumps(gains), str(out)],
-                   check=True, env=env, timeout=600)
+    subprocess.run([sys.executable, "-c", INTERPRETED, name, ctrl, json.dumps(gains), str(out),
+                    json.dumps(options)], check=True, env=env, timeout=600)
     ref = np.load(out)
-    setup = SimSetup(get_scenario(name).with_(duration_s=1.0), P)
+    setup = SimSetup(get_scenario(name).with_(duration_s=1.0), P, options=ControlOptions(*options))
     fast = simulate_fast(setup, None if ctrl == "none" else ctrl, gains).torque
     assert np.max(np.abs(fast - ref)) <= 1e-9 * np.max(np.abs(ref))
 
