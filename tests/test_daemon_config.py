@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from elsd.daemon.config import DEFAULT_PATH, load_config
+from elsd.control import DEFAULT_OBSERVER_BANDWIDTH_HZ, ControlOptions
+from elsd.daemon.config import DEFAULT_PATH, control_options, load_config
 from elsd.gains import default_gain_path
 from plant_emulator.params import ConfigError
 
@@ -55,6 +56,21 @@ def test_pid_defaults_to_the_shipped_gwo_pid_gains(tmp_path):
     assert c.gain_file_path == default_gain_path("pid_gwo") and c.gain_file.controller == "pid"
 
 
+def test_the_switches_are_the_gain_files_unless_the_configuration_sets_them(tmp_path):
+    gain_doc = yaml.safe_load(default_gain_path("pid_gwo").read_text())
+    gain_doc.update(compensation="motion", observer="eso", observer_bandwidth_hz=30.0)
+    (tmp_path / "g.yaml").write_text(yaml.safe_dump(gain_doc))
+    base = {"controller": {"type": "pid", "gain_file": "g.yaml"}}
+    c = load_config(write(tmp_path, base))
+    assert control_options(c, c.gain_file) == ControlOptions("motion", "eso", 30.0)
+    c = load_config(write(tmp_path, {"controller": {**base["controller"], "compensation": "none",
+                                                    "observer_bandwidth_hz": 60.0}}))
+    assert control_options(c, c.gain_file) == ControlOptions("none", "eso", 60.0)
+    c = load_config(write(tmp_path, {"controller": {"compensation": "motion", "observer": "eso"}}))
+    assert control_options(c, c.gain_file) == ControlOptions("motion", "eso", DEFAULT_OBSERVER_BANDWIDTH_HZ)
+    assert control_options(load_config(), load_config().gain_file) == ControlOptions()
+
+
 def test_5_khz_is_allowed(tmp_path):
     c = load_config(write(tmp_path, {"period_s": 0.0002, "realtime": {"spin_s": 0.00005}}))
     assert c.period_s == 0.0002
@@ -96,6 +112,11 @@ def test_gain_file_is_relative_to_the_configuration_file(tmp_path):
     ({"controller": {"type": "pid", "gain_file": str(default_gain_path("stsmc_gwo"))}},
      "field controller.gain_file"),
     ({"plant_params": "missing.yaml"}, "field plant_params"),
+    ({"controller": {"compensation": "feedforward"}}, "field controller.compensation: must be one of none, motion"),
+    ({"controller": {"compensation": True}}, "field controller.compensation"),
+    ({"controller": {"observer": "dob"}}, "field controller.observer: must be one of none, eso"),
+    ({"controller": {"observer_bandwidth_hz": 0.0}}, "field controller.observer_bandwidth_hz: must be in [0.1, 200] Hz"),
+    ({"controller": {"observer_bandwidth_hz": "fast"}}, "field controller.observer_bandwidth_hz"),
     ({"limits": {"torque_margin": 0.5}}, "field limits.torque_margin"),
     ({"supervisor": {"torque_timeout_periods": 0}}, "field supervisor.torque_timeout_periods"),
     ({"supervisor": {"ramp_down_s": -1}}, "field supervisor.ramp_down_s"),

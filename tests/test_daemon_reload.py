@@ -90,3 +90,35 @@ def test_prepare_refuses_an_invalid_file(tmp_path):
     path.write_text(yaml.safe_dump(doc))
     with pytest.raises(ConfigError, match="gains.Kp.value"):
         prepare(path, "pid", MODEL, PARAMS.U_d_max, DT)
+
+
+def test_a_reload_that_turns_the_observer_on_finds_its_estimate_converged(tmp_path):
+    # The observer runs whatever the switch says; a reload into a file with `observer: eso`
+    # keeps its state, so the new law compensates the disturbance from the next sample on.
+    # Loop: the PID on the loading model T'' = K1 u - K2 T' - K3 T + d, one period of delay.
+    from elsd.control import S_ESO
+    K1, K2, K3 = MODEL[:3]
+    d = 3000.0
+    doc = yaml.safe_load(default_gain_path("pid_gwo").read_text())
+    doc["observer"] = "eso"
+    for name, value in {"Kp": 0.05, "Ki": 1.0, "Kd": 0.001}.items():   # settles on this model
+        doc["gains"][name]["value"] = value
+    path = tmp_path / "pid_eso.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    prepared = prepare(path, "pid", MODEL, PARAMS.U_d_max, DT)
+    old = Controller("pid", prepared.gain_file.gains, MODEL, PARAMS.U_d_max, DT)
+    T = dT = applied = 0.0
+    for _ in range(1000):
+        u = old.step(T, 50.0, 0.0, 0.0)
+        for _ in range(10):
+            dT += (K1 * applied - K2 * dT - K3 * T + d) * DT / 10
+            T += dT * DT / 10
+        applied = u
+    new = Controller("pid", prepared.gain_file.gains, MODEL, PARAMS.U_d_max, DT)
+    new.state[:] = old.state
+    swap(new, prepared.coef, error=50.0 - T, dt_ref=0.0)
+    assert np.array_equal(new.state, old.state)          # same gains: nothing shifted, nothing reset
+    u_old, u_new = old.step(T, 50.0, 0.0, 0.0), new.step(T, 50.0, 0.0, 0.0)
+    estimate = new.state[S_ESO + 2]
+    assert abs(estimate - d) < 0.01 * d
+    assert u_new - u_old == pytest.approx(-estimate / K1, rel=1e-9)

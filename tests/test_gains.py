@@ -13,6 +13,7 @@ import yaml
 
 from elsd import gains
 from elsd.gains import CONTROLLER_GAINS, GainFile, default_gain_path, load_gain_file, write_gain_file
+from elsd.control import DEFAULT_OBSERVER_BANDWIDTH_HZ, ControlOptions
 from plant_emulator.params import ConfigError
 
 # A Ziegler-Nichols PID: the thesis' Kp = 35.1 exceeds Table 4.4's 25 yet is admissible (Ki, Kd made up).
@@ -103,6 +104,26 @@ def test_write_then_load_gives_an_equal_object(tmp_path, gain_file):
     path = tmp_path / "gains.yaml"
     write_gain_file(path, gain_file)
     assert load_gain_file(path, expect_controller=gain_file.controller) == gain_file
+
+
+def test_a_file_without_the_switches_runs_the_thesis_law_and_a_written_one_keeps_them(tmp_path):
+    loaded = load_gain_file(write_document(tmp_path, PID_DOCUMENT))
+    assert (loaded.compensation, loaded.observer, loaded.observer_bandwidth_hz) == ("none", "none", None)
+    assert loaded.options == ControlOptions()
+    for name in gains.DEFAULT_GAIN_FILES:
+        assert load_gain_file(default_gain_path(name)).options == ControlOptions()
+    switched = replace(PID_GAIN_FILE, compensation="motion", observer="eso", observer_bandwidth_hz=80.0)
+    path = tmp_path / "switched.yaml"
+    write_gain_file(path, switched)
+    assert load_gain_file(path) == switched
+    assert load_gain_file(path).options == ControlOptions("motion", "eso", 80.0)
+    doc = yaml.safe_load(path.read_text())
+    assert (doc["compensation"], doc["observer"], doc["observer_bandwidth_hz"]) == ("motion", "eso", 80.0)
+    # eso without a bandwidth: the default one; the range scales with the period
+    no_bandwidth = load_gain_file(write_document(tmp_path, {**PID_DOCUMENT, "observer": "eso"}))
+    assert no_bandwidth.options == ControlOptions("none", "eso", DEFAULT_OBSERVER_BANDWIDTH_HZ)
+    slow = {**PID_DOCUMENT, "period_s": 0.005, "observer": "eso", "observer_bandwidth_hz": 41.0}
+    assert "[0.1, 40] Hz" in refusal(write_document(tmp_path, slow))
 
 
 def test_numpy_numbers_from_the_optimizer_are_written_as_plain_numbers(tmp_path):
@@ -296,6 +317,19 @@ PID_REFUSALS = [
     ("created_words", edit("created_utc", "last Tuesday Z"), ["'created_utc'", "ISO-8601"]),
     ("created_number", edit("created_utc", 1738324800), ["'created_utc'", "ISO-8601"]),
     ("notes_not_str", edit("notes", 5), ["'notes'", "string"]),
+    ("compensation_other", edit("compensation", "feedforward"), ["'compensation'", "none, motion"]),
+    ("compensation_bool", edit("compensation", True), ["'compensation'", "none, motion"]),
+    ("compensation_null", edit("compensation", None), ["'compensation'", "none, motion"]),
+    ("observer_other", edit("observer", "dob"), ["'observer'", "none, eso"]),
+    ("observer_bandwidth_without_eso", edit("observer_bandwidth_hz", 50.0),
+     ["'observer_bandwidth_hz'", "only with 'observer: eso'"]),
+]
+WITH_ESO = {**PID_DOCUMENT, "observer": "eso"}
+ESO_REFUSALS = [
+    ("bandwidth_string", edit("observer_bandwidth_hz", "50 Hz"), ["'observer_bandwidth_hz'", "number"]),
+    ("bandwidth_zero", edit("observer_bandwidth_hz", 0.0), ["'observer_bandwidth_hz'", "[0.1, 200] Hz"]),
+    ("bandwidth_above", edit("observer_bandwidth_hz", 250.0), ["'observer_bandwidth_hz'", "[0.1, 200] Hz"]),
+    ("bandwidth_nan", edit("observer_bandwidth_hz", float("nan")), ["'observer_bandwidth_hz'", "finite"]),
 ]
 STSMC_REFUSALS = [
     ("gains_of_other_controller", edit("controller", "pid"), ["'gains.q'", "Kp, Ki, Kd"]),
@@ -308,7 +342,8 @@ STSMC_REFUSALS = [
 
 
 REFUSALS = [(name, PID_DOCUMENT, change, words) for name, change, words in PID_REFUSALS] + [
-    (f"stsmc_{name}", STSMC_DOCUMENT, change, words) for name, change, words in STSMC_REFUSALS]
+    (f"stsmc_{name}", STSMC_DOCUMENT, change, words) for name, change, words in STSMC_REFUSALS] + [
+    (f"eso_{name}", WITH_ESO, change, words) for name, change, words in ESO_REFUSALS]
 
 
 @pytest.mark.parametrize("document, change, words", [r[1:] for r in REFUSALS], ids=[r[0] for r in REFUSALS])
