@@ -23,6 +23,7 @@ import pytest
 import yaml
 
 from elsd.bus import open_bus
+from elsd.control import ControlOptions
 from elsd.daemon.control_socket import request as ctl_request
 from elsd.daemon.demo import LocalBench, daemon_config, python_module, stop_process
 from elsd.gains import default_gain_path, load_gain_file
@@ -183,7 +184,7 @@ def ended_by_a_timeout(summary: dict) -> bool:
 
 
 def closed_loop_run(tmp_path: Path, bus: BusUnderTest, period: float, duration: float,
-                    mode: str) -> tuple[dict, list]:
+                    mode: str, controller: dict | None = None) -> tuple[dict, list]:
     """One autostarted run of PROFILE; the daemon's summary.json and the SYNCs a sniffer saw.
 
     A late answer or a short stall of the host costs a stale sample, not the run (the timeouts
@@ -198,7 +199,8 @@ def closed_loop_run(tmp_path: Path, bus: BusUnderTest, period: float, duration: 
         with Rig(folder, fresh_bus(bus, attempt), period,
                  emulator={"mode": mode, "drive": {"watchdog_timeout_s": EMULATOR_WATCHDOG_S,
                                                    "max_cycle_gap": 15}},
-                 daemon={"supervisor": {"torque_timeout_periods": 20}}) as rig:
+                 daemon={"supervisor": {"torque_timeout_periods": 20},
+                         "controller": controller or {}}) as rig:
             rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(duration))
             status = rig.wait_exit(duration * bus.time_scale + 60)
             summary = rig.summary()
@@ -246,6 +248,26 @@ def test_closed_loop_over_the_bus_has_the_offline_iae(tmp_path, bus_under_test, 
     assert run["iae_nm_s"] == pytest.approx(offline.cost, rel=0.10), (run["loop"], offline.cost)
     for name in ("summary", "rrd", "can_log", "log"):
         assert Path(summary["files"][name]).exists(), name
+
+
+@pytest.mark.slow
+def test_the_daemon_runs_motion_compensation_and_the_observer_live_with_the_offline_iae(
+        tmp_path, bus_under_test):
+    """The compensation takes ACT_FB's encoder and the profile's references on the bus, the
+    observer the commands the drive applied: the run over the bus is the offline one."""
+    duration = 3.0
+    switches = {"compensation": "motion", "observer": "eso", "observer_bandwidth_hz": 20.0}
+    summary, _ = closed_loop_run(tmp_path, bus_under_test, LOGIC_PERIOD_S, duration, "lock-step",
+                                 switches)
+    run = summary["runs"][0]
+    assert run["outcome"] == "completed" and run["samples"] == round(duration / LOGIC_PERIOD_S)
+    gains = load_gain_file(summary["gain_file"]).gains
+    setup = SimSetup(get_scenario(PROFILE).with_(duration_s=duration), load_params(), LOGIC_PERIOD_S)
+    offline = simulate_fast(dataclasses.replace(setup, options=ControlOptions("motion", "eso", 20.0)),
+                            "stsmc", gains)
+    without = simulate_fast(setup, "stsmc", gains)
+    assert run["iae_nm_s"] == pytest.approx(offline.cost, rel=0.10), (run["loop"], offline.cost)
+    assert offline.cost < 0.8 * without.cost       # the switches are on, not ignored
 
 
 @pytest.mark.slow
