@@ -147,9 +147,9 @@ class SimSetup:
     params: PlantParams
     dt: float = 1e-3
     substep_s: float = 1e-4
-    options: ControlOptions = ControlOptions()     # compensation and observer of the controller
     model: PlantParams | None = None
     protect: bool = True
+    options: ControlOptions = ControlOptions()     # compensation and observer of the controller
 
     @property
     def controller_model(self) -> PlantParams:
