@@ -15,7 +15,7 @@ over [t_k, t_{k+1}) without delay.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit, prange
@@ -97,12 +97,25 @@ def _batch(kind, coefs, p, flags, sig, dt, n_sub, metric):
 
 @dataclass(frozen=True)
 class SimSetup:
-    """Everything fixed across the runs of one tuning or experiment."""
+    """Everything fixed across the runs of one tuning or experiment.
+
+    params is the plant simulated; model, the plant the controller is designed for (its
+    loading model K1..K6, its actuator model and saturation): None means params itself. A plant
+    corner is a setup whose params differ from its model. options: the controller's switches."""
     scenario: Scenario
     params: PlantParams
     dt: float = 1e-3
     substep_s: float = 1e-4
-    options: ControlOptions = ControlOptions()     # compensation and observer of the controller
+    model: PlantParams | None = None
+    options: ControlOptions = ControlOptions()
+
+    @property
+    def controller_model(self) -> PlantParams:
+        return self.params if self.model is None else self.model
+
+    def on(self, params: PlantParams) -> "SimSetup":
+        """The same setup with the plant replaced, the controller's model kept."""
+        return replace(self, params=params, model=self.controller_model)
 
     @property
     def n_sub(self) -> int:
@@ -110,14 +123,15 @@ class SimSetup:
 
     @property
     def u_max(self) -> float:
-        return self.params.U_d_max if self.scenario.limits else np.inf
+        return self.controller_model.U_d_max if self.scenario.limits else np.inf
 
     def signals(self) -> np.ndarray:
         return self.scenario.signals(self.dt, self.params)
 
     def coefficients(self, controller: str, gains) -> np.ndarray:
-        return coefficients(controller, gains, self.params.loading_model(), self.u_max, self.dt,
-                            options=self.options, actuator=actuator_model(self.params))
+        m = self.controller_model
+        return coefficients(controller, gains, m.loading_model(), self.u_max, self.dt,
+                            options=self.options, actuator=actuator_model(m))
 
     def kind(self, controller: str | None) -> int:
         from elsd.control import KINDS
@@ -173,8 +187,9 @@ def simulate_reference(setup: SimSetup, controller: str | None, gains=None, metr
     plant = Plant(setup.params, setup.substep_s, setup.scenario.flags)
     ctrl = None
     if setup.kind(controller) != KIND_OPEN_LOOP:
-        ctrl = Controller(controller, gains, setup.params.loading_model(), setup.u_max, setup.dt,
-                          options=setup.options, actuator=actuator_model(setup.params))
+        m = setup.controller_model
+        ctrl = Controller(controller, gains, m.loading_model(), setup.u_max, setup.dt,
+                          options=setup.options, actuator=actuator_model(m))
     trace = np.zeros((TRACE_ROWS, n))
     weight = {"iae": lambda e, t: abs(e), "ise": lambda e, t: e * e, "itae": lambda e, t: t * abs(e)}[metric]
     cost = 0.0
