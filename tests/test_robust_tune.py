@@ -11,6 +11,7 @@ from elsd.sim.engine import SimSetup, simulate_fast
 from elsd.sim.scenario import get_scenario
 from elsd.tune import robust
 from elsd.sim.corners import corners
+from elsd.sim.margin import instability
 from elsd.tune.robust import RISKS, RobustCost, ScenarioSet, risk
 from elsd.tune.tuner import gain_file_cost, tune_robust
 from plant_emulator.params import load_params
@@ -34,7 +35,8 @@ def test_worst_is_the_largest_run_cost_and_mean_plus_2std_uses_the_population_st
 
 def test_the_robust_cost_is_the_risk_over_every_scenario_on_every_corner():
     pack = np.array([[STSMC[n] for n in ("q", "Y1", "Y2")], [100.0, 0.01, 10.0]])
-    cost = RobustCost(P, "stsmc", TINY, "worst")
+    # margin 1: the loop must be stable on the nominal plant (today's STSMC has a K1 margin < 2)
+    cost = RobustCost(P, "stsmc", replace(TINY, k1_margin=1.0), "worst")
     plants = corners(P)
     assert [(c.scenario, c.corner) for c in cost.cases] == [(s, c) for s in TINY.scenarios for c in TINY.corners]
     # each run: the corner plant under a controller designed for the nominal one
@@ -58,24 +60,26 @@ def test_an_infeasible_vector_ranks_after_every_feasible_one_by_the_share_of_run
     pack = np.array([[100.0, 0.01, 10.0], [1000.0, 15.0, 30.0]])      # trips once; trips everywhere
     lost = []
     for gains in pack:
-        runs = [simulate_fast(c.setup, "stsmc", gains, sig=c.sig) for c in (*cost.cases, cost.margin_case)]
+        runs = [simulate_fast(c.setup, "stsmc", gains, sig=c.sig) for c in cost.cases]
+        # each run's share cut off by its trip, and the margin test (not made: counted as failed)
         lost.append(np.mean([1 - r.trip_sample / c.sig.shape[1] if r.tripped else 0.0
-                             for r, c in zip(runs, (*cost.cases, cost.margin_case))]))
+                             for r, c in zip(runs, cost.cases)] + [1.0]))
     assert 0 < lost[0] < lost[1] <= 1
     np.testing.assert_allclose(cost(pack), cost.infeasible_floor * (1 + np.array(lost)), rtol=1e-12)
 
 
 def test_a_gain_vector_that_loses_the_k1_margin_is_infeasible():
     # today's GWO-PID has a gain margin of about 1.14 on K1: every run of the set passes, the
-    # K1 x 2 run trips; the STSMC keeps the margin
+    # margin scan's test at K1 x 2 fails; the ZN-PID keeps the margin
     nominal = replace(TINY, corners=("nominal",))
     pid = [load_gain_file(default_gain_path("pid_gwo")).gains[n] for n in ("Kp", "Ki", "Kd")]
     cost = RobustCost(P, "pid", nominal, "worst")
     assert np.all(np.isfinite(cost.runs([pid]))) and not cost.margin_kept([pid])[0]
-    assert not cost.feasible(cost([pid])[0])
+    assert instability(cost.margin_setup, "pid", pid, 2.0) is not None
+    assert cost([pid])[0] == pytest.approx(cost.infeasible_floor * (1 + 1 / (len(cost.cases) + 1)))
     assert np.isfinite(RobustCost(P, "pid", replace(nominal, k1_margin=1.0), "worst")([pid])[0])
-    stsmc = RobustCost(P, "stsmc", nominal, "worst")
-    assert stsmc.margin_kept([[STSMC[n] for n in ("q", "Y1", "Y2")]])[0]
+    zn = [load_gain_file(default_gain_path("pid_zn")).gains[n] for n in ("Kp", "Ki", "Kd")]
+    assert cost.margin_kept([zn])[0] and cost.feasible(cost([zn])[0])
 
 
 def test_the_robust_tune_writes_its_provenance_and_its_cost_is_reproducible():
@@ -91,8 +95,8 @@ def test_the_robust_tune_writes_its_provenance_and_its_cost_is_reproducible():
 
 def test_tune_set_writes_a_robust_gain_file_whose_cost_recomputes(tmp_path):
     out = tmp_path / "r.yaml"
-    assert main(["tune", "--controller", "stsmc", "--set", "robust", "--risk", "mean+2std", "--agents", "3",
-                 "--iterations", "1", "--seed", "4", "--compensation", "motion", "--observer", "eso",
+    assert main(["tune", "--controller", "stsmc", "--set", "robust", "--risk", "mean+2std", "--agents", "4",
+                 "--iterations", "1", "--seed", "4", "--bounds", "q=100:400,Y1=0.003:0.01,Y2=1:3", "--compensation", "motion", "--observer", "eso",
                  "--quiet", "--out", str(out)]) == 0
     gf = load_gain_file(out, expect_controller="stsmc")
     assert gf.scenario == "robust" and gf.robust.risk == "mean+2std"
@@ -110,6 +114,8 @@ def test_tune_set_writes_a_robust_gain_file_whose_cost_recomputes(tmp_path):
     (["--set", "robust", "--scenario", "rated-sine-5hz"], "drop --scenario"),
     (["--set", "robust", "--method", "zn"], "drop --method zn"),
     (["--method", "zn", "--compensation", "motion"], "drop --compensation and --observer"),
+    (["--set", "robust", "--agents", "3", "--iterations", "1", "--bounds", "Kp=10:25"],
+     "no gain vector tried keeps every run untripped and the K1 margin 2; widen --bounds"),
 ])
 def test_tune_set_and_risk_reject_bad_values_with_one_line_and_exit_2(tmp_path, capsys, argv, message):
     out = tmp_path / "x.yaml"

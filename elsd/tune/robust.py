@@ -9,15 +9,17 @@ declared risk measure (`RISKS`):
 - mean+2std:  mean + 2 standard deviations (population) over the runs.
 
 A run that trips a protection or diverges makes the gain vector infeasible under either measure.
-The stability-margin constraint (gain margin >= k1_margin on K1 = K_s K_d / (N J_d)) is one more
-run per gain vector, the set's margin scenario on the nominal plant with K1 multiplied by
-k1_margin, which must not trip; its cost does not enter the risk (docs/model.md, "Robust
-tuning", has the measurement behind this choice).
+The stability-margin constraint (gain margin >= k1_margin on K1 = K_s K_d / (N J_d)) is the
+margin scan's own stability test (elsd/sim/margin.py `instability`) at K1 x k1_margin on the
+set's margin scenario, for every gain vector that passes all runs; one that fails it is
+infeasible. A cheaper test, "the K1 x 2 run must not trip", disagreed with the scan on 6 of 60
+compensated STSMCs (docs/model.md, "Robust tuning").
 
 Infeasible is not +inf for the optimizer: in the default box almost no PID passes every run (0
 of 100 random ones without compensation), and a pack of +inf wolves has nothing to follow. An
-infeasible vector costs `infeasible_floor * (1 + lost)`, lost in (0, 1] the mean fraction of
-the runs (margin run included) cut short by their trip, so the pack is led toward feasibility
+infeasible vector costs `infeasible_floor * (1 + lost)`, lost in (0, 1] the mean over the runs
+and the margin test of the fraction each lost (a run: the part after its trip; the margin test:
+all of it when failed, or when not made because a run tripped), so the pack is led toward feasibility
 (Deb's rule: any feasible vector beats any infeasible one, and among infeasible ones, the
 smaller violation wins). The floor is above every feasible risk: an untripped run never sees
 |T| above the torque limit, so |e| <= limit + max|T_ref| bounds each run's cost by M, and both
@@ -25,7 +27,6 @@ measures by 2 M (a population std of values in [0, M] is at most M / 2).
 """
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -35,6 +36,7 @@ from elsd.control import ControlOptions
 from elsd.gains import RobustProvenance
 from elsd.sim.corners import corners
 from elsd.sim.engine import LIM_TORQUE, TRIP_NONE, Batch, SimSetup, simulate_batch
+from elsd.sim.margin import instability
 from elsd.sim.scenario import SIG_T_REF, get_scenario
 from plant_emulator.params import PlantParams
 
@@ -57,9 +59,10 @@ def risk(costs: np.ndarray, measure: str) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ScenarioSet:
-    """scenarios x corners are the runs the risk is taken over; margin_scenario runs once more on
-    the nominal plant with K1 x k1_margin and must not trip. duration_s: None runs each scenario
-    for its own duration, a number shortens them all (quick tunes, tests)."""
+    """scenarios x corners are the runs the risk is taken over; on margin_scenario the loop must
+    stay stable with the nominal plant's K1 x k1_margin. duration_s: None runs each scenario
+    for its own duration, a number shortens the risk's runs (quick tunes, tests; the margin
+    test keeps its scenario's duration, its criteria are fractions of it)."""
 
     name: str
     description: str
@@ -78,11 +81,6 @@ SCENARIO_SETS = {
 }
 DEFAULT_SET = "robust"
 DEFAULT_RISK = "worst"
-
-
-def k1_scaled(params: PlantParams, factor: float) -> PlantParams:
-    """SEAM (wt-prot's margin scan): the plant with K1 multiplied by factor (K_d enters K1 only)."""
-    return dataclasses.replace(params, K_d=params.K_d * factor)
 
 
 @dataclass(frozen=True)
@@ -116,8 +114,8 @@ class RobustCost:
         plants = {n: every[n] for n in names}
         self.cases = [self._case(name, corner, plant)
                       for name in scenario_set.scenarios for corner, plant in plants.items()]
-        self.margin_case = self._case(scenario_set.margin_scenario, f"K1 x {scenario_set.k1_margin:g}",
-                                      k1_scaled(params, scenario_set.k1_margin))
+        # the margin test's criteria are fractions of the scan's own run: never shortened
+        self.margin_setup = SimSetup(get_scenario(scenario_set.margin_scenario), params, dt, options=options)
         self.infeasible_floor = 2.0 * max(self._cost_bound(c) for c in self.cases)
 
     def _case(self, scenario: str, corner: str, plant: PlantParams) -> Case:
@@ -137,26 +135,29 @@ class RobustCost:
 
     def _batches(self, pack) -> list[Batch]:
         pack = np.atleast_2d(pack)
-        return [simulate_batch(c.setup, self.controller, pack, self.metric, c.sig)
-                for c in (*self.cases, self.margin_case)]
+        return [simulate_batch(c.setup, self.controller, pack, self.metric, c.sig) for c in self.cases]
 
     def runs(self, pack) -> np.ndarray:
         """Cost of every run (cases x gain vectors), in self.cases' order; +inf where it tripped."""
-        return np.stack([b.costs for b in self._batches(pack)[:-1]])
+        return np.stack([b.costs for b in self._batches(pack)])
 
     def margin_kept(self, pack) -> np.ndarray:
-        """True where the K1 x k1_margin run neither trips nor diverges."""
-        return self._batches(pack)[-1].trips == TRIP_NONE
+        """True where the loop is stable with K1 x k1_margin (the margin scan's test)."""
+        return np.array([instability(self.margin_setup, self.controller, gains, self.set.k1_margin) is None
+                         for gains in np.atleast_2d(pack)], dtype=bool)
 
     def __call__(self, pack) -> np.ndarray:
+        pack = np.atleast_2d(pack)
         batches = self._batches(pack)
         lost = np.stack([np.where(b.trips == TRIP_NONE, 0.0, 1.0 - b.samples / c.sig.shape[1])
-                         for b, c in zip(batches, (*self.cases, self.margin_case))])
-        tripped = np.any(np.stack([b.trips for b in batches]) != TRIP_NONE, axis=0)
-        costs = np.stack([b.costs for b in batches[:-1]])
-        feasible_risk = risk(np.where(tripped, 0.0, costs), self.measure)
-        return np.where(tripped, self.infeasible_floor * (1.0 + np.maximum(lost.mean(axis=0), 1e-12)),
-                        feasible_risk)
+                         for b, c in zip(batches, self.cases)])
+        passed = np.all(lost == 0.0, axis=0)
+        margin = np.zeros(len(pack), dtype=bool)
+        margin[passed] = self.margin_kept(pack[passed])
+        lost = np.vstack([lost, np.where(margin, 0.0, 1.0)]).mean(axis=0)
+        costs = np.stack([b.costs for b in batches])
+        return np.where(passed & margin, risk(np.where(passed, costs, 0.0), self.measure),
+                        self.infeasible_floor * (1.0 + lost))
 
     def feasible(self, cost: float) -> bool:
         return cost < self.infeasible_floor
