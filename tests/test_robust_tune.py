@@ -114,7 +114,7 @@ def test_tune_set_writes_a_robust_gain_file_whose_cost_recomputes(tmp_path):
     (["--set", "robust", "--scenario", "rated-sine-5hz"], "drop --scenario"),
     (["--set", "robust", "--method", "zn"], "drop --method zn"),
     (["--method", "zn", "--compensation", "motion"], "drop --compensation and --observer"),
-    (["--set", "robust", "--agents", "3", "--iterations", "1", "--bounds", "Kp=10:25"],
+    (["--set", "robust", "--agents", "3", "--iterations", "1", "--bounds", "Kp=10:25", "--quiet"],
      "no gain vector tried keeps every run untripped and the K1 margin 2; widen --bounds"),
 ])
 def test_tune_set_and_risk_reject_bad_values_with_one_line_and_exit_2(tmp_path, capsys, argv, message):
