@@ -60,10 +60,15 @@ def test_an_infeasible_vector_ranks_after_every_feasible_one_by_the_share_of_run
     pack = np.array([[100.0, 0.01, 10.0], [1000.0, 15.0, 30.0]])      # trips once; trips everywhere
     lost = []
     for gains in pack:
-        runs = [simulate_fast(c.setup, "stsmc", gains, sig=c.sig) for c in cost.cases]
-        # each run's share cut off by its trip, and the margin test (not made: counted as failed)
-        lost.append(np.mean([1 - r.trip_sample / c.sig.shape[1] if r.tripped else 0.0
-                             for r, c in zip(runs, cost.cases)] + [1.0]))
+        # the runs in order up to the first trip: its share cut off; the runs after it and the
+        # margin test are not made, and count as lost
+        shares = []
+        for c in cost.cases:
+            run = simulate_fast(c.setup, "stsmc", gains, sig=c.sig)
+            shares.append(1 - run.trip_sample / c.sig.shape[1] if run.tripped else 0.0)
+            if run.tripped:
+                break
+        lost.append((sum(shares) + len(cost.cases) - len(shares) + 1) / (len(cost.cases) + 1))
     assert 0 < lost[0] < lost[1] <= 1
     np.testing.assert_allclose(cost(pack), cost.infeasible_floor * (1 + np.array(lost)), rtol=1e-12)
 
@@ -123,3 +128,14 @@ def test_tune_set_and_risk_reject_bad_values_with_one_line_and_exit_2(tmp_path, 
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
     assert not out.exists()
+
+
+def test_a_trip_in_a_guard_makes_the_gain_vector_infeasible():
+    # today's GWO-PID overshoots the 100 N.m step past the 150 N.m torque limit
+    # (tests/test_protections.py); the step is a guard of the set, not one of its runs
+    guarded = replace(TINY, corners=("nominal",), guards=("rated-step",), k1_margin=1.0)
+    pid = [load_gain_file(default_gain_path("pid_gwo")).gains[n] for n in ("Kp", "Ki", "Kd")]
+    cost = RobustCost(P, "pid", guarded)
+    assert np.all(np.isfinite(cost.runs([pid])))
+    assert not cost.feasible(cost([pid])[0])
+    assert cost.feasible(RobustCost(P, "pid", replace(guarded, guards=()))([pid])[0])

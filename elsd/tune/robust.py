@@ -8,7 +8,9 @@ declared risk measure (`RISKS`):
 - worst:      the largest run cost (min-max tuning);
 - mean+2std:  mean + 2 standard deviations (population) over the runs.
 
-A run that trips a protection or diverges makes the gain vector infeasible under either measure.
+A run that trips a protection or diverges makes the gain vector infeasible under either measure,
+and so does a trip in one of the set's guards, the other rated scenarios (step, random) on the
+nominal plant, which every shipped gain file must pass but whose cost is not the risk's.
 The stability-margin constraint (gain margin >= k1_margin on K1 = K_s K_d / (N J_d)) is the
 margin scan's own stability test (elsd/sim/margin.py `instability`) at K1 x k1_margin on the
 set's margin scenario, for every gain vector that passes all runs; one that fails it is
@@ -17,9 +19,10 @@ compensated STSMCs (docs/model.md, "Robust tuning").
 
 Infeasible is not +inf for the optimizer: in the default box almost no PID passes every run (0
 of 100 random ones without compensation), and a pack of +inf wolves has nothing to follow. An
-infeasible vector costs `infeasible_floor * (1 + lost)`, lost in (0, 1] the mean over the runs
-and the margin test of the fraction each lost (a run: the part after its trip; the margin test:
-all of it when failed, or when not made because a run tripped), so the pack is led toward feasibility
+infeasible vector costs `infeasible_floor * (1 + lost)`, lost in (0, 1] the mean over the runs,
+the guards and the margin test of the fraction each lost (a run: the part after its trip; the
+runs after a trip are not made, to save time, and count as lost, as does the margin test when
+failed or not made), so the pack is led toward feasibility
 (Deb's rule: any feasible vector beats any infeasible one, and among infeasible ones, the
 smaller violation wins). The floor is above every feasible risk: an untripped run never sees
 |T| above the torque limit, so |e| <= limit + max|T_ref| bounds each run's cost by M, and both
@@ -35,7 +38,7 @@ import numpy as np
 from elsd.control import ControlOptions
 from elsd.gains import RobustProvenance
 from elsd.sim.corners import corners
-from elsd.sim.engine import LIM_TORQUE, TRIP_NONE, Batch, SimSetup, simulate_batch
+from elsd.sim.engine import LIM_TORQUE, TRIP_NONE, SimSetup, simulate_batch
 from elsd.sim.margin import instability
 from elsd.sim.scenario import SIG_T_REF, get_scenario
 from plant_emulator.params import PlantParams
@@ -59,17 +62,22 @@ def risk(costs: np.ndarray, measure: str) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ScenarioSet:
-    """scenarios x corners are the runs the risk is taken over; on margin_scenario the loop must
-    stay stable with the nominal plant's K1 x k1_margin. duration_s: None runs each scenario
-    for its own duration, a number shortens the risk's runs (quick tunes, tests; the margin
-    test keeps its scenario's duration, its criteria are fractions of it)."""
+    """scenarios x corners are the runs the risk is taken over; guards, scenarios that must not
+    trip on the nominal plant (their cost is not in the risk); on margin_scenario (run for
+    margin_duration_s) the loop must stay stable with the nominal plant's K1 x k1_margin.
+    duration_s: None runs each scenario for its own duration, a number shortens the risk's and
+    the guards' runs (quick tunes, tests)."""
 
     name: str
     description: str
     scenarios: tuple[str, ...]
     corners: tuple[str, ...] | None     # names in elsd/sim/corners.py; None: all of them
     margin_scenario: str
+    guards: tuple[str, ...] = ()
     k1_margin: float = 2.0
+    # the bandwidth experiment's gain-margin run (elsd/experiments/__init__.py), so that the
+    # constraint and the reported margin are the same test
+    margin_duration_s: float = 4.0
     duration_s: float | None = None
 
 
@@ -77,7 +85,7 @@ SCENARIO_SETS = {
     "robust": ScenarioSet(
         "robust", "rated 1, 5, 10 Hz sines and the rated chirp on the nominal plant and its corners",
         ("rated-sine-1hz", "rated-sine-5hz", "rated-sine-10hz", "rated-chirp"),
-        None, margin_scenario="rated-sine-1hz"),
+        None, margin_scenario="rated-sine-1hz", guards=("rated-step", "rated-random")),
 }
 DEFAULT_SET = "robust"
 DEFAULT_RISK = "worst"
@@ -114,8 +122,10 @@ class RobustCost:
         plants = {n: every[n] for n in names}
         self.cases = [self._case(name, corner, plant)
                       for name in scenario_set.scenarios for corner, plant in plants.items()]
-        # the margin test's criteria are fractions of the scan's own run: never shortened
-        self.margin_setup = SimSetup(get_scenario(scenario_set.margin_scenario), params, dt, options=options)
+        self.guard_cases = [self._case(name, "nominal", params) for name in scenario_set.guards]
+        # the margin test's criteria are fractions of its run: never shortened by duration_s
+        self.margin_setup = SimSetup(get_scenario(scenario_set.margin_scenario).with_(
+            duration_s=scenario_set.margin_duration_s), params, dt, options=options)
         self.infeasible_floor = 2.0 * max(self._cost_bound(c) for c in self.cases)
 
     def _case(self, scenario: str, corner: str, plant: PlantParams) -> Case:
@@ -133,13 +143,11 @@ class RobustCost:
         duration = case.sig.shape[1] * case.setup.dt
         return {"iae": e_max * duration, "ise": e_max**2 * duration, "itae": e_max * duration**2 / 2}[self.metric]
 
-    def _batches(self, pack) -> list[Batch]:
-        pack = np.atleast_2d(pack)
-        return [simulate_batch(c.setup, self.controller, pack, self.metric, c.sig) for c in self.cases]
-
     def runs(self, pack) -> np.ndarray:
         """Cost of every run (cases x gain vectors), in self.cases' order; +inf where it tripped."""
-        return np.stack([b.costs for b in self._batches(pack)])
+        pack = np.atleast_2d(pack)
+        return np.stack([simulate_batch(c.setup, self.controller, pack, self.metric, c.sig).costs
+                         for c in self.cases])
 
     def margin_kept(self, pack) -> np.ndarray:
         """True where the loop is stable with K1 x k1_margin (the margin scan's test)."""
@@ -148,16 +156,24 @@ class RobustCost:
 
     def __call__(self, pack) -> np.ndarray:
         pack = np.atleast_2d(pack)
-        batches = self._batches(pack)
-        lost = np.stack([np.where(b.trips == TRIP_NONE, 0.0, 1.0 - b.samples / c.sig.shape[1])
-                         for b, c in zip(batches, self.cases)])
-        passed = np.all(lost == 0.0, axis=0)
-        margin = np.zeros(len(pack), dtype=bool)
-        margin[passed] = self.margin_kept(pack[passed])
-        lost = np.vstack([lost, np.where(margin, 0.0, 1.0)]).mean(axis=0)
-        costs = np.stack([b.costs for b in batches])
-        return np.where(passed & margin, risk(np.where(passed, costs, 0.0), self.measure),
-                        self.infeasible_floor * (1.0 + lost))
+        cases = (*self.guard_cases, *self.cases)        # the short guards first: they prune most
+        alive = np.ones(len(pack), dtype=bool)          # no trip so far
+        lost = np.ones((len(cases) + 1, len(pack)))     # a run not made (after a trip) is lost
+        costs = np.zeros((len(self.cases), len(pack)))
+        for i, case in enumerate(cases):
+            idx = np.flatnonzero(alive)
+            if idx.size == 0:
+                break
+            b = simulate_batch(case.setup, self.controller, pack[idx], self.metric, case.sig)
+            ok = b.trips == TRIP_NONE
+            lost[i, idx] = np.where(ok, 0.0, 1.0 - b.samples / case.sig.shape[1])
+            if i >= len(self.guard_cases):
+                costs[i - len(self.guard_cases), idx] = np.where(ok, b.costs, 0.0)
+            alive[idx[~ok]] = False
+        feasible = alive.copy()
+        feasible[alive] = self.margin_kept(pack[alive])
+        lost[-1, feasible] = 0.0
+        return np.where(feasible, risk(costs, self.measure), self.infeasible_floor * (1.0 + lost.mean(axis=0)))
 
     def feasible(self, cost: float) -> bool:
         return cost < self.infeasible_floor
