@@ -142,7 +142,7 @@ def cmd_experiment(args) -> int:
             for name in DEFAULT_GAIN_FILES:
                 path = args.gains_dir / f"{name}.yaml" if args.gains_dir else default_gain_path(name)
                 gf = load_gain_file(path, expect_controller=name.split("_")[0])
-                controllers[name] = (gf.controller, gf.gains)
+                controllers[name] = (gf.controller, gf.gains, gf.options)
         fn(params, controllers, args.scenario_set, args.out)
     print((args.out / "results.md").read_text())
     print(f"wrote {args.out}/results.json, results.md, CSV and PNG files")

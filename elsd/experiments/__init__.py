@@ -8,11 +8,13 @@ tripped (which protection, when) instead of its metrics; its series end there (N
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from elsd.experiments.output import markdown_table, plot, write_csv, write_json
+from elsd.reference import Step
 from elsd.metrics import iae, max_abs, sine_fit, step_info, whole_periods
 from elsd.sim.corners import corners
 from elsd.sim.engine import Run, SimSetup, simulate_fast
@@ -24,7 +26,35 @@ from plant_emulator.params import ConfigError, PlantParams
 
 FREQUENCIES = (1, 5, 10)
 LABELS = {"stsmc_gwo": "GWO-STSMC", "pid_gwo": "GWO-PID", "pid_zn": "ZN-PID"}
-Controllers = dict[str, tuple[str, dict]]
+
+
+def display(key: str) -> str:
+    """A controller's label in tables: "pid_gwo+motion" -> "GWO-PID+motion"."""
+    name, plus, variant = key.partition("+")
+    return LABELS.get(name, name) + plus + variant
+# {label: (controller, gains)} or (controller, gains, ControlOptions): the options carry the
+# controller's switches (compensation: none | motion, the observer), as a gain file does.
+Controllers = dict[str, tuple]
+
+
+def configured(setup: SimSetup, entry: tuple) -> tuple[SimSetup, str, dict]:
+    """(setup with the entry's controller options, controller, gains)."""
+    kind, gains, *options = entry
+    return (replace(setup, options=options[0]) if options else setup), kind, gains
+
+
+def shipped_controllers() -> Controllers:
+    """The shipped gain files with their own switches, and each also with motion compensation
+    switched the other way (the compensation off/on comparison)."""
+    from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
+
+    out: Controllers = {}
+    for name in DEFAULT_GAIN_FILES:
+        gf = load_gain_file(default_gain_path(name))
+        other = "none" if gf.options.compensation != "none" else "motion"
+        out[name] = (gf.controller, gf.gains, gf.options)
+        out[f"{name}+{other}"] = (gf.controller, gf.gains, replace(gf.options, compensation=other))
+    return out
 
 
 def tripped(run: Run) -> dict | None:
@@ -48,16 +78,26 @@ def tracking(run: Run, dt: float) -> dict:
     return tripped(run) or {"iae": iae(run.error, dt), "max_abs_error": max_abs(run.error)}
 
 
-def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 1e-3) -> dict:
-    """U_d = 0, T_ref = 0: the torque the moving actuator, friction and the unknown disturbance
-    put on the shaft. Components are exact differences of runs (they sum to the total at every
-    instant): motion = friction off and disturbance off; friction = (friction on) - motion;
-    disturbance = (all on) - (friction on, disturbance off)."""
-    results, rows = {}, []
+def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 1e-3,
+                 controllers: Controllers | None = None,
+                 plants: dict[str, PlantParams] | None = None) -> dict:
+    """Open loop, U_d = 0, T_ref = 0: the torque the moving actuator, friction and the unknown
+    disturbance put on the shaft. Components are exact differences of runs (they sum to the
+    total at every instant): motion = friction off and disturbance off; friction = (friction on)
+    - motion; disturbance = (all on) - (friction on, disturbance off).
+
+    Closed loop, T_ref = 0, the same actuator motion and disturbance, each controller on
+    (default: the shipped gain files, compensation off and on), on the nominal plant and every
+    corner (controller model nominal), limits and protections as the set has them:
+    suppression = 1 - peak |T_closed| / peak |T_open| of the same plant's open-loop total."""
+    controllers = shipped_controllers() if controllers is None else controllers
+    plants = corners(params) if plants is None else plants
+    results, rows, closed_rows = {}, [], []
     for f in FREQUENCIES:
         base = get_scenario(f"{scenario_set}-extra-{f}hz")
-        def torque(**changes):
-            return simulate_fast(SimSetup(base.with_(**changes), params, dt), None).torque
+
+        def torque(plant=params, **changes):
+            return simulate_fast(SimSetup(base.with_(**changes), params, dt).on(plant), None).torque
         motion = torque(friction=False, disturbance=False)
         with_friction = torque(friction=True, disturbance=False)
         total = torque(friction=True, disturbance=True)
@@ -67,12 +107,45 @@ def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 
         peaks = {k: max_abs(v) for k, v in parts.items()}
         results[str(f)] = {f"{k}_peak_nm": v for k, v in peaks.items()}
         rows.append([f"{f} Hz", peaks["motion"], peaks["friction"], peaks["disturbance"], peaks["total"]])
+        closed = base.with_(loading_enabled=True, torque=Step(0.0), limits=scenario_set == "rated",
+                            name=f"{scenario_set}-extra-closed-{f}hz",
+                            description=f"closed loop, T_ref = 0, {base.description.split(', ', 2)[-1]}")
+        closed_series = {}
+        results[str(f)]["closed_loop"] = {}
+        open_peaks = {name: peaks["total"] if plant is params else max_abs(torque(plant))
+                      for name, plant in plants.items()}
+        for label, item in controllers.items():
+            per_plant = {}
+            for plant_name, plant in plants.items():
+                open_peak = open_peaks[plant_name]
+                run = simulate_fast(*configured(SimSetup(closed, params, dt).on(plant), item))
+                if plant is params:
+                    closed_series[label] = run
+                per_plant[plant_name] = tripped(run) or {
+                    "peak_nm": max_abs(run.torque), "open_loop_peak_nm": open_peak,
+                    "suppression": 1.0 - max_abs(run.torque) / open_peak}
+                e = per_plant[plant_name]
+                closed_rows.append([f"{f} Hz", display(label), plant_name]
+                                   + ([tripped_text(e), "-", "-"] if "tripped" in e else
+                                      [e["open_loop_peak_nm"], e["peak_nm"], f"{100 * e['suppression']:.2f} %"]))
+            results[str(f)]["closed_loop"][label] = per_plant
+        n = t.size
         write_csv(out / f"extra_torque_{f}hz.csv", {"t_s": t, **{f"{k}_nm": v for k, v in parts.items()}})
+        write_csv(out / f"extra_torque_closed_{f}hz.csv",
+                  {"t_s": t, **{f"torque_{k}_nm": padded(r.torque, n) for k, r in closed_series.items()}})
         plot(out / f"extra_torque_{f}hz.png", t, parts, f"Extra torque, U_d = 0, {base.description}",
              "shaft torque [N.m]", t_max=3.0)
+        plot(out / f"extra_torque_closed_{f}hz.png", t,
+             {"open loop": total, **{display(k): padded(r.torque, n) for k, r in closed_series.items()}},
+             f"Extra torque, {closed.description}", "shaft torque [N.m]", t_max=3.0)
     table = markdown_table(["frequency", "actuator motion [N.m]", "friction [N.m]",
                             "unknown disturbance [N.m]", "total [N.m]"], rows)
-    (out / "results.md").write_text(f"# Extra torque ({scenario_set} set), peak |T|\n\n{table}")
+    closed_table = markdown_table(["frequency", "controller", "plant", "open-loop peak [N.m]",
+                                   "closed-loop peak [N.m]", "suppression"], closed_rows)
+    (out / "results.md").write_text(
+        f"# Extra torque ({scenario_set} set), peak |T|\n\nOpen loop (U_d = 0):\n\n{table}\n"
+        f"Closed loop, T_ref = 0 (suppression = 1 - peak |T_closed| / peak |T_open| of the same "
+        f"plant; label+motion / +none: the gain file with compensation switched):\n\n{closed_table}")
     write_json(out / "results.json", results)
     return results
 
@@ -88,8 +161,8 @@ def compare(params: PlantParams, controllers: Controllers, scenario_set: str, ou
         entry, series = {}, {}
         sig = setup.signals()
         n, t, ref = sig.shape[1], np.arange(sig.shape[1]) * dt, sig[2]
-        for label, (kind, gains) in controllers.items():
-            run = simulate_fast(setup, kind, gains, sig=sig)
+        for label, item in controllers.items():
+            run = simulate_fast(*configured(setup, item), sig=sig)
             entry[label] = tracking(run, dt)
             series[label] = run
         results[str(f)] = entry
@@ -97,13 +170,13 @@ def compare(params: PlantParams, controllers: Controllers, scenario_set: str, ou
                   **{f"torque_{k}_nm": padded(r.torque, n) for k, r in series.items()},
                   **{f"error_{k}_nm": padded(r.error, n) for k, r in series.items()},
                   **{f"command_{k}_v": padded(r.command, n) for k, r in series.items()}})
-        plot(out / f"tracking_{f}hz.png", t, {"reference": ref, **{LABELS.get(k, k): padded(r.torque, n) for k, r in series.items()}},
+        plot(out / f"tracking_{f}hz.png", t, {"reference": ref, **{display(k): padded(r.torque, n) for k, r in series.items()}},
              f"Loading torque tracking, {setup.scenario.description}", "torque [N.m]", t_max=2.0)
-        plot(out / f"error_{f}hz.png", t, {LABELS.get(k, k): padded(r.error, n) for k, r in series.items()},
+        plot(out / f"error_{f}hz.png", t, {display(k): padded(r.error, n) for k, r in series.items()},
              f"Tracking error, {f} Hz", "error [N.m]", t_max=2.0)
         for label in controllers:
             e = entry[label]
-            rows.append([f"{f} Hz", LABELS.get(label, label)]
+            rows.append([f"{f} Hz", display(label)]
                         + ([tripped_text(e), "-"] if "tripped" in e else [e["iae"], e["max_abs_error"]]))
     supp_rows = []
     if "stsmc_gwo" in controllers:
@@ -134,22 +207,22 @@ def step(params: PlantParams, controllers: Controllers, scenario_set: str, out: 
     sig = setup.signals()
     n = sig.shape[1]
     t = np.arange(n) * dt
-    for label, (kind, gains) in controllers.items():
-        run = simulate_fast(setup, kind, gains, sig=sig)
+    for label, item in controllers.items():
+        run = simulate_fast(*configured(setup, item), sig=sig)
         info = tripped(run)
         if info is None:
             info = step_info(run.t, run.torque, 100.0)
             info["iae"] = iae(run.error, dt)
-            rows.append([LABELS.get(label, label), info["rise_time_s"], info["settling_time_s"],
+            rows.append([display(label), info["rise_time_s"], info["settling_time_s"],
                          info["overshoot_pct"]])
         else:
-            rows.append([LABELS.get(label, label), tripped_text(info), "-", "-"])
+            rows.append([display(label), tripped_text(info), "-", "-"])
         results[label] = info
         series[label] = run
     write_csv(out / "step.csv", {"t_s": t, **{f"torque_{k}_nm": padded(r.torque, n) for k, r in series.items()}})
-    plot(out / "step.png", t, {"reference": np.full_like(t, 100.0), **{LABELS.get(k, k): padded(r.torque, n) for k, r in series.items()}},
+    plot(out / "step.png", t, {"reference": np.full_like(t, 100.0), **{display(k): padded(r.torque, n) for k, r in series.items()}},
          f"Step response, {setup.scenario.description}", "torque [N.m]")
-    plot(out / "step_error.png", t, {LABELS.get(k, k): padded(r.error, n) for k, r in series.items()},
+    plot(out / "step_error.png", t, {display(k): padded(r.error, n) for k, r in series.items()},
          "Step response tracking error", "error [N.m]")
     (out / "results.md").write_text(f"# Step response ({scenario_set} set)\n\n" + markdown_table(
         ["controller", "rise time [s]", "settling time [s]", "overshoot [%]"], rows))
@@ -165,15 +238,15 @@ def random(params: PlantParams, controllers: Controllers, scenario_set: str, out
     sig = setup.signals()
     n = sig.shape[1]
     t = np.arange(n) * dt
-    for label, (kind, gains) in controllers.items():
-        run = simulate_fast(setup, kind, gains, sig=sig)
+    for label, item in controllers.items():
+        run = simulate_fast(*configured(setup, item), sig=sig)
         e = results[label] = tracking(run, dt)
         series[label] = run
-        rows.append([LABELS.get(label, label)]
+        rows.append([display(label)]
                     + ([tripped_text(e), "-"] if "tripped" in e else [e["iae"], e["max_abs_error"]]))
     write_csv(out / "random.csv", {"t_s": t, "torque_ref_nm": sig[2],
               **{f"torque_{k}_nm": padded(r.torque, n) for k, r in series.items()}})
-    plot(out / "random.png", t, {"reference": sig[2], **{LABELS.get(k, k): padded(r.torque, n) for k, r in series.items()}},
+    plot(out / "random.png", t, {"reference": sig[2], **{display(k): padded(r.torque, n) for k, r in series.items()}},
          f"Random reference tracking, {setup.scenario.description}", "torque [N.m]")
     (out / "results.md").write_text(f"# Random reference ({scenario_set} set)\n\n" + markdown_table(
         ["controller", "IAE [N.m.s]", "max |e| [N.m]"], rows))
@@ -240,29 +313,29 @@ def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, 
                      "controllers": {}}
     bw_rows, point_rows = [], []
     margin_setup = SimSetup(get_scenario(MARGIN_SCENARIO).with_(duration_s=4.0), params, dt)
-    for label, (kind, gains) in controllers.items():
-        margin = gain_margin(margin_setup, kind, gains)
+    for label, item in controllers.items():
+        margin = gain_margin(*configured(margin_setup, item))
         entry = {"gain_margin_k1": margin, "plants": {}}
         for plant_name, plant in plants.items():
             points = []
             for f, a in zip(freqs, amplitudes):
                 setup = SimSetup(rated_sine(f, a, duration[f]), params, dt).on(plant)
                 points.append({"f_hz": f, "amplitude_rad": a,
-                               **frequency_point(setup, kind, gains, f, measure_s)})
+                               **frequency_point(*configured(setup, item), f, measure_s)})
             bw = dual_ten_bandwidth(freqs, points)
             entry["plants"][plant_name] = {"bandwidth_hz": bw, "points": points}
             trips = [f"{p['f_hz']:g} Hz: {p['tripped']}" for p in points if "tripped" in p]
-            bw_rows.append([LABELS.get(label, label), plant_name, f"{bw:g} Hz",
+            bw_rows.append([display(label), plant_name, f"{bw:g} Hz",
                             ", ".join(trips) or "none"])
         nominal = entry["plants"][next(iter(plants))]["points"]
         for p in nominal:
-            point_rows.append([LABELS.get(label, label), f"{p['f_hz']:g} Hz", f"{p['amplitude_rad']:.3g}"]
+            point_rows.append([display(label), f"{p['f_hz']:g} Hz", f"{p['amplitude_rad']:.3g}"]
                               + ([tripped_text(p), "-", "-"] if "tripped" in p else
                                  [f"{p['amplitude_error_pct']:+.2f} %", f"{-p['phase_deg']:.2f}",
                                   "yes" if p["dual_ten"] else "no"]))
         results["controllers"][label] = entry
     _bode(out / "bode.png", results, plants)
-    margin_rows = [[LABELS.get(k, k), f"{v['gain_margin_k1']:.3g}"] for k, v in results["controllers"].items()]
+    margin_rows = [[display(k), f"{v['gain_margin_k1']:.3g}"] for k, v in results["controllers"].items()]
     text = (f"# Loading bandwidth (rated set, gradient loading C = {RATED_C:g} N.m/rad)\n\n"
             f"Dual-ten: |amplitude error| <= {100 * DUAL_TEN_AMPLITUDE:g} % and |phase lag| <= "
             f"{DUAL_TEN_PHASE_DEG:g} deg at every frequency up to the bandwidth. The full "
@@ -306,7 +379,7 @@ def _bode(path: Path, results: dict, plants: dict) -> None:
             ax.set_xscale("log")
             ax.axvline(results["full_amplitude_limit_hz"], color="grey", linestyle="--", linewidth=0.8)
             ax.grid(True, which="both", alpha=0.3)
-        amp_ax.set_title(LABELS.get(label, label))
+        amp_ax.set_title(display(label))
         amp_ax.set_ylabel("|T| / |T_ref|")
         ph_ax.set_ylabel("phase of T vs T_ref [deg]")
         ph_ax.set_xlabel("frequency [Hz]")

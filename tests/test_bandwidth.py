@@ -1,0 +1,114 @@
+"""elsd experiment bandwidth and the closed-loop extra torque: the measurement on known signals,
+small runs of the experiments (the full ones run from the CLI only)."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from elsd.control import ControlOptions
+from elsd.experiments import (
+    SPEED_HEADROOM, bandwidth, dual_ten_bandwidth, extra_torque, frequency_point,
+)
+from elsd.metrics import sine_fit, whole_periods
+from elsd.sim.engine import SimSetup
+from elsd.sim.scenario import RATED_C, rated_sine, speed_limited_amplitude
+from plant_emulator.params import ConfigError, load_params
+
+P = load_params()
+STSMC = ("stsmc", {"q": 337.83778193196184, "Y1": 0.007010132798962406, "Y2": 18.11344994884187})
+PID = ("pid", {"Kp": 0.5155823981031494, "Ki": 0.006044909092780619, "Kd": 0.0018430658389849085})
+
+
+def test_sine_fit_over_whole_periods_ignores_offset_and_harmonics():
+    dt, f = 1e-3, 7.0
+    t = np.arange(5000) * dt
+    y = 3.0 * np.sin(2 * math.pi * f * t + 0.7) + 2.0 + 0.8 * np.sin(2 * math.pi * 3 * f * t + 0.1)
+    window = whole_periods(t.size, dt, f, 2.0)
+    assert (window.stop - window.start) * dt * f == pytest.approx(round(2.0 * f))   # 14 periods
+    amplitude, phase = sine_fit(t[window], y[window], f)
+    assert amplitude == pytest.approx(3.0, rel=1e-9) and phase == pytest.approx(0.7, abs=1e-9)
+
+
+def test_a_delayed_copy_of_the_reference_has_its_lag_and_amplitude():
+    # the measurement itself on a known case: T = 1.05 T_ref delayed by 2 ms at 10 Hz
+    dt, f = 1e-3, 10.0
+    t = np.arange(3000) * dt
+    ref = 100.0 * np.sin(2 * math.pi * f * t)
+    torque = 105.0 * np.sin(2 * math.pi * f * (t - 0.002))
+    w = whole_periods(t.size, dt, f, 1.0)
+    (a_t, p_t), (a_r, p_r) = sine_fit(t[w], torque[w], f), sine_fit(t[w], ref[w], f)
+    assert a_t / a_r == pytest.approx(1.05, rel=1e-9)
+    assert math.degrees(p_r - p_t) == pytest.approx(360 * f * 0.002, rel=1e-9)     # 7.2 deg lag
+
+
+def test_dual_ten_bandwidth_is_the_last_frequency_of_the_unbroken_run():
+    ok, bad = {"dual_ten": True}, {"dual_ten": False}
+    assert dual_ten_bandwidth([1, 5, 10, 20], [ok, ok, bad, ok]) == 5.0
+    assert dual_ten_bandwidth([1, 5], [bad, ok]) == 0.0
+    assert dual_ten_bandwidth([1, 5], [ok, {"tripped": "overspeed", "trip_time_s": 0.3}]) == 1.0
+
+
+def test_speed_limited_amplitude_keeps_the_tracking_motor_at_its_rating():
+    a = speed_limited_amplitude(P, 20.0)
+    assert P.N * a * 2 * math.pi * 20.0 * (1 + RATED_C / P.K_s) == pytest.approx(P.speed_max)
+    # 0.5 rad at full amplitude stops being possible above 11.37 Hz
+    assert speed_limited_amplitude(P, 1.0) / 0.5 == pytest.approx(11.368, rel=1e-3)
+
+
+def test_frequency_point_of_a_run_and_of_a_tripping_one():
+    setup = SimSetup(rated_sine(1.0, 0.5, 3.0), P)
+    point = frequency_point(setup, *STSMC, 1.0, 1.0)
+    assert abs(point["amplitude_error_pct"]) < 1.0 and abs(point["phase_deg"]) < 1.0 and point["dual_ten"]
+    # the GWO-PID on a plant with J_d x 0.7 limit-cycles into the overspeed trip
+    from dataclasses import replace
+    corner = setup.on(replace(P, J_d=0.7 * P.J_d))
+    tripped = frequency_point(corner, *PID, 1.0, 1.0)
+    assert tripped["tripped"] == "overspeed" and 0.0 < tripped["trip_time_s"] < 3.0
+
+
+def test_bandwidth_experiment_small_run(tmp_path):
+    from dataclasses import replace
+    plants = {"nominal": P, "J_d x0.7": replace(P, J_d=0.7 * P.J_d)}
+    res = bandwidth(P, {"pid_gwo": PID}, "rated", tmp_path, frequencies=(1, 5, 15), settle_s=0.5,
+                    measure_s=1.0, plants=plants)
+    assert res["full_amplitude_limit_hz"] == pytest.approx(11.368, rel=1e-3)
+    assert res["amplitudes_rad"][:2] == [0.5, 0.5]
+    assert res["amplitudes_rad"][2] == pytest.approx(SPEED_HEADROOM * speed_limited_amplitude(P, 15))
+    entry = res["controllers"]["pid_gwo"]
+    assert 1.0 < entry["gain_margin_k1"] < 1.5                     # the issue's ~1.14
+    nominal = entry["plants"]["nominal"]
+    assert nominal["bandwidth_hz"] == 5.0                         # +6 % / 1.7 deg at 5 Hz
+    assert all(p["max_motor_speed_rad_s"] <= P.speed_max for p in nominal["points"])
+    corner = entry["plants"]["J_d x0.7"]
+    assert corner["bandwidth_hz"] == 0.0 and all("tripped" in p for p in corner["points"])
+    assert json.loads((tmp_path / "results.json").read_text()) == json.loads(json.dumps(res))
+    text = (tmp_path / "results.md").read_text()
+    assert "| GWO-PID | J_d x0.7 | 0 Hz | 1 Hz: overspeed, 5 Hz: overspeed, 15 Hz: overspeed |" in text
+    assert (tmp_path / "bode.png").stat().st_size > 10_000
+
+
+def test_bandwidth_refuses_the_thesis_set(tmp_path):
+    with pytest.raises(ConfigError, match="only the rated set"):
+        bandwidth(P, {"pid_gwo": PID}, "thesis", tmp_path)
+
+
+def test_closed_loop_extra_torque_reports_suppression_against_the_open_loop(tmp_path):
+    controllers = {"stsmc_gwo": STSMC, "stsmc_gwo+motion": (*STSMC, ControlOptions("motion"))}
+    res = extra_torque(P, "rated", tmp_path, controllers=controllers, plants={"nominal": P})
+    for f in ("1", "5", "10"):
+        closed = res[f]["closed_loop"]
+        for label in controllers:
+            e = closed[label]["nominal"]
+            assert e["open_loop_peak_nm"] == res[f]["total_peak_nm"]
+            assert e["suppression"] == pytest.approx(1 - e["peak_nm"] / e["open_loop_peak_nm"])
+            assert 0.0 < e["suppression"] < 1.0
+    # motion compensation takes the 5 Hz peak from 58 to 15 N.m (measured)
+    assert closed_peak(res, "5", "stsmc_gwo+motion") < 0.5 * closed_peak(res, "5", "stsmc_gwo")
+    data = np.loadtxt(tmp_path / "extra_torque_closed_5hz.csv", delimiter=",", skiprows=1)
+    assert np.max(np.abs(data[:, 1])) == pytest.approx(closed_peak(res, "5", "stsmc_gwo"), rel=1e-6)
+    assert "Closed loop, T_ref = 0" in (tmp_path / "results.md").read_text()
+
+
+def closed_peak(res, f, label):
+    return res[f]["closed_loop"][label]["nominal"]["peak_nm"]
