@@ -140,7 +140,8 @@ def test_corners_move_one_parameter_each_and_the_controller_keeps_the_nominal_mo
 
 
 GAIN_FILES = ("stsmc_gwo", "pid_gwo", "pid_zn")
-RATED = sorted(n for n, s in SCENARIOS.items() if "rated" in s.tags)
+# the closed-loop rated scenarios (rated-extra-* run with U_d = 0: no gains involved)
+RATED = sorted(n for n, s in SCENARIOS.items() if "rated" in s.tags and s.loading_enabled)
 
 
 # Measured on the gain files shipped before the robust tune (issue 11 item 4): the ZN-PID's
@@ -158,6 +159,8 @@ def test_shipped_gains_stay_within_ratings_closed_loop(gain_file, scenario):
     trips, and the motor's real speed N (w_a + T'/K_s) stays within its rating."""
     gf = load_gain_file(default_gain_path(gain_file))
     run = simulate_fast(SimSetup(get_scenario(scenario), P), gf.controller, gf.gains)
-    assert not run.tripped, f"{TRIP_NAMES[run.trip]} at sample {run.trip_sample}"
     omega_m = run.trace[4]
+    print(f"\n{gain_file} on {scenario}: {TRIP_NAMES[run.trip]} at {run.t[-1]:.3f} s, "
+          f"max |omega_m| {np.max(np.abs(omega_m)):.0f} rad/s, max |T| {np.max(np.abs(run.torque)):.1f} N.m")
+    assert not run.tripped, f"{TRIP_NAMES[run.trip]} at sample {run.trip_sample}"
     assert np.max(np.abs(omega_m)) <= P.speed_max, np.max(np.abs(omega_m))
