@@ -6,7 +6,7 @@ Two sets (docs/model.md, "Scenarios"):
 - `rated-*`: the same protocol scaled so every rating holds with the limits on:
   C = 200 N.m/rad (T_ref amplitude 100 N.m = rated torque), actuator torque <= 280 N.m, and
   theta_ref amplitude 0.5 rad. The motor runs at N (w_a + T'/K_s), which tracking T = C theta_a
-  makes N w_a (1 + C/K_s): 35 * 0.5 * 2 pi 10 * 1.2 = 1319 rad/s < 1500 rad/s at 10 Hz
+  makes N w_a (1 + C/K_s): 35 * 0.5 * 2 pi 10 * 1.2 = 1320 rad/s < 1500 rad/s at 10 Hz
   (docs/model.md section 6). The sines fade in over RATED_RAMP_S: a sine starting at full speed
   is a speed step the loop answers with start-up peaks past the 1800 rad/s overspeed trip.
 """
