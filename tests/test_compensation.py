@@ -1,11 +1,12 @@
 """Motion compensation and the disturbance observer as specifications (docs/model.md §12-§14)."""
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from elsd.control import (
-    C_FF_ACC, C_FF_VEL, S_ESO, ControlOptions, Controller, KIND_PID, KIND_STSMC, actuator_model,
+    C_FF_ACC, C_FF_VEL, S_ESO, S_KAPPA, ControlOptions, Controller, KIND_PID, KIND_STSMC, actuator_model,
     controller_step,
 )
 from elsd.control.observer import eso_coefficients, eso_matrices, eso_reset, eso_update
@@ -14,7 +15,7 @@ from elsd.control.stsmc import stsmc_step
 from elsd.reference import Hold
 from elsd.sim.engine import SimSetup, simulate_fast
 from elsd.sim.scenario import get_scenario
-from plant_emulator.model import _derivatives
+from plant_emulator.model import X_OMEGA_A, X_THETA_A, Plant, _derivatives
 from plant_emulator.params import load_params
 
 P = load_params()
@@ -186,3 +187,34 @@ def test_the_kernel_and_the_object_agree_with_every_switch_on():
     for _ in range(200):
         args = tuple(rng.normal(0, 1, 12))
         assert ctrl.step(*args) == controller_step(KIND_STSMC, state, ctrl.coef, *args)
+
+
+def _kappa_after(plant_params, seconds=2.0, f_hz=10):
+    """The feed-forward's gain correction after `seconds` of the rated sine on a friction-free
+    plant, the controller's model nominal, motion compensation and observer on."""
+    scenario = get_scenario(f"rated-sine-{f_hz}hz").with_(duration_s=seconds, friction=False)
+    sig = scenario.signals(DT, P)
+    n = sig.shape[1]
+    ctrl = Controller("stsmc", {"q": 337.8, "Y1": 0.00701, "Y2": 18.11}, MODEL, P.U_d_max, DT,
+                      options=ControlOptions("motion", "eso"), actuator=actuator_model(P))
+    plant = Plant(plant_params, 1e-4, scenario.flags)
+    applied = 0.0
+    for k in range(n):
+        k1, k2 = min(k + 1, n - 1), min(k + 2, n - 1)
+        u = ctrl.step(plant.torque, sig[2, k], sig[3, k], sig[4, k], plant.x[X_THETA_A],
+                      plant.x[X_OMEGA_A], sig[0, k], sig[1, k], sig[0, k1], sig[1, k1], sig[0, k2], sig[1, k2])
+        plant.advance(applied, sig[0, k], sig[1, k], 0.0, DT)
+        applied = u
+    return ctrl.state[S_KAPPA]
+
+
+@pytest.mark.parametrize("field, factor", [("K_d", 0.7), ("K_d", 1.3), ("J_d", 0.7)])
+def test_with_the_observer_the_feed_forward_gain_adapts_to_a_mismatched_plant(field, factor):
+    # U_Gamma is scaled by the plant's K1/K4 against the model's: K_d x f needs the gain 1/f,
+    # J_d x f needs about f (on theta_a''; the velocity term scales otherwise). Measured 0.516,
+    # -0.267, -0.352 (expected 0.43, -0.23, -0.30: kappa also takes the part of the feedback's
+    # K1 mismatch that correlates with the regressor). Nominal: 0.007.
+    expected = 1.0 / factor - 1.0 if field == "K_d" else factor - 1.0
+    kappa = _kappa_after(replace(P, **{field: getattr(P, field) * factor}))
+    assert 0.8 * abs(expected) < abs(kappa) < 1.35 * abs(expected) and kappa * expected > 0
+    assert abs(_kappa_after(P)) < 0.02

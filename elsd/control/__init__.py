@@ -10,6 +10,7 @@ Each law (STSMC, PID) may be extended by two switches (`ControlOptions`, from th
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,7 +45,15 @@ LAW_N_COEF = max(PID_N_COEF, STSMC_N_COEF)
 C_ACT = LAW_N_COEF + 7
 C_WSVF = C_ACT + N_ACTUATOR_COEF
 C_ESO = C_WSVF + SVF_N_COEF
-N_COEF = C_ESO + N_ESO_COEF
+C_ADAPT = C_ESO + N_ESO_COEF          # adaptation rate of kappa (0: off)
+C_HPOLE = C_ADAPT + 1                  # the observer's pole exp(-w_o dt)
+N_COEF = C_HPOLE + 1
+# With both switches on, the feed-forward's gain (1 + kappa) is adapted from the observer's
+# estimate (normalized filtered-regressor LMS, docs/model.md §13): rate by measurement
+# (tests/bench_compensation.py), kappa kept to a plausible plant (feed-forward gain 0.5 .. 2).
+FF_ADAPTATION_RATE = 0.005
+FF_ADAPTATION_NORM = 1e6               # (N.m/s^2)^2: no adaptation on a vanishing regressor
+KAPPA_MIN, KAPPA_MAX = -0.5, 1.0
 # State vector: the law's block (its differentiator's T' estimate at index 1 for both laws), then
 # the observer's estimate (T, T', d), the observer inputs computed one and two periods ago, the
 # actuator-integrator estimate, the encoder-speed differentiator, the extension's init flag.
@@ -54,7 +63,10 @@ S_ESO = LAW_N_STATE
 S_V1, S_V2, S_ACT_I = S_ESO + 3, S_ESO + 4, S_ESO + 5
 S_WSVF = S_ESO + 6
 S_EXT_INIT = S_WSVF + SVF_N_STATE
-N_STATE = S_EXT_INIT + 1
+# the feed-forward's gain correction kappa, the unscaled feed-forward computed one and two periods
+# ago, the regressor's three filter stages
+S_KAPPA, S_F1, S_F2, S_H = S_EXT_INIT + 1, S_EXT_INIT + 2, S_EXT_INIT + 3, S_EXT_INIT + 4
+N_STATE = S_H + 3
 
 
 @dataclass(frozen=True)
@@ -117,6 +129,23 @@ def controller_step(kind, state, coef, torque, t_ref, dt_ref, ddt_ref,
             ff = (coef[C_FF_ACC] * (omega_ref2 - omega_ref1) + coef[C_FF_VEL] * (theta_ref2 - theta_ref1)) / dt
         elif motion == MOTION_ENCODER:
             ff = coef[C_FF_ACC] * alpha_a + coef[C_FF_VEL] * (omega_a + 1.5 * dt * alpha_a)
+    if motion != MOTION_NONE:
+        # The residual the observer estimates is mostly (plant/model - 1) x the feed-forward
+        # (J_d, K_d mismatch scale U_Gamma): correlate d_hat with the feed-forward that acted over
+        # the last period, passed through the observer's own lag (its d -> d_hat response is
+        # w_o^3/(s + w_o)^3: three first-order stages at its pole), and correct the gain.
+        zp = coef[C_HPOLE]
+        x = coef[C_K1] * state[S_F2]
+        for i in range(3):
+            x = zp * state[S_H + i] + (1.0 - zp) * x
+            state[S_H + i] = x
+        rate = coef[C_ADAPT]
+        if rate != 0.0:
+            kappa = state[S_KAPPA] - rate * d_hat * x / (x * x + FF_ADAPTATION_NORM)
+            state[S_KAPPA] = max(KAPPA_MIN, min(KAPPA_MAX, kappa))
+        state[S_F2] = state[S_F1]
+        state[S_F1] = ff
+        ff *= 1.0 + state[S_KAPPA]
     if coef[C_OBSERVER] != 0.0:
         u -= d_hat / coef[C_K1]
     u_max = coef[C_UMAX]
@@ -152,7 +181,9 @@ def coefficients(controller: str, gains, loading_model, u_max: float, dt: float,
     coef[C_K1], coef[C_DT], coef[C_UMAX] = K1, dt, u_max
     coef[C_ACT:C_WSVF] = actuator
     coef[C_WSVF:C_ESO] = svf_coefficients(diff_bandwidth_hz, dt)
-    coef[C_ESO:] = eso_coefficients(loading_model, options.observer_bandwidth_hz, dt)
+    coef[C_ESO:C_ADAPT] = eso_coefficients(loading_model, options.observer_bandwidth_hz, dt)
+    coef[C_ADAPT] = FF_ADAPTATION_RATE if options.observer == "eso" and motion != MOTION_NONE else 0.0
+    coef[C_HPOLE] = math.exp(-2.0 * math.pi * options.observer_bandwidth_hz * dt)
     return coef
 
 
