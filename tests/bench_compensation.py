@@ -4,7 +4,7 @@
 
 For each shipped gain file, each compensation source (none, the profile's references, the
 encoder through the differentiator, the encoder + actuator model) with the observer off and
-on, on the rated sines at 1, 5 and 10 Hz, on the nominal plant and on the corners J_d, K_s, K_d
+on (on: with the feed-forward's gain adapted), on the rated sines at 1, 5 and 10 Hz, on the nominal plant and on the corners J_d, K_s, K_d
 x0.7 / x1.3 and J_a x1.3 (the controller keeps its nominal model): IAE over the run, max |e|
 over the run and after the first second (the start-up transient: the profile starts with the
 actuator's full speed), and the dual-ten figures, amplitude error and phase lag of T against
@@ -22,6 +22,7 @@ import numpy as np
 
 from elsd.control import ControlOptions
 from elsd.gains import default_gain_path, load_gain_file
+from elsd.reference import Hold
 from elsd.sim.engine import SimSetup, simulate_fast
 from elsd.sim.scenario import SIG_T_REF, get_scenario
 from plant_emulator.params import load_params
@@ -66,6 +67,24 @@ def dual_ten(m: dict) -> bool:
     return abs(m["amp"]) <= 10.0 and abs(m["lag"]) <= 10.0
 
 
+def feed_forward_alone(nominal) -> None:
+    """The feed-forward with every feedback gain at zero and T_ref = 0: the torque the actuator's
+    motion still puts on the shaft (peak after the first second)."""
+    zero = {"Kp": 0.0, "Ki": 0.0, "Kd": 0.0}
+    print("feed-forward alone (PID gains 0, T_ref = 0): peak |T| after 1 s, N.m")
+    print("| friction | f | " + " | ".join(SOURCES) + " |")
+    print("|---|---|" + "---|" * len(SOURCES))
+    for friction in (False, True):
+        for f in FREQUENCIES_HZ:
+            scenario = get_scenario(f"rated-sine-{f}hz").with_(duration_s=3.0, torque=Hold(),
+                                                              friction=friction)
+            peaks = []
+            for source in SOURCES:
+                run = simulate_fast(SimSetup(scenario, nominal, options=ControlOptions(source)), "pid", zero)
+                peaks.append(np.max(np.abs(run.torque[run.t >= 1.0])))
+            print(f"| {'on' if friction else 'off'} | {f} Hz | " + " | ".join(f"{p:.3g}" for p in peaks) + " |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--gains", default="stsmc_gwo,pid_gwo,pid_zn")
@@ -75,6 +94,7 @@ def main() -> None:
     nominal = load_params()
     plants = {"nominal": nominal} if args.quick else corners(nominal)
     start = time.perf_counter()
+    feed_forward_alone(nominal)
     print(f"rated sines, {DURATION_S:g} s, 1 kHz, one period of transport delay; observer "
           f"{args.bandwidth:g} Hz; 'worst' = worst over {len(plants)} plants (controller model nominal)")
     print("| gains | compensation | observer | plant | " + " | ".join(
