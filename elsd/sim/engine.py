@@ -140,9 +140,10 @@ class SimSetup:
     """Everything fixed across the runs of one tuning or experiment.
 
     params is the plant simulated; model, the plant the controller is designed for (its
-    loading model K1..K6 and saturation): None means params itself. A plant corner is a setup
-    whose params differ from its model. protect: apply the bench's protections (on scenarios
-    with limits on; the thesis' idealized set has none)."""
+    loading model K1..K6, its actuator model and saturation): None means params itself. A plant
+    corner is a setup whose params differ from its model. options: the controller's switches.
+    protect: apply the bench's protections (on scenarios with limits on; the thesis'
+    idealized set has none)."""
     scenario: Scenario
     params: PlantParams
     dt: float = 1e-3
