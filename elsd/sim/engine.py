@@ -141,9 +141,9 @@ class SimSetup:
 
     params is the plant simulated; model, the plant the controller is designed for (its
     loading model K1..K6, its actuator model and saturation): None means params itself. A plant
-    corner is a setup whose params differ from its model. protect: apply the bench's protections
-    (on scenarios with limits on; the thesis' idealized set has none). options: the controller's
-    switches."""
+    corner is a setup whose params differ from its model. options: the controller's switches.
+    protect: apply the bench's protections (on scenarios with limits on; the thesis'
+    idealized set has none)."""
     scenario: Scenario
     params: PlantParams
     dt: float = 1e-3
