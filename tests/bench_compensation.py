@@ -20,7 +20,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from elsd.control import ControlOptions
+from elsd.control import ControlOptions, Controller, actuator_model
 from elsd.gains import default_gain_path, load_gain_file
 from elsd.reference import Hold
 from elsd.sim.engine import SimSetup, simulate_fast
@@ -85,6 +85,24 @@ def feed_forward_alone(nominal) -> None:
             print(f"| {'on' if friction else 'off'} | {f} Hz | " + " | ".join(f"{p:.3g}" for p in peaks) + " |")
 
 
+def step_cost(nominal) -> None:
+    """What the switches cost the daemon's loop: Controller.step from Python, as _control calls it."""
+    gains = load_gain_file(default_gain_path("stsmc_gwo")).gains
+    print("Controller.step from Python, median of 5 x 20,000 calls, us:")
+    for options in (ControlOptions(), ControlOptions("motion"), ControlOptions("motion", "eso")):
+        ctrl = Controller("stsmc", gains, nominal.loading_model(), nominal.U_d_max, 1e-3,
+                          options=options, actuator=actuator_model(nominal))
+        ctrl.step(0.0, 0.0, 0.0, 0.0)
+        times = []
+        for _ in range(5):
+            start = time.perf_counter_ns()
+            for k in range(20_000):
+                ctrl.step(1.0, 2.0, 3.0, 4.0, 0.1, 0.2, 0.1, 0.2, 0.1, 0.2, 0.1, 0.2)
+            times.append((time.perf_counter_ns() - start) / 20_000 / 1e3)
+        print(f"  compensation {options.compensation}, observer {options.observer}: "
+              f"{sorted(times)[2]:.2f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--gains", default="stsmc_gwo,pid_gwo,pid_zn")
@@ -94,6 +112,7 @@ def main() -> None:
     nominal = load_params()
     plants = {"nominal": nominal} if args.quick else corners(nominal)
     start = time.perf_counter()
+    step_cost(nominal)
     feed_forward_alone(nominal)
     print(f"rated sines, {DURATION_S:g} s, 1 kHz, one period of transport delay; observer "
           f"{args.bandwidth:g} Hz; 'worst' = worst over {len(plants)} plants (controller model nominal)")
