@@ -139,3 +139,20 @@ def test_a_trip_in_a_guard_makes_the_gain_vector_infeasible():
     assert np.all(np.isfinite(cost.runs([pid])))
     assert not cost.feasible(cost([pid])[0])
     assert cost.feasible(RobustCost(P, "pid", replace(guarded, guards=()))([pid])[0])
+
+
+def test_the_report_prints_every_run_of_the_set_and_the_margin(capsys):
+    assert robust.main([str(default_gain_path("pid_zn"))]) == 0
+    out = capsys.readouterr().out
+    for scenario in (*robust.SCENARIO_SETS["robust"].scenarios, "rated-step (guard)"):
+        assert f"| {scenario} |" in out
+    assert "| scenario | nominal | J_d x0.7 |" in out and "gain margin on K1: " in out
+    assert "tripped: overspeed" in out or "tripped: overtorque" in out     # today's ZN-PID at 10 Hz
+
+
+def test_the_report_refuses_a_bad_gain_file_with_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("schema: els-gains/1\n")
+    assert robust.main([str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and err.count("\n") == 1

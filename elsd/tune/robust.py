@@ -36,10 +36,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from elsd.control import ControlOptions
-from elsd.gains import RobustProvenance
+from elsd.experiments import tracking, tripped_text
+from elsd.experiments.output import markdown_table
+from elsd.gains import GainFile, RobustProvenance
 from elsd.sim.corners import corners
-from elsd.sim.engine import LIM_TORQUE, TRIP_NONE, SimSetup, simulate_batch
-from elsd.sim.margin import instability
+from elsd.sim.engine import LIM_TORQUE, TRIP_NONE, SimSetup, simulate_batch, simulate_fast
+from elsd.sim.margin import gain_margin, instability
 from elsd.sim.scenario import SIG_T_REF, get_scenario
 from plant_emulator.params import PlantParams
 
@@ -182,3 +184,69 @@ class RobustCost:
         return RobustProvenance(set=self.set.name, risk=self.measure, scenarios=self.set.scenarios,
                                 corners=tuple(dict.fromkeys(c.corner for c in self.cases)),
                                 k1_margin=self.set.k1_margin)
+
+
+def evaluate(params: PlantParams, gf: GainFile, scenario_set: str = DEFAULT_SET) -> dict:
+    """Every run of the set for one gain file, with its own switches: {"runs": {scenario:
+    {corner: tracking or trip}}, "guards": {scenario: ...}, "risk": {measure: value or None if a
+    run tripped}, "gain_margin_k1": the margin scan's factor}."""
+    cost = RobustCost(params, gf.controller, scenario_set, options=gf.options, dt=gf.period_s)
+    runs: dict = {}
+    for c in (*cost.cases, *cost.guard_cases):
+        run = simulate_fast(c.setup, gf.controller, gf.gains, sig=c.sig)
+        runs.setdefault(c.scenario, {})[c.corner] = tracking(run, c.setup.dt)
+    iaes = np.array([[runs[c.scenario][c.corner].get("iae", np.inf)] for c in cost.cases])
+    ok = bool(np.all(np.isfinite(iaes)))
+    return {"runs": {s: runs[s] for s in cost.set.scenarios},
+            "guards": {s: runs[s]["nominal"] for s in cost.set.guards},
+            "risk": {m: float(risk(iaes, m)[0]) if ok else None for m in RISKS},
+            "gain_margin_k1": gain_margin(cost.margin_setup, gf.controller, gf.gains)}
+
+
+def _cell(entry: dict) -> str:
+    return tripped_text(entry) if "tripped" in entry else f"{entry['iae']:.4g} / {entry['max_abs_error']:.4g}"
+
+
+def report(params: PlantParams, files: dict[str, GainFile], scenario_set: str = DEFAULT_SET) -> str:
+    """Markdown: per gain file, IAE / max |e| of every run of the set, the risks and the K1 margin."""
+    text = []
+    for label, gf in files.items():
+        r = evaluate(params, gf, scenario_set)
+        corner_names = list(next(iter(r["runs"].values())))
+        rows = [[s, *(_cell(per[c]) for c in corner_names)] for s, per in r["runs"].items()]
+        rows += [[f"{s} (guard)", _cell(e), *([""] * (len(corner_names) - 1))] for s, e in r["guards"].items()]
+        risks = ", ".join(f"{m} {v:.4g}" if v is not None else f"{m} - (a run tripped)" for m, v in r["risk"].items())
+        switches = f"compensation {gf.compensation}, observer {gf.observer}"
+        gains = ", ".join(f"{k} = {v:.4g}" for k, v in gf.gains.items())
+        text.append(f"## {label}: {gf.controller} ({switches}; {gains})\n\n"
+                    f"IAE [N.m.s] / max |e| [N.m] per run; risk over the set's runs: {risks}; "
+                    f"gain margin on K1: {r['gain_margin_k1']:.3g}\n\n"
+                    + markdown_table(["scenario", *corner_names], rows))
+    return "\n".join(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """python -m elsd.tune.robust GAIN_FILE... : the report of each file over the robust set."""
+    import argparse
+    import sys
+
+    from elsd.gains import load_gain_file
+    from plant_emulator.params import ConfigError, load_params
+
+    ap = argparse.ArgumentParser(prog="python -m elsd.tune.robust", description=main.__doc__)
+    ap.add_argument("gain_files", nargs="+", type=str)
+    ap.add_argument("--set", dest="scenario_set", choices=tuple(SCENARIO_SETS), default=DEFAULT_SET)
+    ap.add_argument("--params", default=None, help="plant parameter file (YAML)")
+    args = ap.parse_args(argv)
+    try:
+        params = load_params(args.params)
+        files = {path: load_gain_file(path) for path in args.gain_files}
+    except ConfigError as exc:
+        print(f"python -m elsd.tune.robust: error: {exc}", file=sys.stderr)
+        return 2
+    print(report(params, files, args.scenario_set))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
