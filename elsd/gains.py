@@ -129,11 +129,15 @@ class GainFile:
     robust: RobustProvenance | None = None
 
 
-def default_gain_path(name: str) -> Path:
-    """Path of a gain file shipped in elsd/data/gains/ (stsmc_gwo, pid_gwo or pid_zn)."""
+def default_gain_path(name: str, nominal: bool = False) -> Path:
+    """Path of a gain file shipped in elsd/data/gains/ (stsmc_gwo, pid_gwo or pid_zn): the robust
+    tunes the daemon and the experiments use by default. nominal: the one in
+    elsd/data/gains/nominal/, the thesis reproduction's single-scenario tunes without
+    compensation (pid_zn is the same Ziegler-Nichols file in both)."""
     if name not in DEFAULT_GAIN_FILES:
         raise ValueError(f"default gain file must be one of {', '.join(DEFAULT_GAIN_FILES)}, got {name!r}")
-    return Path(resources.files("elsd").joinpath("data", "gains", f"{name}.yaml"))
+    folder = ("data", "gains", "nominal") if nominal else ("data", "gains")
+    return Path(resources.files("elsd").joinpath(*folder, f"{name}.yaml"))
 
 
 def load_gain_file(path: str | os.PathLike, expect_controller: str | None = None) -> GainFile:

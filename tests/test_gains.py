@@ -173,6 +173,9 @@ def test_the_admissible_range_contains_the_tuning_bounds(spec):
 def test_default_gain_path_is_in_the_package_data(name):
     path = default_gain_path(name)
     assert path == Path(gains.__file__).parent / "data" / "gains" / f"{name}.yaml"
+    nominal = default_gain_path(name, nominal=True)
+    assert nominal == Path(gains.__file__).parent / "data" / "gains" / "nominal" / f"{name}.yaml"
+    assert nominal.is_file()
 
 
 def test_default_gain_path_refuses_an_unknown_name():
