@@ -1,8 +1,11 @@
-"""Benchmark: the default robust tune, `elsd tune --controller C --set robust` (20 agents x 20
-iterations; every agent runs each scenario of the set on each plant corner plus the K1-margin
-run), wall time of the whole command including start-up.
+"""Benchmark: the default robust tune as the shipped gain files were made (20 agents x 20
+iterations over the robust set: 4 scenarios x 8 plants, 2 guards, the K1-margin test), wall
+time of the whole command including start-up.
 
-    python tests/bench_robust_tune.py [--controller stsmc] [--repeats 3]
+    python tests/bench_robust_tune.py [--controller stsmc|pid] [--repeats 1]
+
+One repeat takes minutes on the shared 2-core machine; the runs after a vector's first trip are
+skipped, so the time depends on how much of the pack is feasible.
 """
 from __future__ import annotations
 
