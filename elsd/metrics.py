@@ -17,7 +17,8 @@ def max_abs(error: np.ndarray) -> float:
 def step_info(t: np.ndarray, y: np.ndarray, final: float, settling_band: float = 0.02,
               rise: tuple[float, float] = (0.1, 0.9)) -> dict[str, float]:
     """Rise time (10-90 %), settling time (last entry into the +-2 % band), overshoot (%)
-    and peak, with the same definitions as python-control's step_info (checked in the tests)."""
+    and peak, with the same definitions as python-control's step_info (checked in the tests);
+    a response that never reaches 90 % has an infinite rise time."""
     y = np.asarray(y, dtype=float)
     lo, hi = rise[0] * final, rise[1] * final
     i_lo = int(np.argmax(y >= lo))
@@ -28,7 +29,7 @@ def step_info(t: np.ndarray, y: np.ndarray, final: float, settling_band: float =
         settle = np.inf
     peak = float(np.max(y))
     return {
-        "rise_time_s": float(t[i_hi] - t[i_lo]),
+        "rise_time_s": float(t[i_hi] - t[i_lo]) if np.any(y >= hi) else np.inf,
         "settling_time_s": float(settle),
         "overshoot_pct": float(max(0.0, (peak - final) / final * 100.0)),
         "peak": peak,

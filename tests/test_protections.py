@@ -144,11 +144,12 @@ GAIN_FILES = ("stsmc_gwo", "pid_gwo", "pid_zn")
 RATED = sorted(n for n, s in SCENARIOS.items() if "rated" in s.tags and s.loading_enabled)
 
 
-# Measured on the gain files shipped before the robust tune (issue 11 item 4): the ZN-PID's
-# +189 % amplitude at 10 Hz passes 150 N.m, and both PIDs overshoot the 100 N.m step past it.
-# strict: each mark fails the suite once the gain file clears the scenario, and must go then.
+# The ZN-PID (kept as the thesis tuned it): its +189 % amplitude at 10 Hz passes 150 N.m, and
+# it overshoots the 100 N.m step past it. The robust GWO files clear every rated scenario (the
+# step and the random one are guards of their tune). strict: each mark fails the suite once
+# the gain file clears the scenario, and must go then.
 TRIPPED_TODAY = {("pid_zn", "rated-chirp"), ("pid_zn", "rated-random"), ("pid_zn", "rated-sine-10hz"),
-                 ("pid_zn", "rated-step"), ("pid_gwo", "rated-step")}
+                 ("pid_zn", "rated-step")}
 
 
 @pytest.mark.parametrize("gain_file, scenario", [
@@ -158,7 +159,7 @@ def test_shipped_gains_stay_within_ratings_closed_loop(gain_file, scenario):
     """Every shipped gain file on every rated scenario, the whole run, protections on: nothing
     trips, and the motor's real speed N (w_a + T'/K_s) stays within its rating."""
     gf = load_gain_file(default_gain_path(gain_file))
-    run = simulate_fast(SimSetup(get_scenario(scenario), P), gf.controller, gf.gains)
+    run = simulate_fast(SimSetup(get_scenario(scenario), P, options=gf.options), gf.controller, gf.gains)
     omega_m = run.trace[4]
     print(f"\n{gain_file} on {scenario}: {TRIP_NAMES[run.trip]} at {run.t[-1]:.3f} s, "
           f"max |omega_m| {np.max(np.abs(omega_m)):.0f} rad/s, max |T| {np.max(np.abs(run.torque)):.1f} N.m")

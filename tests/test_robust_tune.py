@@ -17,7 +17,7 @@ from elsd.tune.tuner import gain_file_cost, tune_robust
 from plant_emulator.params import load_params
 
 P = load_params()
-STSMC = load_gain_file(default_gain_path("stsmc_gwo")).gains
+STSMC = load_gain_file(default_gain_path("stsmc_gwo", nominal=True)).gains
 TINY = ScenarioSet("tiny", "two short sines on two corners", ("rated-sine-1hz", "rated-sine-5hz"),
                    ("nominal", "J_d x0.7"), margin_scenario="rated-sine-1hz", duration_s=1.0)
 
@@ -77,7 +77,7 @@ def test_a_gain_vector_that_loses_the_k1_margin_is_infeasible():
     # today's GWO-PID has a gain margin of about 1.14 on K1: every run of the set passes, the
     # margin scan's test at K1 x 2 fails; the ZN-PID keeps the margin
     nominal = replace(TINY, corners=("nominal",))
-    pid = [load_gain_file(default_gain_path("pid_gwo")).gains[n] for n in ("Kp", "Ki", "Kd")]
+    pid = [load_gain_file(default_gain_path("pid_gwo", nominal=True)).gains[n] for n in ("Kp", "Ki", "Kd")]
     cost = RobustCost(P, "pid", nominal, "worst")
     assert np.all(np.isfinite(cost.runs([pid]))) and not cost.margin_kept([pid])[0]
     assert instability(cost.margin_setup, "pid", pid, 2.0) is not None
@@ -134,7 +134,7 @@ def test_a_trip_in_a_guard_makes_the_gain_vector_infeasible():
     # today's GWO-PID overshoots the 100 N.m step past the 150 N.m torque limit
     # (tests/test_protections.py); the step is a guard of the set, not one of its runs
     guarded = replace(TINY, corners=("nominal",), guards=("rated-step",), k1_margin=1.0)
-    pid = [load_gain_file(default_gain_path("pid_gwo")).gains[n] for n in ("Kp", "Ki", "Kd")]
+    pid = [load_gain_file(default_gain_path("pid_gwo", nominal=True)).gains[n] for n in ("Kp", "Ki", "Kd")]
     cost = RobustCost(P, "pid", guarded)
     assert np.all(np.isfinite(cost.runs([pid])))
     assert not cost.feasible(cost([pid])[0])

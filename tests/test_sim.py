@@ -124,6 +124,12 @@ def test_rated_scenarios_stay_within_ratings_by_construction():
             assert np.max(actuator_torque) < P.K_a * P.U_a_max
 
 
+def test_step_info_of_a_response_that_never_reaches_90_percent_has_an_infinite_rise_time():
+    t = np.arange(0, 3, 1e-3)
+    info = step_info(t, 80.0 * (1 - np.exp(-t / 0.2)), 100.0)      # settles at 80 % of the step
+    assert info["rise_time_s"] == np.inf and info["settling_time_s"] == np.inf
+
+
 def test_step_info_matches_python_control():
     control = pytest.importorskip("control")
     setup = SimSetup(get_scenario("rated-step"), P)

@@ -121,8 +121,9 @@ def test_experiment_compare_writes_results_keyed_by_frequency_then_controller(tm
         assert set(entry) == {"stsmc_gwo", "pid_gwo", "pid_zn"}
         for name, metrics in entry.items():
             # a run the bench's protections stop is reported as tripped, as the engine says
-            run = simulate_fast(SimSetup(get_scenario(f"rated-sine-{f}hz"), P), name.split("_")[0],
-                                load_gain_file(default_gain_path(name)).gains)
+            gf = load_gain_file(default_gain_path(name))
+            run = simulate_fast(SimSetup(get_scenario(f"rated-sine-{f}hz"), P, options=gf.options),
+                                gf.controller, gf.gains)
             if run.tripped:
                 assert metrics == {"tripped": run.trip_name, "trip_time_s": run.t[-1]}
             else:
@@ -142,8 +143,8 @@ def test_experiment_step_and_random_run(tmp_path):
     assert main(["experiment", "step", "--out", str(tmp_path / "s")]) == 0
     step = json.loads((tmp_path / "s" / "results.json").read_text())
     for name, v in step.items():
-        run = simulate_fast(SimSetup(get_scenario("rated-step"), P), name.split("_")[0],
-                            load_gain_file(default_gain_path(name)).gains)
+        gf = load_gain_file(default_gain_path(name))
+        run = simulate_fast(SimSetup(get_scenario("rated-step"), P, options=gf.options), gf.controller, gf.gains)
         if run.tripped:         # the 100 N.m step overshot the 150 N.m torque limit
             assert v == {"tripped": run.trip_name, "trip_time_s": run.t[-1]}
         else:
