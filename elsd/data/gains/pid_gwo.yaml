@@ -2,24 +2,24 @@ schema: els-gains/1
 controller: pid
 gains:
   Kp:
-    value: 0.004287728730931454
+    value: 0.06790391053407431
     unit: V/(N*m)
   Ki:
-    value: 0.0001438802823430094
+    value: 0.0003218279638076857
     unit: V/(N*m*s)
   Kd:
-    value: 0.0011185563075667745
+    value: 0.0016557731081439557
     unit: V*s/(N*m)
 period_s: 0.001
 scenario: robust
 cost:
   metric: iae
-  value: 271.59262466502605
+  value: 219.7764260961548
 plant_params_sha256: 9954ac30301114ce
-seed: 1
+seed: 2
 method: gwo
 package_version: 0.1.0
-created_utc: '2026-12-16T16:08:06Z'
+created_utc: '2026-12-16T16:18:37Z'
 compensation: motion
 observer: eso
 observer_bandwidth_hz: 50.0
