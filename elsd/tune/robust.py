@@ -14,8 +14,8 @@ nominal plant, which every shipped gain file must pass but whose cost is not the
 The stability-margin constraint (gain margin >= k1_margin on K1 = K_s K_d / (N J_d)) is the
 margin scan's own stability test (elsd/sim/margin.py `instability`) at K1 x k1_margin on the
 set's margin scenario, for every gain vector that passes all runs; one that fails it is
-infeasible. A cheaper test, "the K1 x 2 run must not trip", disagreed with the scan on 6 of 60
-compensated STSMCs (docs/model.md, "Robust tuning").
+infeasible. "The K1 x 2 run must not trip" is not cheaper and passed 3 of 35 compensated STSMCs
+the scan finds unstable (docs/model.md, "Robust tuning").
 
 Infeasible is not +inf for the optimizer: in the default box almost no PID passes every run (0
 of 100 random ones without compensation), and a pack of +inf wolves has nothing to follow. An
