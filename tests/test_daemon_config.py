@@ -68,7 +68,8 @@ def test_the_switches_are_the_gain_files_unless_the_configuration_sets_them(tmp_
     assert control_options(c, c.gain_file) == ControlOptions("none", "eso", 60.0)
     c = load_config(write(tmp_path, {"controller": {"compensation": "motion", "observer": "eso"}}))
     assert control_options(c, c.gain_file) == ControlOptions("motion", "eso", DEFAULT_OBSERVER_BANDWIDTH_HZ)
-    assert control_options(load_config(), load_config().gain_file) == ControlOptions()
+    # no switch in the configuration: the shipped (robust) stsmc_gwo.yaml's own
+    assert control_options(load_config(), load_config().gain_file) == ControlOptions("motion", "eso", 50.0)
 
 
 def test_5_khz_is_allowed(tmp_path):

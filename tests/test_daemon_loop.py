@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from elsd.control import Controller
+from elsd.control import Controller, actuator_model
 from elsd.daemon.drive import Measurement
 from elsd.daemon.loop import ControlLoop, Profile, Request, RunRecord
 from elsd.daemon.reload import prepare
@@ -374,8 +374,9 @@ def test_shutdown_ramps_disables_and_ends_the_loop():
 def test_reload_swaps_gains_during_a_run_and_records_the_file():
     drive = BenchDrive()
     loop, k = running(drive)
+    # the shipped file runs the motion compensation: its model needs the actuator, as the daemon passes
     prepared = prepare(default_gain_path("stsmc_gwo"), "stsmc", PARAMS.loading_model(),
-                       PARAMS.U_d_max, DT)
+                       PARAMS.U_d_max, DT, actuator=actuator_model(PARAMS))
     request = Request("reload", prepared)
     loop.commands.append(request)
     run_cycles(loop, 5, k)

@@ -99,7 +99,7 @@ def test_a_reload_that_turns_the_observer_on_finds_its_estimate_converged(tmp_pa
     from elsd.control import S_ESO
     K1, K2, K3 = MODEL[:3]
     d = 3000.0
-    doc = yaml.safe_load(default_gain_path("pid_gwo").read_text())
+    doc = yaml.safe_load(default_gain_path("pid_gwo", nominal=True).read_text())     # no switches
     doc["observer"] = "eso"
     for name, value in {"Kp": 0.05, "Ki": 1.0, "Kd": 0.001}.items():   # settles on this model
         doc["gains"][name]["value"] = value

@@ -17,12 +17,12 @@ set's margin scenario, for every gain vector that passes all runs; one that fail
 infeasible. "The K1 x 2 run must not trip" is not cheaper and passed 3 of 35 compensated STSMCs
 the scan finds unstable (docs/model.md, "Robust tuning").
 
-Infeasible is not +inf for the optimizer: in the default box almost no PID passes every run (0
-of 100 random ones without compensation), and a pack of +inf wolves has nothing to follow. An
-infeasible vector costs `infeasible_floor * (1 + lost)`, lost in (0, 1] the mean over the runs,
-the guards and the margin test of the fraction each lost (a run: the part after its trip; the
-runs after a trip are not made, to save time, and count as lost, as does the margin test when
-failed or not made), so the pack is led toward feasibility
+Infeasible is not +inf for the optimizer: in the default box almost no gain vector passes every
+run (0 of 60 random PIDs without compensation, tests/bench_robust_tune.py --survey), and a pack
+of +inf wolves has nothing to follow. An infeasible vector costs `infeasible_floor * (1 + lost)`,
+lost in (0, 1] the mean over the runs, the guards and the margin test of the fraction each lost
+(a run: the part after its trip; the runs after a trip are not made, to save time, and count as
+lost, as does the margin test when failed or not made), so the pack is led toward feasibility
 (Deb's rule: any feasible vector beats any infeasible one, and among infeasible ones, the
 smaller violation wins). The floor is above every feasible risk: an untripped run never sees
 |T| above the torque limit, so |e| <= limit + max|T_ref| bounds each run's cost by M, and both
@@ -44,6 +44,7 @@ from elsd.sim.engine import LIM_TORQUE, TRIP_NONE, SimSetup, simulate_batch, sim
 from elsd.sim.margin import gain_margin, instability
 from elsd.sim.scenario import SIG_T_REF, get_scenario
 from plant_emulator.params import PlantParams
+
 
 def _worst(costs: np.ndarray) -> np.ndarray:
     return costs.max(axis=0)
@@ -136,8 +137,6 @@ class RobustCost:
             sc = sc.with_(duration_s=self.set.duration_s)
         setup = SimSetup(sc, self.params, self.dt, options=self.options).on(plant)
         return Case(scenario, corner, setup, setup.signals())
-
-        self.infeasible_floor = 2.0 * max(self._cost_bound(c) for c in self.cases)
 
     def _cost_bound(self, case: Case) -> float:
         """The largest cost an untripped run of the case can have (inf without protections)."""
