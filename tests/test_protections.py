@@ -19,7 +19,6 @@ from elsd.sim.scenario import (
     SCENARIOS, SIG_DDT_REF, SIG_DT_REF, SIG_OMEGA_REF, SIG_T_REF, SIG_THETA_REF, get_scenario,
 )
 from plant_emulator.config import load_config
-from plant_emulator.model import X_OMEGA_M
 from plant_emulator.node import Bench
 from plant_emulator.params import load_params
 
@@ -73,17 +72,13 @@ def test_engine_trips_at_the_sample_the_emulator_and_daemon_do(scenario, trip, f
     fast, ref = simulate_fast(setup, "pid", PID), simulate_reference(setup, "pid", PID)
     assert (fast.trip, fast.trip_sample) == (ref.trip, ref.trip_sample)
     assert fast.trip == trip and fast.cost == np.inf
-    assert fault_and_cycle(setup) == (fault, fast.trip_sample)
+    assert lock_step_first_fault(setup, PID) == (fault, fast.trip_sample)
     # the run stops at the trip: its arrays end there
     assert fast.torque.size == fast.trip_sample + 1 == fast.t.size == fast.sig.shape[1]
     if trip == TRIP_OVERSPEED:
         assert abs(fast.trace[4, -1]) > P.overspeed_rad_s >= np.max(np.abs(fast.trace[4, :-1]))
     else:
         assert abs(fast.torque[-1]) > P.torque_limit_nm() >= np.max(np.abs(fast.torque[:-1]))
-
-
-def fault_and_cycle(setup):
-    return lock_step_first_fault(setup, PID)
 
 
 def test_the_emulator_drive_latches_overspeed_at_the_limit_the_engine_uses():
