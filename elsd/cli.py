@@ -125,10 +125,11 @@ def _progress_bar(iterations: int):
 
 
 def cmd_experiment(args) -> int:
-    from elsd.experiments import EXPERIMENTS
+    from elsd.experiments import EXPERIMENTS, check_set
     from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
     from plant_emulator.params import load_params
 
+    check_set(args.name, args.scenario_set)
     params = load_params(args.params)
     args.out.mkdir(parents=True, exist_ok=True)
     fn = EXPERIMENTS[args.name]

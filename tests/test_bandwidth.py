@@ -112,3 +112,12 @@ def test_closed_loop_extra_torque_reports_suppression_against_the_open_loop(tmp_
 
 def closed_peak(res, f, label):
     return res[f]["closed_loop"][label]["nominal"]["peak_nm"]
+
+
+def test_the_cli_refuses_bandwidth_on_the_thesis_set_with_one_line(tmp_path, capsys):
+    from elsd.cli import main
+    assert main(["experiment", "bandwidth", "--set", "thesis", "--gains-dir", str(tmp_path / "g"),
+                 "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "only the rated set" in err[0]
+    assert not (tmp_path / "o").exists()                # refused before any work

@@ -298,9 +298,7 @@ def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, 
     SPEED_HEADROOM). Per frequency: amplitude ratio and phase of T against T_ref by sine fits
     over whole periods after the fade-in and settle_s; the dual-ten bandwidth; the gain margin
     on K1 of each controller (on MARGIN_SCENARIO, nominal)."""
-    if scenario_set != "rated":
-        raise ConfigError("experiment bandwidth: only the rated set (--set rated): the thesis set's "
-                          "50 rad sines are beyond every rating of the bench")
+    check_set("bandwidth", scenario_set)
     plants = corners(params) if plants is None else plants
     freqs = list(frequencies)
     # the admissible amplitude falls as 1/f: it is the full one at speed_max / (N 2 pi A (1 + C/K_s))
@@ -389,6 +387,15 @@ def _bode(path: Path, results: dict, plants: dict) -> None:
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+RATED_ONLY = {"bandwidth": "the thesis set's 50 rad sines are beyond every rating of the bench"}
+
+
+def check_set(name: str, scenario_set: str) -> None:
+    """ConfigError if the experiment does not run on that scenario set (before any work)."""
+    if scenario_set != "rated" and name in RATED_ONLY:
+        raise ConfigError(f"experiment {name}: only the rated set (--set rated): {RATED_ONLY[name]}")
 
 
 EXPERIMENTS = {"extra-torque": extra_torque, "compare": compare, "step": step, "random": random,
