@@ -29,6 +29,9 @@ controller:
   type: stsmc
   gain_file: null          # null: the shipped stsmc_gwo.yaml; after re-tuning, e.g.
                            # /etc/elsd/gains/stsmc.yaml, then `systemctl reload elsd`
+  compensation: null       # none | motion; null: as the gain file says (docs/model.md §12)
+  observer: null           # none | eso; null: as the gain file says (§13)
+  observer_bandwidth_hz: null  # null: the gain file's, or 50 Hz
 
 plant_params: null         # null: the built-in parameter set; the bench's own identified
                            # els-params/1 file, e.g. /etc/elsd/els_params.yaml, sets the limits

@@ -197,7 +197,6 @@ class Controller:
             raise ValueError(f"controller must be one of {sorted(KINDS)}, got {controller!r}")
         self.name = controller
         self.kind = KINDS[controller]
-        self.options = options
         self.coef = coefficients(controller, gains, loading_model, u_max, dt, diff_bandwidth_hz,
                                  options, actuator)
         self.state = np.zeros(N_STATE)

@@ -153,8 +153,12 @@ class Service:
         self.out.mkdir(parents=True, exist_ok=True)
         self._log = open(self.paths["log"], "a", encoding="utf-8", buffering=1)
         slow = c.realtime.time_scale
+        switches = control_options(c, c.gain_file)
         self.log(f"elsd {c.controller} at {1 / c.period_s:g} Hz on {c.bus.interface} "
-                 f"{c.bus.channel}; gains {c.gain_file_path}; config {c.source}"
+                 f"{c.bus.channel}; gains {c.gain_file_path} (compensation {switches.compensation}, "
+                 f"observer {switches.observer}"
+                 + (f" {switches.observer_bandwidth_hz:g} Hz" if switches.observer != "none" else "")
+                 + f"); config {c.source}"
                  + (f"; SLOW MOTION x{slow:g}: one period every {c.period_s * slow * 1e3:g} ms "
                     f"of wall clock" if slow != 1.0 else ""))
         try:
