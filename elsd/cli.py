@@ -57,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--quiet", action="store_true", help="no progress bar")
 
     exp = sub.add_parser("experiment", help="run one of the thesis' experiments on the model")
-    exp.add_argument("name", choices=("compare", "step", "extra-torque", "random"))
+    exp.add_argument("name", choices=("compare", "step", "extra-torque", "random", "bandwidth"))
     exp.add_argument("--set", dest="scenario_set", choices=("rated", "thesis"), default="rated",
                      help="scenario set: within ratings (default) or the thesis' idealized one")
     exp.add_argument("--gains-dir", type=Path, default=None,
@@ -125,10 +125,11 @@ def _progress_bar(iterations: int):
 
 
 def cmd_experiment(args) -> int:
-    from elsd.experiments import EXPERIMENTS
+    from elsd.experiments import EXPERIMENTS, check_set
     from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
     from plant_emulator.params import load_params
 
+    check_set(args.name, args.scenario_set)
     params = load_params(args.params)
     args.out.mkdir(parents=True, exist_ok=True)
     fn = EXPERIMENTS[args.name]
@@ -142,7 +143,7 @@ def cmd_experiment(args) -> int:
             for name in DEFAULT_GAIN_FILES:
                 path = args.gains_dir / f"{name}.yaml" if args.gains_dir else default_gain_path(name)
                 gf = load_gain_file(path, expect_controller=name.split("_")[0])
-                controllers[name] = (gf.controller, gf.gains)
+                controllers[name] = (gf.controller, gf.gains, gf.options)
         fn(params, controllers, args.scenario_set, args.out)
     print((args.out / "results.md").read_text())
     print(f"wrote {args.out}/results.json, results.md, CSV and PNG files")

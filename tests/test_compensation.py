@@ -55,7 +55,9 @@ def test_the_predicted_feed_forward_alone_holds_the_torque_near_zero_while_the_a
     zero = {"Kp": 0.0, "Ki": 0.0, "Kd": 0.0}
     peaks = []
     for compensation in ("none", "motion"):
-        run = simulate_fast(SimSetup(scenario, P, options=ControlOptions(compensation)), "pid", zero)
+        # protections off: without the feed-forward the twist passes the 150 N.m torque limit
+        run = simulate_fast(SimSetup(scenario, P, options=ControlOptions(compensation), protect=False),
+                            "pid", zero)
         peaks.append(np.max(np.abs(run.torque[run.t >= 1.0])))
     assert peaks[0] > 100.0 and peaks[1] * reduction < peaks[0], peaks
 
