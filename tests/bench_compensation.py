@@ -16,13 +16,12 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from dataclasses import replace
-
 import numpy as np
 
 from elsd.control import ControlOptions, Controller, actuator_model
 from elsd.gains import default_gain_path, load_gain_file
 from elsd.reference import Hold
+from elsd.sim.corners import corners
 from elsd.sim.engine import SimSetup, simulate_fast
 from elsd.sim.scenario import SIG_T_REF, get_scenario
 from plant_emulator.params import load_params
@@ -32,15 +31,6 @@ SOURCES = ("none", "reference", "encoder", "model")
 OBSERVER_BANDWIDTH_HZ = 50.0
 DURATION_S = 6.0
 SETTLED_S = 1.0
-
-
-def corners(params) -> dict:
-    out = {"nominal": params}
-    for name in ("J_d", "K_s", "K_d"):
-        for factor in (0.7, 1.3):
-            out[f"{name} x{factor:g}"] = replace(params, **{name: getattr(params, name) * factor})
-    out["J_a x1.3"] = replace(params, J_a=params.J_a * 1.3)
-    return out
 
 
 def sine_fit(t, y, f_hz):

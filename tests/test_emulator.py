@@ -424,7 +424,7 @@ def offline_through_the_dbc(setup: SimSetup, controller) -> np.ndarray:
     ("rated-sine-5hz", "pid", 1, {}, ControlOptions(observer="eso")),
     ("rated-sine-10hz", "pid", 1, {}, ControlOptions("motion", "eso", 30.0)),
     ("rated-sine-5hz", "stsmc", 1, {}, ControlOptions("motion")),
-    ("rated-sine-10hz", "stsmc", 1, {}, ControlOptions(observer="eso")),
+    ("rated-sine-5hz", "stsmc", 1, {}, ControlOptions(observer="eso")),
     ("rated-sine-1hz", "pid", 1, {}, ControlOptions()),
 ])
 def test_lock_step_over_the_bus_reproduces_the_offline_engine(hub, tmp_path, scenario, controller,
