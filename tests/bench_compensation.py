@@ -42,8 +42,9 @@ def sine_fit(t, y, f_hz):
 
 def measure(setup: SimSetup, controller: str, gains, f_hz: float) -> dict:
     run = simulate_fast(setup, controller, gains)
-    if not math.isfinite(run.cost):
-        return {"iae": math.inf, "max": math.inf, "max_settled": math.inf, "amp": math.inf, "lag": math.inf}
+    if run.tripped or not math.isfinite(run.cost):
+        return {"iae": math.inf, "max": math.inf, "max_settled": math.inf, "amp": math.inf,
+                "lag": math.inf, "trip": run.trip_name}
     tail = run.t >= run.t[-1] / 2
     amp_t, ph_t = sine_fit(run.t[tail], run.torque[tail], f_hz)
     amp_r, ph_r = sine_fit(run.t[tail], run.sig[SIG_T_REF][tail], f_hz)
@@ -59,7 +60,8 @@ def dual_ten(m: dict) -> bool:
 
 def feed_forward_alone(nominal) -> None:
     """The feed-forward with every feedback gain at zero and T_ref = 0: the torque the actuator's
-    motion still puts on the shaft (peak after the first second)."""
+    motion still puts on the shaft (peak after the first second). Protections off: without the
+    feed-forward the twist passes the 150 N.m torque limit."""
     zero = {"Kp": 0.0, "Ki": 0.0, "Kd": 0.0}
     print("feed-forward alone (PID gains 0, T_ref = 0): peak |T| after 1 s, N.m")
     print("| friction | f | " + " | ".join(SOURCES) + " |")
@@ -70,7 +72,8 @@ def feed_forward_alone(nominal) -> None:
                                                               friction=friction)
             peaks = []
             for source in SOURCES:
-                run = simulate_fast(SimSetup(scenario, nominal, options=ControlOptions(source)), "pid", zero)
+                run = simulate_fast(SimSetup(scenario, nominal, options=ControlOptions(source),
+                                             protect=False), "pid", zero)
                 peaks.append(np.max(np.abs(run.torque[run.t >= 1.0])))
             print(f"| {'on' if friction else 'off'} | {f} Hz | " + " | ".join(f"{p:.3g}" for p in peaks) + " |")
 
@@ -133,6 +136,11 @@ def main() -> None:
                     cells = " | ".join(
                         f"{row[f]['iae']:.3g} / {row[f]['max']:.3g} / {row[f]['max_settled']:.3g} / "
                         f"{row[f]['amp']:+.1f} / {row[f]['lag']:+.1f}" for f in FREQUENCIES_HZ)
+                    trips = sorted({f"{p} {f} Hz: {results[p][f]['trip']}" for p in plants
+                                    for f in FREQUENCIES_HZ if "trip" in results[p][f]}) if plant != "nominal" \
+                        else [f"{f} Hz: {row[f]['trip']}" for f in FREQUENCIES_HZ if "trip" in row[f]]
+                    if trips:
+                        cells += " | tripped: " + "; ".join(trips)
                     ok = all(dual_ten(row[f]) for f in FREQUENCIES_HZ)
                     print(f"| {name} | {source} | {observer} | {plant} | {cells} | "
                           f"{'yes' if ok else 'no'} |", flush=True)
