@@ -220,3 +220,24 @@ def test_with_the_observer_the_feed_forward_gain_adapts_to_a_mismatched_plant(fi
     kappa = _kappa_after(replace(P, **{field: getattr(P, field) * factor}))
     assert 0.8 * abs(expected) < abs(kappa) < 1.35 * abs(expected) and kappa * expected > 0
     assert abs(_kappa_after(P)) < 0.02
+
+
+def test_a_step_with_every_switch_on_keeps_nothing_it_allocates():
+    # The daemon's hot path: after warm-up, 10,000 steps leave the traced memory where it was
+    # (the returned float is the only object a call makes; the state is preallocated).
+    # Measured: +32 bytes net, 344 bytes peak.
+    import tracemalloc
+    ctrl = Controller("stsmc", {"q": 300.0, "Y1": 0.007, "Y2": 18.0}, MODEL, 150.0, DT,
+                      options=ControlOptions("motion", "eso"), actuator=actuator_model(P))
+    args = (1.0, 2.0, 3.0, 4.0, 0.1, 0.2, 0.1, 0.2, 0.1, 0.2, 0.1, 0.2)
+    for _ in range(1000):
+        ctrl.step(*args)
+    tracemalloc.start()
+    try:
+        before, _ = tracemalloc.get_traced_memory()
+        for _ in range(10_000):
+            ctrl.step(*args)
+        after, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert after - before < 1024 and peak - before < 4096

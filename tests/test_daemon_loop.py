@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from elsd.control import Controller
+from elsd.control import ControlOptions, Controller, actuator_model
 from elsd.daemon.drive import Measurement
 from elsd.daemon.loop import ControlLoop, Profile, Request, RunRecord
 from elsd.daemon.reload import prepare
@@ -83,6 +83,7 @@ class BenchDrive:
             m.drive_state = self.state
             m.drive_cycle = cycle
             m.theta_a_rad = self.plant.x[2]
+            m.omega_a_rad_s = self.plant.x[3]
             m.act_cycle = cycle
         if self.estop_from:
             m.estop_source = self.estop_from
@@ -104,8 +105,10 @@ class BenchDrive:
         self.estops.append(reason)
 
 
-def make_loop(drive, controller="stsmc", gains=GAINS.gains, u_max=PARAMS.U_d_max):
-    ctrl = Controller(controller, gains, PARAMS.loading_model(), u_max, DT)
+def make_loop(drive, controller="stsmc", gains=GAINS.gains, u_max=PARAMS.U_d_max,
+              options=ControlOptions()):
+    ctrl = Controller(controller, gains, PARAMS.loading_model(), u_max, DT, options=options,
+                      actuator=actuator_model(PARAMS))
     return ControlLoop(drive, ctrl, LIMITS, DT, RAMP_S, 0.5, "gains.yaml")
 
 
@@ -222,13 +225,19 @@ def test_ramp_down_is_linear_over_ramp_down_s():
     assert ramp[n:] == [(0.0, False)] and loop.state is State.IDLE
 
 
-def test_closed_loop_matches_the_offline_simulation():
-    drive = BenchDrive()
-    loop = make_loop(drive)
-    start(loop, profile(duration_s=2.0))
+@pytest.mark.parametrize("scenario, options", [
+    ("rated-sine-1hz", ControlOptions()), ("rated-sine-10hz", ControlOptions("motion", "eso")),
+    ("rated-sine-5hz", ControlOptions("motion")), ("rated-sine-1hz", ControlOptions(observer="eso"))],
+    ids=["thesis-law", "motion+eso", "motion", "eso"])
+def test_closed_loop_matches_the_offline_simulation(scenario, options):
+    # With compensation the loop feeds the controller ACT_FB's encoder and the profile's
+    # references for this period and the next two, as the offline engine does.
+    drive = BenchDrive(scenario)
+    loop = make_loop(drive, options=options)
+    start(loop, profile(scenario, duration_s=2.0))
     run_cycles(loop, 2100 + ARM_STEADY_CYCLES)
-    offline = simulate_fast(SimSetup(get_scenario("rated-sine-1hz").with_(duration_s=2.0), PARAMS, DT),
-                            "stsmc", GAINS.gains)
+    offline = simulate_fast(SimSetup(get_scenario(scenario).with_(duration_s=2.0), PARAMS, DT,
+                                     options=options), "stsmc", GAINS.gains)
     run = loop.runs[0]
     assert run.iae == pytest.approx(offline.cost, rel=1e-9)
     assert run.max_abs_error == pytest.approx(np.max(np.abs(offline.error)), rel=1e-9)
