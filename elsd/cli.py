@@ -33,11 +33,33 @@ def _bounds(text: str) -> dict[str, tuple[float, float]]:
     return out
 
 
+class _SubcommandParser(argparse.ArgumentParser):
+    """A subcommand's parser: options go before or after its positionals (`elsd ctl start
+    --socket P rated-step`), and a usage error shows this subcommand's usage, not `elsd`'s."""
+
+    _intermixing = False
+
+    def parse_known_args(self, args=None, namespace=None):
+        if self._intermixing:       # parse_known_intermixed_args calls back in here
+            return super().parse_known_args(args, namespace)
+        self._intermixing = True
+        try:
+            namespace, extras = self.parse_known_intermixed_args(args, namespace)
+        finally:
+            self._intermixing = False
+        if extras:
+            self.error(f"unrecognized arguments: {' '.join(extras)}")
+        return namespace, extras
+
+
 def build_parser() -> argparse.ArgumentParser:
+    import elsd
     from elsd.sim.scenario import DEFAULT_TUNING_SCENARIO, SCENARIOS
 
     parser = argparse.ArgumentParser(prog="elsd", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {elsd.__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                parser_class=_SubcommandParser)
 
     tune = sub.add_parser("tune", help="tune STSMC or PID gains offline and write a gain file")
     tune.add_argument("--controller", choices=("stsmc", "pid"), required=True)
@@ -75,17 +97,16 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_tune(args) -> int:
     from elsd.sim.engine import SimSetup
     from elsd.sim.scenario import get_scenario
-    from elsd.tune.tuner import tune_gwo, tune_zn, tuning_bounds, write_outputs
+    from elsd.output_paths import check_output_file
+    from elsd.tune.tuner import output_paths, tune_gwo, tune_zn, tuning_bounds, write_outputs
     from plant_emulator.params import load_params
 
     if args.method == "zn" and args.controller != "pid":
         raise ConfigError("--method zn tunes a PID only (use --controller pid)")
     if not 1e-5 <= args.period <= 0.1:
         raise ConfigError(f"--period {args.period} outside [1e-05, 0.1] s")
-    if args.out.exists() and args.out.is_dir():
-        raise ConfigError(f"--out {args.out}: is a directory, expected a gain file path")
-    if not args.out.parent.exists():
-        raise ConfigError(f"--out {args.out}: folder {args.out.parent} does not exist")
+    for path in output_paths(args.out, convergence=args.method == "gwo"):
+        check_output_file(path, "--out")
     params = load_params(args.params)
     setup = SimSetup(get_scenario(args.scenario), params, args.period)
     if args.method == "zn":
@@ -113,6 +134,18 @@ def cmd_tune(args) -> int:
 
 
 def _progress_bar(iterations: int):
+    """tqdm on a terminal; in a file or pipe (a log), no carriage-return redraws: one plain line
+    per tenth of the run."""
+    if not sys.stderr.isatty():
+        every = max(1, iterations // 10)
+
+        def line(iteration: int, best: float) -> None:      # iteration counts from 0
+            done = iteration + 1
+            if done % every == 0 or done == iterations:
+                print(f"GWO iteration {done}/{iterations}: best {best:.5g}", file=sys.stderr, flush=True)
+        line.close = lambda: None  # type: ignore[attr-defined]
+        return line
+
     from tqdm import tqdm
 
     bar = tqdm(total=iterations, desc="GWO", unit="it", file=sys.stderr)
@@ -126,27 +159,37 @@ def _progress_bar(iterations: int):
 
 def cmd_experiment(args) -> int:
     from elsd.experiments import EXPERIMENTS
-    from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
+    from elsd.output_paths import check_output_dir
     from plant_emulator.params import load_params
 
     params = load_params(args.params)
-    args.out.mkdir(parents=True, exist_ok=True)
+    check_output_dir(args.out, "--out")
     fn = EXPERIMENTS[args.name]
     if args.name == "extra-torque":
+        args.out.mkdir(parents=True, exist_ok=True)
         fn(params, args.scenario_set, args.out)
+    elif args.gains_dir is None and args.scenario_set == "thesis":
+        args.out.mkdir(parents=True, exist_ok=True)
+        fn(params, _tune_for_thesis_set(params, args.seed, args.out), args.scenario_set, args.out)
     else:
-        if args.gains_dir is None and args.scenario_set == "thesis":
-            controllers = _tune_for_thesis_set(params, args.seed, args.out)
-        else:
-            controllers = {}
-            for name in DEFAULT_GAIN_FILES:
-                path = args.gains_dir / f"{name}.yaml" if args.gains_dir else default_gain_path(name)
-                gf = load_gain_file(path, expect_controller=name.split("_")[0])
-                controllers[name] = (gf.controller, gf.gains)
+        controllers = _load_gain_files(args.gains_dir)      # all of them load, or no folder is made
+        args.out.mkdir(parents=True, exist_ok=True)
         fn(params, controllers, args.scenario_set, args.out)
     print((args.out / "results.md").read_text())
     print(f"wrote {args.out}/results.json, results.md, CSV and PNG files")
     return 0
+
+
+def _load_gain_files(gains_dir: Path | None) -> dict:
+    """{name: (controller, gains)} of stsmc_gwo, pid_gwo, pid_zn from `gains_dir` or the shipped ones."""
+    from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
+
+    controllers = {}
+    for name in DEFAULT_GAIN_FILES:
+        path = gains_dir / f"{name}.yaml" if gains_dir else default_gain_path(name)
+        gf = load_gain_file(path, expect_controller=name.split("_")[0])
+        controllers[name] = (gf.controller, gf.gains)
+    return controllers
 
 
 def _tune_for_thesis_set(params, seed, out: Path):

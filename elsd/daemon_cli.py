@@ -60,6 +60,7 @@ def cmd_run(args) -> int:
     from elsd.daemon import service
     from elsd.daemon.config import load_config
     from elsd.daemon.state import utc_text
+    from elsd.output_paths import check_output_dir
     import time
 
     config = load_config(args.config)
@@ -67,6 +68,7 @@ def cmd_run(args) -> int:
     if out is None:
         stamp = utc_text(time.time()).replace(":", "").replace("-", "")[:15] + "Z"
         out = config.output_dir / f"elsd-{stamp}"
+    check_output_dir(out, "--out" if args.out else f"{config.source}: output_dir")
     options = service.RunOptions(out=out, profile=args.profile, duration_s=args.duration,
                                  autostart=args.autostart)
     return service.run(config, options)
@@ -74,6 +76,10 @@ def cmd_run(args) -> int:
 
 def cmd_demo(args) -> int:
     from elsd.daemon import demo
+    from elsd.output_paths import check_output_dir
+
+    if args.out is not None:
+        check_output_dir(args.out, "--out")
     return demo.run_demo(args.profile, args.duration, args.controller, args.out)
 
 

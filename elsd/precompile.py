@@ -10,6 +10,7 @@ differs from the host's and numba keys its cache on the CPU it compiles for.
 """
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 
@@ -41,7 +42,9 @@ def compile_all() -> float:
     return time.perf_counter() - start
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    argparse.ArgumentParser(prog="python -m elsd.precompile", description=__doc__,
+                            formatter_class=argparse.RawDescriptionHelpFormatter).parse_args(argv)
     seconds = compile_all()
     print(f"numba kernels compiled or loaded in {seconds:.1f} s; cache {numba.config.CACHE_DIR}"
           f" (CPU {numba.config.CPU_NAME or 'host'})")

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import can
 
+import elsd
 from elsd.bus import INTERFACES, open_bus
 from elsd.protocol import default_protocol
 from elsd.rt import gc_suspended, prepare_realtime
@@ -50,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Emulate the ELS bench's CAN nodes (LOAD_DRIVE, TORQUE_SENSOR, ACTUATOR of "
                     "elsd/data/els.dbc) around the simulated plant. Options override the "
                     "configuration file.")
+    parser.add_argument("--version", action="version", version=f"{PROG} {elsd.__version__}")
     parser.add_argument("--config", metavar="FILE", type=Path,
                         help=f"plant-emulator/1 YAML file laid over the shipped defaults "
                              f"({DEFAULT_PATH})")

@@ -420,7 +420,11 @@ class ControlLoop:
         kind, state = request.kind, self.state
         if kind == "start":
             if state is not State.IDLE:
-                request.reply = {"ok": False, "error": "start refused in state " + state.name}
+                error = "start refused in state " + state.name
+                if state is State.FAULT:
+                    error += (": FAULT is latched until the daemon restarts (systemctl restart elsd, "
+                              "or end and start `elsd run` again); docs/operations.md, Faults")
+                request.reply = {"ok": False, "error": error}
                 return
             run: RunRecord = request.arg
             run.armed_cycle = cycle

@@ -21,6 +21,7 @@ import contextlib
 import gc
 import json
 import os
+import shutil
 import signal
 import sys
 import threading
@@ -38,6 +39,7 @@ from elsd.daemon.control_socket import ControlServer
 from elsd.daemon.drive import ElsCanDrive, drive_fault_names
 from elsd.daemon.loop import ROW_FIELDS, ControlLoop, Profile, Request, RunRecord
 from elsd.daemon.state import Fault, Limits, State, format_detail, utc_text
+from elsd.output_paths import first_missing
 from elsd.rt import CpuLatencyRequest, LoopStats, PeriodicClock, gc_suspended, prepare_realtime
 from elsd.sim.scenario import SCENARIOS, get_scenario
 from plant_emulator.params import ConfigError
@@ -479,12 +481,15 @@ def _open_recorder(config: DaemonConfig, paths: dict):
 
 def run(config: DaemonConfig, options: RunOptions) -> int:
     socket_path = check_options(config, options)
+    created = first_missing(options.out)
     service = Service(config, options, socket_path)
     try:
         service.open()
     except BusUnavailable as exc:
         service.log(str(exc))
         service.close()
+        if created is not None:       # a refused run leaves no folder behind (the reason: stderr)
+            shutil.rmtree(created)
         return 1
     try:
         return service.serve()

@@ -80,17 +80,22 @@ def tune_zn(setup: SimSetup, metric: str = "iae") -> TuneResult:
     return TuneResult(_gain_file("pid", gains, setup, metric, cost, None, "zn", notes), cycle=cycle)
 
 
+def output_paths(out: Path, convergence: bool) -> list[Path]:
+    """The files a tuning run writes: the gain file and, for GWO, <stem>.convergence.csv/.png."""
+    if not convergence:
+        return [out]
+    return [out, out.with_name(out.stem + ".convergence.csv"), out.with_name(out.stem + ".convergence.png")]
+
+
 def write_outputs(result: TuneResult, out: Path) -> list[Path]:
     """Gain file, and for GWO the convergence curve as <stem>.convergence.csv/.png beside it."""
     write_gain_file(out, result.gain_file)
-    written = [out]
+    written = output_paths(out, result.history is not None)
     if result.history is not None:
         it = np.arange(1, len(result.history) + 1)
-        csv_path = out.with_name(out.stem + ".convergence.csv")
-        png_path = out.with_name(out.stem + ".convergence.png")
+        _, csv_path, png_path = written
         write_csv(csv_path, {"iteration": it, "best_cost": result.history})
         plot(png_path, it.astype(float), {"GWO best cost": result.history},
              f"GWO convergence, {result.gain_file.controller}, {result.gain_file.scenario}",
              f"{result.gain_file.cost_metric.upper()}")
-        written += [csv_path, png_path]
     return written
