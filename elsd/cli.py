@@ -20,17 +20,21 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _bounds(text: str) -> dict[str, tuple[float, float]]:
-    out = {}
+def _bounds(text: str) -> tuple[bool, dict[str, tuple[float, float]]]:
+    """`thesis` (Table 4.4's box) and/or NAME=LOW:HIGH items: (thesis box?, the overrides)."""
+    thesis, out = False, {}
     for item in filter(None, text.split(",")):
+        if item.strip() == "thesis":
+            thesis = True
+            continue
         try:
             name, rng = item.split("=")
             lo, hi = (float(v) for v in rng.split(":"))
         except ValueError:
             raise argparse.ArgumentTypeError(
-                f"expected NAME=LOW:HIGH[,NAME=LOW:HIGH...], got {item!r}") from None
+                f"expected thesis or NAME=LOW:HIGH[,NAME=LOW:HIGH...], got {item!r}") from None
         out[name.strip()] = (lo, hi)
-    return out
+    return thesis, out
 
 
 class _SubcommandParser(argparse.ArgumentParser):
@@ -71,8 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--iterations", type=_positive_int, default=20)
     tune.add_argument("--seed", type=int, default=None)
     tune.add_argument("--cost", choices=("iae", "ise", "itae"), default="iae")
-    tune.add_argument("--bounds", type=_bounds, default=None,
-                      help="override tuning bounds, e.g. q=0.0001:1000 (default: thesis Table 4.4)")
+    tune.add_argument("--bounds", type=_bounds, default=(False, {}), metavar="thesis|NAME=LOW:HIGH,...",
+                      help="search box: `thesis` for the thesis' Table 4.4 (STSMC q <= 10 1/s), and/or "
+                           "per-gain overrides, e.g. Y2=0.0001:100 (default: the project's box, Table "
+                           "4.4 with the STSMC's q up to 1000 1/s; docs/model.md, Tuning)")
     tune.add_argument("--period", type=float, default=1e-3, help="control period [s] (default 0.001)")
     tune.add_argument("--params", type=Path, default=None, help="plant parameter file (YAML)")
     tune.add_argument("--out", type=Path, required=True, help="gain file to write (YAML)")
@@ -97,8 +103,10 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_tune(args) -> int:
     from elsd.sim.engine import SimSetup
     from elsd.sim.scenario import get_scenario
+    from elsd.gains import CONTROLLER_GAINS
     from elsd.output_paths import check_output_file
-    from elsd.tune.tuner import output_paths, tune_gwo, tune_zn, tuning_bounds, write_outputs
+    from elsd.tune.tuner import (compare_with_shipped, output_paths, tune_gwo, tune_zn, tuning_bounds,
+                                  write_outputs)
     from plant_emulator.params import load_params
 
     if args.method == "zn" and args.controller != "pid":
@@ -114,14 +122,17 @@ def cmd_tune(args) -> int:
         print(f"ultimate gain K_u = {result.cycle.K_u:.6g} V/(N*m), period P_u = {result.cycle.P_u:.6g} s "
               f"(thesis: 58.5, 1.93 s)")
     else:
+        thesis, overrides = args.bounds
+        bounds = {s.name: s.thesis for s in CONTROLLER_GAINS[args.controller]} if thesis else {}
+        bounds |= overrides
         try:
-            tuning_bounds(args.controller, args.bounds)
+            tuning_bounds(args.controller, bounds)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
         progress = None if args.quiet else _progress_bar(args.iterations)
         try:
             result = tune_gwo(setup, args.controller, args.cost, args.agents, args.iterations,
-                              args.seed, args.bounds, progress)
+                              args.seed, bounds, progress)
         finally:
             if progress is not None:
                 progress.close()
@@ -130,6 +141,7 @@ def cmd_tune(args) -> int:
     print(f"{gf.controller} ({gf.method}) on {gf.scenario}: {gains}; {gf.cost_metric} = {gf.cost_value:.6g}")
     for path in write_outputs(result, args.out):
         print(f"wrote {path}")
+    print(compare_with_shipped(result, setup))
     return 0
 
 

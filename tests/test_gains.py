@@ -130,8 +130,8 @@ def test_a_written_file_is_readable_by_the_daemon_user(tmp_path):
 
 # --- the gain table ----------------------------------------------------------------------------
 
-def test_tuning_bounds_are_those_of_thesis_table_4_4():
-    table = {c: {s.name: (s.unit, s.tuning) for s in specs} for c, specs in CONTROLLER_GAINS.items()}
+def test_thesis_bounds_are_those_of_thesis_table_4_4():
+    table = {c: {s.name: (s.unit, s.thesis) for s in specs} for c, specs in CONTROLLER_GAINS.items()}
     assert table == {
         "stsmc": {"q": ("1/s", (1e-4, 10.0)), "Y1": ("V/(N*m/s)^0.5", (1e-4, 15.0)),
                   "Y2": ("V/s", (1e-4, 30.0))},
@@ -140,12 +140,20 @@ def test_tuning_bounds_are_those_of_thesis_table_4_4():
     }
 
 
+def test_default_tuning_bounds_are_table_4_4_but_the_stsmc_q_up_to_1000():
+    """The project's box (issue 9 §3): the shipped stsmc_gwo.yaml was tuned with q <= 1000 1/s."""
+    for specs in CONTROLLER_GAINS.values():
+        for spec in specs:
+            assert spec.tuning == ((1e-4, 1000.0) if spec.name == "q" else spec.thesis), spec.name
+
+
 ALL_GAINS = [spec for specs in CONTROLLER_GAINS.values() for spec in specs]
 
 
 @pytest.mark.parametrize("spec", ALL_GAINS, ids=[spec.name for spec in ALL_GAINS])
 def test_the_admissible_range_contains_the_tuning_bounds(spec):
     assert spec.admissible[0] <= spec.tuning[0] < spec.tuning[1] <= spec.admissible[1]
+    assert spec.admissible[0] <= spec.thesis[0] < spec.thesis[1] <= spec.admissible[1]
 
 
 @pytest.mark.parametrize("name", ["stsmc_gwo", "pid_gwo", "pid_zn"])

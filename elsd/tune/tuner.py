@@ -11,8 +11,9 @@ import numpy as np
 
 import elsd
 from elsd.control import GAIN_NAMES
-from elsd.experiments.output import plot, write_csv
-from elsd.gains import CONTROLLER_GAINS, GainFile, write_gain_file
+from elsd.experiments.output import plot_convergence, write_csv
+from elsd.gains import (CONTROLLER_GAINS, DEFAULT_GAIN_FILES, GainFile, default_gain_path, load_gain_file,
+                        write_gain_file)
 from elsd.sim.engine import SimSetup, simulate_batch, simulate_fast
 from elsd.sim.scenario import get_scenario
 from elsd.tune import gwo
@@ -95,7 +96,47 @@ def write_outputs(result: TuneResult, out: Path) -> list[Path]:
         it = np.arange(1, len(result.history) + 1)
         _, csv_path, png_path = written
         write_csv(csv_path, {"iteration": it, "best_cost": result.history})
-        plot(png_path, it.astype(float), {"GWO best cost": result.history},
-             f"GWO convergence, {result.gain_file.controller}, {result.gain_file.scenario}",
-             f"{result.gain_file.cost_metric.upper()}")
+        gf = result.gain_file
+        plot_convergence(png_path, result.history, convergence_title(gf), cost_label(gf.cost_metric))
     return written
+
+
+# The costs are integrals over the run of the torque error e [N*m] (elsd.metrics).
+COST_UNITS = {"iae": "N·m·s", "ise": "N²·m²·s", "itae": "N·m·s²"}
+
+
+def cost_label(metric: str) -> str:
+    """Axis label of a cost, with its unit: "best IAE [N·m·s]"."""
+    return f"best {metric.upper()} [{COST_UNITS[metric]}]"
+
+
+def convergence_title(gf: GainFile) -> str:
+    return f"GWO convergence: {gf.controller.upper()} on {gf.scenario}, {gf.notes}" if gf.notes else \
+        f"GWO convergence: {gf.controller.upper()} on {gf.scenario}"
+
+
+def compare_with_shipped(result: TuneResult, setup: SimSetup) -> str:
+    """One line: how this result's cost compares with the shipped gain file of the same
+    controller and method (elsd/data/gains/, read now: it may have been replaced) when that
+    file was tuned on the same scenario; both costs evaluated now on `setup`, so that a changed
+    model, period or parameter file compares like with like."""
+    gf = result.gain_file
+    name = f"{gf.controller}_{gf.method}"
+    if name not in DEFAULT_GAIN_FILES:
+        return f"no shipped gain file for {gf.controller} tuned by {gf.method} to compare with"
+    path = default_gain_path(name)
+    shipped = load_gain_file(path, expect_controller=gf.controller)
+    if shipped.scenario != gf.scenario:
+        return (f"no shipped gain file for {gf.controller} ({gf.method}) on {gf.scenario} to compare "
+                f"with: the shipped {path.name} was tuned on {shipped.scenario}")
+    theirs = simulate_fast(setup, gf.controller, shipped.gains, gf.cost_metric).cost
+    ours = gf.cost_value
+    if not math.isfinite(theirs):
+        verdict = "the shipped gains are unstable here"
+    elif math.isclose(ours, theirs, rel_tol=1e-3):
+        verdict = "the same as the shipped gains"
+    else:
+        verdict = f"{abs(ours / theirs - 1) * 100:.1f} % {'lower (better)' if ours < theirs else 'higher (worse)'} " \
+                  f"than the shipped gains"
+    return (f"{gf.cost_metric.upper()} {ours:.4g} on {gf.scenario}: {verdict} ({path.name}: "
+            f"{gf.cost_metric.upper()} {theirs:.4g} evaluated now, {shipped.cost_value:.4g} in the file)")
