@@ -1,0 +1,149 @@
+"""`elsd tune` and the plots as a user meets them (issue 9, §3 and §5): the default box gives the
+project's best gains and the thesis' Table 4.4 is `--bounds thesis`; the last line compares the
+result with the shipped gain file; convergence and experiment plots carry their units, keep one
+colour per controller, draw the reference visibly and fit their titles.
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import matplotlib
+import matplotlib.image as mpimg
+import numpy as np
+import pytest
+import yaml
+from matplotlib.figure import Figure
+
+from elsd import cli
+from elsd.experiments import EXPERIMENTS, LABELS
+from elsd.experiments.output import CONTROLLER_COLOURS, REFERENCE, plot_convergence
+from elsd.gains import default_gain_path, load_gain_file
+from elsd.sim.engine import SimSetup, simulate_fast
+from elsd.sim.scenario import get_scenario
+from elsd.tune import tuner
+from elsd.tune.tuner import convergence_title, cost_label
+from plant_emulator.params import load_params
+
+matplotlib.use("Agg")
+P = load_params()
+
+
+def tune(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "elsd.cli", "tune", *args], capture_output=True,
+                          text=True, timeout=300)
+
+
+# --- §3 the default box, the thesis box, the comparison with the shipped file -------------------
+
+def test_the_readme_job_reaches_the_shipped_stsmc_cost_and_says_so(tmp_path):
+    """The README's command on its defaults (seed fixed, so the run is reproducible): with q up to
+    1000 1/s the IAE is the shipped file's 1.69, not the 5.2 of Table 4.4's q <= 10."""
+    out = tmp_path / "stsmc_gwo.yaml"
+    result = tune("--controller", "stsmc", "--method", "gwo", "--seed", "1", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    gf = load_gain_file(out)
+    assert "q=[0.0001, 1000]" in gf.notes and gf.cost_value < 2.0, (gf.notes, gf.cost_value)
+    shipped = load_gain_file(default_gain_path("stsmc_gwo"))
+    theirs = simulate_fast(SimSetup(get_scenario(gf.scenario), P), "stsmc", shipped.gains).cost
+    last = result.stdout.strip().splitlines()[-1]
+    assert "stsmc_gwo.yaml" in last and f"{theirs:.4g} evaluated now" in last, last
+    assert f"IAE {gf.cost_value:.4g} on rated-sine-1hz" in last
+
+
+def test_bounds_thesis_searches_table_4_4(tmp_path):
+    out = tmp_path / "g.yaml"
+    assert cli.main(["tune", "--controller", "stsmc", "--bounds", "thesis", "--agents", "4",
+                     "--iterations", "2", "--seed", "1", "--quiet", "--out", str(out)]) == 0
+    gf = load_gain_file(out)
+    assert gf.notes == "bounds q=[0.0001, 10], Y1=[0.0001, 15], Y2=[0.0001, 30]"
+    assert gf.gains["q"] <= 10.0
+
+
+def test_bounds_thesis_takes_overrides_after_it(tmp_path):
+    out = tmp_path / "g.yaml"
+    assert cli.main(["tune", "--controller", "stsmc", "--bounds", "thesis,Y2=0.001:20", "--agents", "4",
+                     "--iterations", "2", "--seed", "1", "--quiet", "--out", str(out)]) == 0
+    assert load_gain_file(out).notes == "bounds q=[0.0001, 10], Y1=[0.0001, 15], Y2=[0.001, 20]"
+
+
+def test_the_comparison_reads_the_shipped_file_when_the_tune_ends(tmp_path, monkeypatch, capsys):
+    """wt-robust or a user may replace the shipped files: the line reflects the file as it is."""
+    doc = yaml.safe_load(default_gain_path("pid_gwo").read_text())
+    doc["scenario"] = "rated-step"
+    replaced = tmp_path / "pid_gwo.yaml"
+    replaced.write_text(yaml.safe_dump(doc))
+    monkeypatch.setattr(tuner, "default_gain_path", lambda name: replaced)
+    argv = ["tune", "--controller", "pid", "--agents", "4", "--iterations", "2", "--seed", "1",
+            "--quiet", "--out", str(tmp_path / "g.yaml")]
+    assert cli.main(argv) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last == ("no shipped gain file for pid (gwo) on rated-sine-1hz to compare with: "
+                    "the shipped pid_gwo.yaml was tuned on rated-step")
+
+
+# --- §5 plots ---------------------------------------------------------------------------------
+
+@pytest.fixture()
+def saved_figures(monkeypatch):
+    """Every figure saved while the test runs: (path, title, x label, y label, {label: line})."""
+    saved = []
+    original = Figure.savefig
+
+    def savefig(fig, path, *args, **kwargs):
+        original(fig, path, *args, **kwargs)
+        ax = fig.axes[0]
+        renderer = fig.canvas.get_renderer()
+        title = ax.title.get_window_extent(renderer)
+        fits = fig.bbox.x0 <= title.x0 and title.x1 <= fig.bbox.x1
+        saved.append({"path": str(path), "title_fits": fits, "x": ax.get_xlabel(), "y": ax.get_ylabel(),
+                      "lines": {line.get_label(): line for line in ax.get_lines()}})
+    monkeypatch.setattr(Figure, "savefig", savefig)
+    return saved
+
+
+@pytest.mark.parametrize("metric,unit", [("iae", "[N·m·s]"), ("ise", "[N²·m²·s]"), ("itae", "[N·m·s²]")])
+def test_convergence_plot_is_cost_with_its_unit_over_iteration(tmp_path, saved_figures, metric, unit):
+    assert cli.main(["tune", "--controller", "pid", "--cost", metric, "--agents", "4", "--iterations", "3",
+                     "--seed", "1", "--quiet", "--out", str(tmp_path / "g.yaml")]) == 0
+    (figure,) = saved_figures
+    assert figure["path"].endswith("g.convergence.png") and figure["title_fits"]
+    assert figure["x"] == "iteration" and figure["y"] == f"best {metric.upper()} {unit}"
+    (line,) = figure["lines"].values()
+    assert list(line.get_xdata()) == [1, 2, 3]
+
+
+@pytest.mark.parametrize("name", ["stsmc_gwo", "pid_gwo"])
+def test_shipped_convergence_plots_are_drawn_from_their_csv_by_this_code(tmp_path, name):
+    gains = default_gain_path(name)
+    csv = gains.with_name(f"{name}.convergence.csv")
+    data = np.loadtxt(csv, delimiter=",", skiprows=1)
+    gf = load_gain_file(gains)
+    redrawn = tmp_path / "redrawn.png"
+    plot_convergence(redrawn, data[:, 1], convergence_title(gf), cost_label(gf.cost_metric))
+    shipped = mpimg.imread(gains.with_name(f"{name}.convergence.png"))
+    assert shipped.shape == mpimg.imread(redrawn).shape and np.array_equal(shipped, mpimg.imread(redrawn))
+
+
+def test_compare_plots_keep_one_colour_per_controller_and_draw_the_reference_on_top(tmp_path, saved_figures):
+    controllers = {}
+    for name in LABELS:
+        gf = load_gain_file(default_gain_path(name))
+        controllers[name] = (gf.controller, gf.gains)
+    EXPERIMENTS["compare"](P, controllers, "rated", tmp_path)
+    assert len(saved_figures) == 6                      # tracking and error at 1, 5, 10 Hz
+    colours = {}
+    for figure in saved_figures:
+        assert figure["title_fits"], figure["path"]
+        lines = figure["lines"]
+        for label, line in lines.items():
+            if label != REFERENCE:
+                colours.setdefault(label, set()).add(matplotlib.colors.to_hex(line.get_color()))
+        if REFERENCE in lines:
+            reference = lines.pop(REFERENCE)
+            assert reference.get_linestyle() not in ("-", "None")          # dashed
+            assert all(reference.get_zorder() > line.get_zorder() for line in lines.values())
+    assert set(colours) == set(LABELS.values())
+    assert all(len(c) == 1 for c in colours.values()), colours
+    assert len({next(iter(c)) for c in colours.values()}) == len(colours), "distinct colours"
+    assert set(LABELS.values()) <= set(CONTROLLER_COLOURS)
