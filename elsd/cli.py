@@ -211,7 +211,7 @@ def _tune_for_thesis_set(params, seed, out: Path):
     from elsd.tune.tuner import tune_gwo, tune_zn, write_outputs
 
     setup = SimSetup(get_scenario("thesis-sine-1hz"), params)
-    results = {"stsmc_gwo": tune_gwo(setup, "stsmc", seed=seed, bounds={"q": (1e-4, 1000.0)}),
+    results = {"stsmc_gwo": tune_gwo(setup, "stsmc", seed=seed),
                "pid_gwo": tune_gwo(setup, "pid", seed=seed), "pid_zn": tune_zn(setup)}
     gains_dir = out / "gains"
     gains_dir.mkdir(exist_ok=True)

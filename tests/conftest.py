@@ -57,7 +57,7 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
 
 # --- the bus the daemon's integration tests run on ----------------------------------------------
 
-# The QEMU guest's Python is ~10x slower than the host's (shared/ENVIRONMENT.md): the daemon's
+# The QEMU guest's Python is ~10x slower than the host's (docs/performance.md, "The development machine"): the daemon's
 # own work per period is ~4 ms there and it stalls now and then for up to ~140 ms
 # (tests/vm/README.md), so its loops run at 250 Hz of control time in slow motion x20 (one period
 # every 80 ms of wall clock; realtime.time_scale: the drive's CYCLE-gap watchdog then trips only

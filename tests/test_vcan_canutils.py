@@ -54,7 +54,7 @@ FROM_ELSD = ("ESTOP_ELSD", "ACT_CMD", "SYNC", "HEARTBEAT")
 # could, and answers queue behind the flood in the daemon's socket).
 FLOOD_FRAMES = 9000
 FLOOD_FRAME_BITS = 111
-# The guest stalls for milliseconds now and then (shared/ENVIRONMENT.md); a flood that costs
+# The guest stalls for milliseconds now and then (docs/performance.md, "The development machine"); a flood that costs
 # more than this share of the periods has taken the loop's time.
 FLOOD_MAX_MISSED_SHARE = 0.10
 
