@@ -60,7 +60,7 @@ def cmd_run(args) -> int:
     from elsd.daemon import service
     from elsd.daemon.config import load_config
     from elsd.daemon.state import utc_text
-    from elsd.output_paths import check_output_dir
+    from elsd.output_paths import check_output_dir, check_output_file
     import time
 
     config = load_config(args.config)
@@ -69,6 +69,8 @@ def cmd_run(args) -> int:
         stamp = utc_text(time.time()).replace(":", "").replace("-", "")[:15] + "Z"
         out = config.output_dir / f"elsd-{stamp}"
     check_output_dir(out, "--out" if args.out else f"{config.source}: output_dir")
+    if config.control_socket is not None:
+        check_output_file(config.control_socket, f"{config.source}: control_socket")
     options = service.RunOptions(out=out, profile=args.profile, duration_s=args.duration,
                                  autostart=args.autostart)
     return service.run(config, options)

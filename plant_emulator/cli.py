@@ -19,6 +19,7 @@ import can
 
 import elsd
 from elsd.bus import INTERFACES, open_bus
+from elsd.output_paths import check_output_file
 from elsd.protocol import default_protocol
 from elsd.rt import gc_suspended, prepare_realtime
 from plant_emulator.config import DEFAULT_PATH, MODES, load_config
@@ -89,6 +90,12 @@ def main(argv: list[str] | None = None) -> int:
         if value is not None:
             overrides[field] = value
     config = dataclasses.replace(config, **overrides)
+    if config.summary is not None:
+        try:
+            check_output_file(config.summary, "--summary" if args.summary else f"{config.source}: summary")
+        except ConfigError as exc:
+            print(f"{PROG}: {exc}", file=sys.stderr)
+            return 2
 
     stop = False
 

@@ -91,6 +91,21 @@ def test_run_refuses_an_unwritable_output_dir_of_its_config(tmp_path):
     assert "output_dir" in elsd("run", "--config", str(config)).stderr
 
 
+def test_run_refuses_an_unwritable_control_socket_of_its_config(tmp_path):
+    config = tmp_path / "elsd.yaml"
+    config.write_text(yaml.safe_dump({"schema": "elsd-config/1", "control_socket": "/proc/elsd.sock"}))
+    result = elsd("run", "--config", str(config), "--out", str(tmp_path / "run"))
+    assert_refused(result, "/proc/elsd.sock", "No such file or directory")
+    assert "control_socket" in result.stderr and not (tmp_path / "run").exists()
+
+
+def test_plant_emulator_refuses_an_unwritable_summary_before_it_starts(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "plant_emulator.cli", "--summary", "/sys/summary.json",
+                             "--bus-interface", "unix", "--bus-channel", str(tmp_path / "no-hub")],
+                            capture_output=True, text=True, timeout=60)
+    assert_refused(result, "/sys/summary.json", "Permission denied")
+
+
 def test_run_without_a_hub_leaves_no_folder(tmp_path):
     config = tmp_path / "elsd.yaml"
     config.write_text(yaml.safe_dump({"schema": "elsd-config/1", "output_dir": str(tmp_path / "runs"),
