@@ -18,6 +18,7 @@ from elsd.sim.engine import SimSetup, simulate_batch, simulate_fast
 from elsd.sim.scenario import get_scenario
 from elsd.tune import gwo
 from elsd.tune.zn import UltimateCycle, ultimate_cycle, zn_pid_gains
+from plant_emulator.params import ConfigError
 
 ZN_SCENARIO = "thesis-step"     # the ultimate-cycle test is a linear-loop test: no input limits
 
@@ -125,18 +126,22 @@ def compare_with_shipped(result: TuneResult, setup: SimSetup) -> str:
     if name not in DEFAULT_GAIN_FILES:
         return f"no shipped gain file for {gf.controller} tuned by {gf.method} to compare with"
     path = default_gain_path(name)
-    shipped = load_gain_file(path, expect_controller=gf.controller)
+    try:
+        shipped = load_gain_file(path, expect_controller=gf.controller)
+    except ConfigError as exc:       # this run's files are written: report, do not fail it
+        return f"cannot compare with the shipped gain file: {exc}"
     if shipped.scenario != gf.scenario:
         return (f"no shipped gain file for {gf.controller} ({gf.method}) on {gf.scenario} to compare "
                 f"with: the shipped {path.name} was tuned on {shipped.scenario}")
     theirs = simulate_fast(setup, gf.controller, shipped.gains, gf.cost_metric).cost
     ours = gf.cost_value
+    metric = gf.cost_metric.upper()
     if not math.isfinite(theirs):
         verdict = "the shipped gains are unstable here"
     elif math.isclose(ours, theirs, rel_tol=1e-3):
         verdict = "the same as the shipped gains"
     else:
-        verdict = f"{abs(ours / theirs - 1) * 100:.1f} % {'lower (better)' if ours < theirs else 'higher (worse)'} " \
-                  f"than the shipped gains"
-    return (f"{gf.cost_metric.upper()} {ours:.4g} on {gf.scenario}: {verdict} ({path.name}: "
-            f"{gf.cost_metric.upper()} {theirs:.4g} evaluated now, {shipped.cost_value:.4g} in the file)")
+        better = "lower (better)" if ours < theirs else "higher (worse)"
+        verdict = f"{abs(ours / theirs - 1) * 100:.1f} % {better} than the shipped gains"
+    return (f"{metric} {ours:.4g} on {gf.scenario}: {verdict} ({path.name}: {metric} {theirs:.4g} "
+            f"evaluated now, {shipped.cost_metric.upper()} {shipped.cost_value:.4g} in the file)")
