@@ -44,11 +44,14 @@ def test_the_readme_job_reaches_the_shipped_stsmc_cost_and_says_so(tmp_path):
     assert result.returncode == 0, result.stderr
     gf = load_gain_file(out)
     assert "q=[0.0001, 1000]" in gf.notes and gf.cost_value < 2.0, (gf.notes, gf.cost_value)
-    shipped = load_gain_file(default_gain_path("stsmc_gwo"))
-    theirs = simulate_fast(SimSetup(get_scenario(gf.scenario), P), "stsmc", shipped.gains).cost
+    shipped = load_gain_file(default_gain_path("stsmc_gwo"))        # as it is now (it may be replaced)
     last = result.stdout.strip().splitlines()[-1]
-    assert "stsmc_gwo.yaml" in last and f"{theirs:.4g} evaluated now" in last, last
-    assert f"IAE {gf.cost_value:.4g} on rated-sine-1hz" in last
+    if shipped.scenario == gf.scenario:
+        theirs = simulate_fast(SimSetup(get_scenario(gf.scenario), P), "stsmc", shipped.gains).cost
+        assert last.startswith(f"IAE {gf.cost_value:.4g} on rated-sine-1hz: ") and \
+            f"(stsmc_gwo.yaml: IAE {theirs:.4g} evaluated now" in last, last
+    else:
+        assert last.endswith(f"the shipped stsmc_gwo.yaml was tuned on {shipped.scenario}"), last
 
 
 def test_bounds_thesis_searches_table_4_4(tmp_path):
@@ -113,10 +116,17 @@ def test_convergence_plot_is_cost_with_its_unit_over_iteration(tmp_path, saved_f
     assert list(line.get_xdata()) == [1, 2, 3]
 
 
-@pytest.mark.parametrize("name", ["stsmc_gwo", "pid_gwo"])
-def test_shipped_convergence_plots_are_drawn_from_their_csv_by_this_code(tmp_path, name):
+SHIPPED_CURVES = sorted(default_gain_path("stsmc_gwo").parent.glob("*.convergence.csv"))
+
+
+def test_the_shipped_gwo_files_have_their_convergence_curves():
+    assert [p.name for p in SHIPPED_CURVES] == ["pid_gwo.convergence.csv", "stsmc_gwo.convergence.csv"]
+
+
+@pytest.mark.parametrize("csv", SHIPPED_CURVES, ids=[p.name for p in SHIPPED_CURVES])
+def test_shipped_convergence_plots_are_drawn_from_their_csv_by_this_code(tmp_path, csv):
+    name = csv.name.removesuffix(".convergence.csv")
     gains = default_gain_path(name)
-    csv = gains.with_name(f"{name}.convergence.csv")
     data = np.loadtxt(csv, delimiter=",", skiprows=1)
     gf = load_gain_file(gains)
     redrawn = tmp_path / "redrawn.png"
