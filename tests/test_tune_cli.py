@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 
 from elsd import cli
 from elsd.experiments import EXPERIMENTS, LABELS
-from elsd.experiments.output import CONTROLLER_COLOURS, REFERENCE, plot_convergence
+from elsd.experiments.output import CONTROLLER_COLOURS, REFERENCE, colour, plot_convergence
 from elsd.gains import default_gain_path, load_gain_file
 from elsd.sim.engine import SimSetup, simulate_fast
 from elsd.sim.scenario import get_scenario
@@ -136,11 +136,7 @@ def test_shipped_convergence_plots_are_drawn_from_their_csv_by_this_code(tmp_pat
 
 
 def test_compare_plots_keep_one_colour_per_controller_and_draw_the_reference_on_top(tmp_path, saved_figures):
-    controllers = {}
-    for name in LABELS:
-        gf = load_gain_file(default_gain_path(name))
-        controllers[name] = (gf.controller, gf.gains)
-    EXPERIMENTS["compare"](P, controllers, "rated", tmp_path)
+    EXPERIMENTS["compare"](P, cli._load_gain_files(None), "rated", tmp_path)
     assert len(saved_figures) == 6                      # tracking and error at 1, 5, 10 Hz
     colours = {}
     for figure in saved_figures:
@@ -157,3 +153,9 @@ def test_compare_plots_keep_one_colour_per_controller_and_draw_the_reference_on_
     assert all(len(c) == 1 for c in colours.values()), colours
     assert len({next(iter(c)) for c in colours.values()}) == len(colours), "distinct colours"
     assert set(LABELS.values()) <= set(CONTROLLER_COLOURS)
+
+
+def test_a_label_without_a_fixed_colour_keeps_the_first_one_it_got():
+    first = colour("GWO-PID+motion (a variant)")
+    assert colour("another variant") != first and colour("GWO-PID+motion (a variant)") == first
+    assert first not in CONTROLLER_COLOURS.values()

@@ -32,9 +32,19 @@ def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
 # One colour per controller in every plot of every run, so that a reader matches curves across
 # the tracking and error plots at a glance (the labels of elsd.experiments.LABELS); the reference
 # is black and dashed, drawn last: on top, the curves beneath it show through its gaps.
+# Any other label takes the next free colour the first time it is plotted and keeps it for the
+# rest of the process (one command: one run), so that it too has one colour in every plot.
 REFERENCE = "reference"
 CONTROLLER_COLOURS = {"GWO-STSMC": "tab:blue", "GWO-PID": "tab:orange", "ZN-PID": "tab:green"}
 _OTHER_COLOURS = ("tab:red", "tab:purple", "tab:brown", "tab:cyan", "tab:olive", "tab:pink", "tab:gray")
+_colours = dict(CONTROLLER_COLOURS)
+
+
+def colour(label: str) -> str:
+    """The colour of `label`'s curve in every plot of this process."""
+    if label not in _colours:
+        _colours[label] = _OTHER_COLOURS[(len(_colours) - len(CONTROLLER_COLOURS)) % len(_OTHER_COLOURS)]
+    return _colours[label]
 TITLE_CHARS = 90        # a title line this long fits the 8-inch figure at font size 10
 
 
@@ -43,12 +53,9 @@ def plot(path: Path, t: np.ndarray, series: dict[str, np.ndarray], title: str, y
     """Time series over t [s]: controllers in their fixed colours, `reference` dashed on top."""
     fig, ax = _axes(title)
     mask = t <= t_max if t_max is not None else slice(None)
-    others = iter(_OTHER_COLOURS)
     for label, y in series.items():
-        if label == REFERENCE:
-            continue
-        colour = CONTROLLER_COLOURS.get(label) or next(others)
-        ax.plot(t[mask], np.asarray(y)[mask], label=label, linewidth=1.0, color=colour)
+        if label != REFERENCE:
+            ax.plot(t[mask], np.asarray(y)[mask], label=label, linewidth=1.0, color=colour(label))
     if REFERENCE in series:
         ax.plot(t[mask], np.asarray(series[REFERENCE])[mask], label=REFERENCE, color="black",
                 linestyle=(0, (4, 3)), linewidth=1.3, zorder=3)
