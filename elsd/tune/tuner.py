@@ -112,8 +112,8 @@ def cost_label(metric: str) -> str:
 
 
 def convergence_title(gf: GainFile) -> str:
-    return f"GWO convergence: {gf.controller.upper()} on {gf.scenario}, {gf.notes}" if gf.notes else \
-        f"GWO convergence: {gf.controller.upper()} on {gf.scenario}"
+    seed = "no seed" if gf.seed is None else f"seed {gf.seed}"
+    return f"GWO convergence: {gf.controller.upper()} on {gf.scenario}, {seed}"
 
 
 def compare_with_shipped(result: TuneResult, setup: SimSetup) -> str:
