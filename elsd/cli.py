@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--quiet", action="store_true", help="no progress bar")
 
     exp = sub.add_parser("experiment", help="run one of the thesis' experiments on the model")
-    exp.add_argument("name", choices=("compare", "step", "extra-torque", "random"))
+    exp.add_argument("name", choices=("compare", "step", "extra-torque", "random", "bandwidth"))
     exp.add_argument("--set", dest="scenario_set", choices=("rated", "thesis"), default="rated",
                      help="scenario set: within ratings (default) or the thesis' idealized one")
     exp.add_argument("--gains-dir", type=Path, default=None,
@@ -170,10 +170,11 @@ def _progress_bar(iterations: int):
 
 
 def cmd_experiment(args) -> int:
-    from elsd.experiments import EXPERIMENTS
+    from elsd.experiments import EXPERIMENTS, check_set
     from elsd.output_paths import check_output_dir
     from plant_emulator.params import load_params
 
+    check_set(args.name, args.scenario_set)
     params = load_params(args.params)
     check_output_dir(args.out, "--out")
     fn = EXPERIMENTS[args.name]
@@ -193,14 +194,15 @@ def cmd_experiment(args) -> int:
 
 
 def _load_gain_files(gains_dir: Path | None) -> dict:
-    """{name: (controller, gains)} of stsmc_gwo, pid_gwo, pid_zn from `gains_dir` or the shipped ones."""
+    """{name: (controller, gains, options)} of stsmc_gwo, pid_gwo, pid_zn from `gains_dir` or the
+    shipped ones."""
     from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
 
     controllers = {}
     for name in DEFAULT_GAIN_FILES:
         path = gains_dir / f"{name}.yaml" if gains_dir else default_gain_path(name)
         gf = load_gain_file(path, expect_controller=name.split("_")[0])
-        controllers[name] = (gf.controller, gf.gains)
+        controllers[name] = (gf.controller, gf.gains, gf.options)
     return controllers
 
 

@@ -3,34 +3,101 @@
 Each takes the plant parameters, the controllers to compare as {label: (controller, gains)},
 the scenario set ("rated" or "thesis") and an output folder, and writes results.json, a
 Markdown table (results.md), CSV time series and PNG plots there. Pure of any CLI concern.
+The runs apply the bench's protections (elsd/sim/engine.py): a run that trips is reported as
+tripped (which protection, when) instead of its metrics; its series end there (NaN after).
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from elsd.experiments.output import markdown_table, plot, write_csv, write_json
-from elsd.metrics import iae, max_abs, step_info
-from elsd.sim.engine import SimSetup, simulate_fast
-from elsd.sim.scenario import get_scenario
-from plant_emulator.params import PlantParams
+from elsd.reference import Step
+from elsd.metrics import iae, max_abs, sine_fit, step_info, whole_periods
+from elsd.sim.corners import corners
+from elsd.sim.engine import Run, SimSetup, simulate_fast
+from elsd.sim.margin import gain_margin
+from elsd.sim.scenario import (
+    RATED_AMPLITUDE_RAD, RATED_C, RATED_RAMP_S, get_scenario, rated_sine, speed_limited_amplitude,
+)
+from plant_emulator.params import ConfigError, PlantParams
 
 FREQUENCIES = (1, 5, 10)
 LABELS = {"stsmc_gwo": "GWO-STSMC", "pid_gwo": "GWO-PID", "pid_zn": "ZN-PID"}
-Controllers = dict[str, tuple[str, dict]]
 
 
-def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 1e-3) -> dict:
-    """U_d = 0, T_ref = 0: the torque the moving actuator, friction and the unknown disturbance
-    put on the shaft. Components are exact differences of runs (they sum to the total at every
-    instant): motion = friction off and disturbance off; friction = (friction on) - motion;
-    disturbance = (all on) - (friction on, disturbance off)."""
-    results, rows = {}, []
+def display(key: str) -> str:
+    """A controller's label in tables: "pid_gwo+motion" -> "GWO-PID+motion"."""
+    name, plus, variant = key.partition("+")
+    return LABELS.get(name, name) + plus + variant
+# {label: (controller, gains)} or (controller, gains, ControlOptions): the options carry the
+# controller's switches (compensation: none | motion, the observer), as a gain file does.
+Controllers = dict[str, tuple]
+
+
+def configured(setup: SimSetup, entry: tuple) -> tuple[SimSetup, str, dict]:
+    """(setup with the entry's controller options, controller, gains)."""
+    kind, gains, *options = entry
+    return (replace(setup, options=options[0]) if options else setup), kind, gains
+
+
+def shipped_controllers() -> Controllers:
+    """The shipped gain files with their own switches, and each also with motion compensation
+    switched the other way (the compensation off/on comparison)."""
+    from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
+
+    out: Controllers = {}
+    for name in DEFAULT_GAIN_FILES:
+        gf = load_gain_file(default_gain_path(name))
+        other = "none" if gf.options.compensation != "none" else "motion"
+        out[name] = (gf.controller, gf.gains, gf.options)
+        out[f"{name}+{other}"] = (gf.controller, gf.gains, replace(gf.options, compensation=other))
+    return out
+
+
+def tripped(run: Run) -> dict | None:
+    """{"tripped": protection, "trip_time_s": t} for a run the bench would have stopped."""
+    if not run.tripped:
+        return None
+    return {"tripped": run.trip_name, "trip_time_s": float(run.t[-1])}
+
+
+def tripped_text(entry: dict) -> str:
+    return f"tripped: {entry['tripped']} at {entry['trip_time_s']:.3f} s"
+
+
+def padded(y: np.ndarray, n: int) -> np.ndarray:
+    """A series of a run that stopped early, NaN to the full length n."""
+    return np.concatenate([y, np.full(n - y.size, np.nan)]) if y.size < n else y
+
+
+def tracking(run: Run, dt: float) -> dict:
+    """IAE and max |e| of a run, or its trip."""
+    return tripped(run) or {"iae": iae(run.error, dt), "max_abs_error": max_abs(run.error)}
+
+
+def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 1e-3,
+                 controllers: Controllers | None = None,
+                 plants: dict[str, PlantParams] | None = None) -> dict:
+    """Open loop, U_d = 0, T_ref = 0: the torque the moving actuator, friction and the unknown
+    disturbance put on the shaft. Components are exact differences of runs (they sum to the
+    total at every instant): motion = friction off and disturbance off; friction = (friction on)
+    - motion; disturbance = (all on) - (friction on, disturbance off).
+
+    Closed loop, T_ref = 0, the same actuator motion and disturbance, each controller on
+    (default: the shipped gain files, compensation off and on), on the nominal plant and every
+    corner (controller model nominal), limits and protections as the set has them:
+    suppression = 1 - peak |T_closed| / peak |T_open| of the same plant's open-loop total."""
+    controllers = shipped_controllers() if controllers is None else controllers
+    plants = corners(params) if plants is None else plants
+    results, rows, closed_rows = {}, [], []
     for f in FREQUENCIES:
         base = get_scenario(f"{scenario_set}-extra-{f}hz")
-        def torque(**changes):
-            return simulate_fast(SimSetup(base.with_(**changes), params, dt), None).torque
+
+        def torque(plant=params, **changes):
+            return simulate_fast(SimSetup(base.with_(**changes), params, dt).on(plant), None).torque
         motion = torque(friction=False, disturbance=False)
         with_friction = torque(friction=True, disturbance=False)
         total = torque(friction=True, disturbance=True)
@@ -40,12 +107,45 @@ def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 
         peaks = {k: max_abs(v) for k, v in parts.items()}
         results[str(f)] = {f"{k}_peak_nm": v for k, v in peaks.items()}
         rows.append([f"{f} Hz", peaks["motion"], peaks["friction"], peaks["disturbance"], peaks["total"]])
+        closed = base.with_(loading_enabled=True, torque=Step(0.0), limits=scenario_set == "rated",
+                            name=f"{scenario_set}-extra-closed-{f}hz",
+                            description=f"closed loop, T_ref = 0, {base.description.split(', ', 2)[-1]}")
+        closed_series = {}
+        results[str(f)]["closed_loop"] = {}
+        open_peaks = {name: peaks["total"] if plant is params else max_abs(torque(plant))
+                      for name, plant in plants.items()}
+        for label, item in controllers.items():
+            per_plant = {}
+            for plant_name, plant in plants.items():
+                open_peak = open_peaks[plant_name]
+                run = simulate_fast(*configured(SimSetup(closed, params, dt).on(plant), item))
+                if plant is params:
+                    closed_series[label] = run
+                per_plant[plant_name] = tripped(run) or {
+                    "peak_nm": max_abs(run.torque), "open_loop_peak_nm": open_peak,
+                    "suppression": 1.0 - max_abs(run.torque) / open_peak}
+                e = per_plant[plant_name]
+                closed_rows.append([f"{f} Hz", display(label), plant_name]
+                                   + ([tripped_text(e), "-", "-"] if "tripped" in e else
+                                      [e["open_loop_peak_nm"], e["peak_nm"], f"{100 * e['suppression']:.2f} %"]))
+            results[str(f)]["closed_loop"][label] = per_plant
+        n = t.size
         write_csv(out / f"extra_torque_{f}hz.csv", {"t_s": t, **{f"{k}_nm": v for k, v in parts.items()}})
+        write_csv(out / f"extra_torque_closed_{f}hz.csv",
+                  {"t_s": t, **{f"torque_{k}_nm": padded(r.torque, n) for k, r in closed_series.items()}})
         plot(out / f"extra_torque_{f}hz.png", t, parts, f"Extra torque, U_d = 0, {base.description}",
              "shaft torque [N.m]", t_max=3.0)
+        plot(out / f"extra_torque_closed_{f}hz.png", t,
+             {"open loop": total, **{display(k): padded(r.torque, n) for k, r in closed_series.items()}},
+             f"Extra torque, {closed.description}", "shaft torque [N.m]", t_max=3.0)
     table = markdown_table(["frequency", "actuator motion [N.m]", "friction [N.m]",
                             "unknown disturbance [N.m]", "total [N.m]"], rows)
-    (out / "results.md").write_text(f"# Extra torque ({scenario_set} set), peak |T|\n\n{table}")
+    closed_table = markdown_table(["frequency", "controller", "plant", "open-loop peak [N.m]",
+                                   "closed-loop peak [N.m]", "suppression"], closed_rows)
+    (out / "results.md").write_text(
+        f"# Extra torque ({scenario_set} set), peak |T|\n\nOpen loop (U_d = 0):\n\n{table}\n"
+        f"Closed loop, T_ref = 0 (suppression = 1 - peak |T_closed| / peak |T_open| of the same "
+        f"plant; label+motion / +none: the gain file with compensation switched):\n\n{closed_table}")
     write_json(out / "results.json", results)
     return results
 
@@ -59,32 +159,36 @@ def compare(params: PlantParams, controllers: Controllers, scenario_set: str, ou
     for f in FREQUENCIES:
         setup = SimSetup(get_scenario(f"{scenario_set}-sine-{f}hz"), params, dt)
         entry, series = {}, {}
-        for label, (kind, gains) in controllers.items():
-            run = simulate_fast(setup, kind, gains)
-            entry[label] = {"iae": iae(run.error, dt), "max_abs_error": max_abs(run.error)}
+        sig = setup.signals()
+        n, t, ref = sig.shape[1], np.arange(sig.shape[1]) * dt, sig[2]
+        for label, item in controllers.items():
+            run = simulate_fast(*configured(setup, item), sig=sig)
+            entry[label] = tracking(run, dt)
             series[label] = run
         results[str(f)] = entry
-        t = series[next(iter(series))].t
-        ref = series[next(iter(series))].sig[2]
         write_csv(out / f"compare_{f}hz.csv", {"t_s": t, "torque_ref_nm": ref,
-                  **{f"torque_{k}_nm": r.torque for k, r in series.items()},
-                  **{f"error_{k}_nm": r.error for k, r in series.items()},
-                  **{f"command_{k}_v": r.command for k, r in series.items()}})
-        plot(out / f"tracking_{f}hz.png", t, {"reference": ref, **{LABELS.get(k, k): r.torque for k, r in series.items()}},
+                  **{f"torque_{k}_nm": padded(r.torque, n) for k, r in series.items()},
+                  **{f"error_{k}_nm": padded(r.error, n) for k, r in series.items()},
+                  **{f"command_{k}_v": padded(r.command, n) for k, r in series.items()}})
+        plot(out / f"tracking_{f}hz.png", t, {"reference": ref, **{display(k): padded(r.torque, n) for k, r in series.items()}},
              f"Loading torque tracking, {setup.scenario.description}", "torque [N.m]", t_max=2.0)
-        plot(out / f"error_{f}hz.png", t, {LABELS.get(k, k): r.error for k, r in series.items()},
+        plot(out / f"error_{f}hz.png", t, {display(k): padded(r.error, n) for k, r in series.items()},
              f"Tracking error, {f} Hz", "error [N.m]", t_max=2.0)
         for label in controllers:
-            rows.append([f"{f} Hz", LABELS.get(label, label), entry[label]["iae"], entry[label]["max_abs_error"]])
+            e = entry[label]
+            rows.append([f"{f} Hz", display(label)]
+                        + ([tripped_text(e), "-"] if "tripped" in e else [e["iae"], e["max_abs_error"]]))
     supp_rows = []
     if "stsmc_gwo" in controllers:
         for f in FREQUENCIES:
             e = results[str(f)]
-            supp = {other: 1.0 - e["stsmc_gwo"]["iae"] / e[other]["iae"]
+            supp = {other: (1.0 - e["stsmc_gwo"]["iae"] / e[other]["iae"]
+                            if "iae" in e["stsmc_gwo"] and "iae" in e[other] else None)
                     for other in ("pid_zn", "pid_gwo") if other in e}
             for other, v in supp.items():
                 e["stsmc_gwo"][f"suppression_vs_{other}"] = v
-            supp_rows.append([f"{f} Hz"] + [f"{100 * v:.2f} %" for v in supp.values()])
+            supp_rows.append([f"{f} Hz"] + ["- (a run tripped)" if v is None else f"{100 * v:.2f} %"
+                                            for v in supp.values()])
     text = f"# Controller comparison ({scenario_set} set)\n\n"
     text += markdown_table(["frequency", "controller", "IAE [N.m.s]", "max |e| [N.m]"], rows)
     if supp_rows:
@@ -100,18 +204,25 @@ def step(params: PlantParams, controllers: Controllers, scenario_set: str, out: 
     """Table 5.9: 100 N.m step, actuator held; rise time, settling time (2 %), overshoot."""
     setup = SimSetup(get_scenario(f"{scenario_set}-step"), params, dt)
     results, rows, series = {}, [], {}
-    for label, (kind, gains) in controllers.items():
-        run = simulate_fast(setup, kind, gains)
-        info = step_info(run.t, run.torque, 100.0)
-        info["iae"] = iae(run.error, dt)
+    sig = setup.signals()
+    n = sig.shape[1]
+    t = np.arange(n) * dt
+    for label, item in controllers.items():
+        run = simulate_fast(*configured(setup, item), sig=sig)
+        info = tripped(run)
+        if info is None:
+            info = step_info(run.t, run.torque, 100.0)
+            info["iae"] = iae(run.error, dt)
+            rows.append([display(label), info["rise_time_s"], info["settling_time_s"],
+                         info["overshoot_pct"]])
+        else:
+            rows.append([display(label), tripped_text(info), "-", "-"])
         results[label] = info
         series[label] = run
-        rows.append([LABELS.get(label, label), info["rise_time_s"], info["settling_time_s"], info["overshoot_pct"]])
-    t = next(iter(series.values())).t
-    write_csv(out / "step.csv", {"t_s": t, **{f"torque_{k}_nm": r.torque for k, r in series.items()}})
-    plot(out / "step.png", t, {"reference": np.full_like(t, 100.0), **{LABELS.get(k, k): r.torque for k, r in series.items()}},
+    write_csv(out / "step.csv", {"t_s": t, **{f"torque_{k}_nm": padded(r.torque, n) for k, r in series.items()}})
+    plot(out / "step.png", t, {"reference": np.full_like(t, 100.0), **{display(k): padded(r.torque, n) for k, r in series.items()}},
          f"Step response, {setup.scenario.description}", "torque [N.m]")
-    plot(out / "step_error.png", t, {LABELS.get(k, k): r.error for k, r in series.items()},
+    plot(out / "step_error.png", t, {display(k): padded(r.error, n) for k, r in series.items()},
          "Step response tracking error", "error [N.m]")
     (out / "results.md").write_text(f"# Step response ({scenario_set} set)\n\n" + markdown_table(
         ["controller", "rise time [s]", "settling time [s]", "overshoot [%]"], rows))
@@ -124,15 +235,18 @@ def random(params: PlantParams, controllers: Controllers, scenario_set: str, out
     """Fig. 5.17: band-limited random reference tracking."""
     setup = SimSetup(get_scenario(f"{scenario_set}-random"), params, dt)
     results, rows, series = {}, [], {}
-    for label, (kind, gains) in controllers.items():
-        run = simulate_fast(setup, kind, gains)
-        results[label] = {"iae": iae(run.error, dt), "max_abs_error": max_abs(run.error)}
+    sig = setup.signals()
+    n = sig.shape[1]
+    t = np.arange(n) * dt
+    for label, item in controllers.items():
+        run = simulate_fast(*configured(setup, item), sig=sig)
+        e = results[label] = tracking(run, dt)
         series[label] = run
-        rows.append([LABELS.get(label, label), results[label]["iae"], results[label]["max_abs_error"]])
-    first = next(iter(series.values()))
-    write_csv(out / "random.csv", {"t_s": first.t, "torque_ref_nm": first.sig[2],
-              **{f"torque_{k}_nm": r.torque for k, r in series.items()}})
-    plot(out / "random.png", first.t, {"reference": first.sig[2], **{LABELS.get(k, k): r.torque for k, r in series.items()}},
+        rows.append([display(label)]
+                    + ([tripped_text(e), "-"] if "tripped" in e else [e["iae"], e["max_abs_error"]]))
+    write_csv(out / "random.csv", {"t_s": t, "torque_ref_nm": sig[2],
+              **{f"torque_{k}_nm": padded(r.torque, n) for k, r in series.items()}})
+    plot(out / "random.png", t, {"reference": sig[2], **{display(k): padded(r.torque, n) for k, r in series.items()}},
          f"Random reference tracking, {setup.scenario.description}", "torque [N.m]")
     (out / "results.md").write_text(f"# Random reference ({scenario_set} set)\n\n" + markdown_table(
         ["controller", "IAE [N.m.s]", "max |e| [N.m]"], rows))
@@ -140,4 +254,149 @@ def random(params: PlantParams, controllers: Controllers, scenario_set: str, out
     return results
 
 
-EXPERIMENTS = {"extra-torque": extra_torque, "compare": compare, "step": step, "random": random}
+BANDWIDTH_HZ = (0.5, 1, 2, 3, 5, 7, 10, 12, 15, 20, 25, 30)
+DUAL_TEN_AMPLITUDE, DUAL_TEN_PHASE_DEG = 0.10, 10.0
+SPEED_HEADROOM = 0.9          # the amplitude keeps the motor 10 % below its rating when tracking
+MARGIN_SCENARIO = "rated-sine-1hz"
+
+
+def frequency_point(setup: SimSetup, controller: str, gains, f_hz: float, measure_s: float) -> dict:
+    """Amplitude ratio and phase of T against T_ref at f_hz, sine fits over the run's last
+    whole periods (about measure_s), or the run's trip."""
+    run = simulate_fast(setup, controller, gains)
+    out = tripped(run)
+    if out is not None:
+        return out
+    window = whole_periods(run.t.size, setup.dt, f_hz, measure_s)
+    t = run.t[window]
+    amp_t, ph_t = sine_fit(t, run.torque[window], f_hz)
+    amp_r, ph_r = sine_fit(t, run.sig[2][window], f_hz)
+    phase = float(np.degrees(np.angle(np.exp(1j * (ph_t - ph_r)))))
+    ratio = amp_t / amp_r
+    return {"amplitude_ratio": ratio, "amplitude_error_pct": 100.0 * (ratio - 1.0),
+            "phase_deg": phase, "max_motor_speed_rad_s": float(np.max(np.abs(run.trace[4]))),
+            "dual_ten": bool(abs(ratio - 1.0) <= DUAL_TEN_AMPLITUDE and abs(phase) <= DUAL_TEN_PHASE_DEG)}
+
+
+def dual_ten_bandwidth(freqs, points) -> float:
+    """The highest frequency up to which every point meets the dual-ten (0 if the first fails)."""
+    bandwidth = 0.0
+    for f, point in zip(freqs, points):
+        if not point.get("dual_ten", False):
+            break
+        bandwidth = float(f)
+    return bandwidth
+
+
+def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, out: Path,
+              dt: float = 1e-3, frequencies=BANDWIDTH_HZ, settle_s: float = 1.5,
+              measure_s: float = 2.0, plants: dict[str, PlantParams] | None = None) -> dict:
+    """Closed-loop loading frequency response with the actuator moving: stepped sines under
+    gradient loading T_ref = C theta_ref (C = 200 N.m/rad), each controller on the nominal plant
+    and every corner (the controller keeps the nominal model), protections on. The amplitude
+    is 0.5 rad, reduced where the motor's speed rating forbids it (speed_limited_amplitude,
+    SPEED_HEADROOM). Per frequency: amplitude ratio and phase of T against T_ref by sine fits
+    over whole periods after the fade-in and settle_s; the dual-ten bandwidth; the gain margin
+    on K1 of each controller (on MARGIN_SCENARIO, nominal)."""
+    check_set("bandwidth", scenario_set)
+    plants = corners(params) if plants is None else plants
+    freqs = list(frequencies)
+    # the admissible amplitude falls as 1/f: it is the full one at speed_max / (N 2 pi A (1 + C/K_s))
+    full_hz = speed_limited_amplitude(params, 1.0) / RATED_AMPLITUDE_RAD
+    reduced_hz = SPEED_HEADROOM * full_hz
+    amplitudes = [min(RATED_AMPLITUDE_RAD, SPEED_HEADROOM * speed_limited_amplitude(params, f)) for f in freqs]
+    duration = {f: RATED_RAMP_S + settle_s + max(measure_s, 1.0 / f) for f in freqs}
+    results: dict = {"frequencies_hz": freqs, "amplitudes_rad": amplitudes,
+                     "full_amplitude_limit_hz": full_hz, "amplitude_reduced_from_hz": reduced_hz,
+                     "controllers": {}}
+    bw_rows, point_rows = [], []
+    margin_setup = SimSetup(get_scenario(MARGIN_SCENARIO).with_(duration_s=4.0), params, dt)
+    for label, item in controllers.items():
+        margin = gain_margin(*configured(margin_setup, item))
+        entry = {"gain_margin_k1": margin, "plants": {}}
+        for plant_name, plant in plants.items():
+            points = []
+            for f, a in zip(freqs, amplitudes):
+                setup = SimSetup(rated_sine(f, a, duration[f]), params, dt).on(plant)
+                points.append({"f_hz": f, "amplitude_rad": a,
+                               **frequency_point(*configured(setup, item), f, measure_s)})
+            bw = dual_ten_bandwidth(freqs, points)
+            entry["plants"][plant_name] = {"bandwidth_hz": bw, "points": points}
+            trips = [f"{p['f_hz']:g} Hz: {p['tripped']}" for p in points if "tripped" in p]
+            bw_rows.append([display(label), plant_name, f"{bw:g} Hz",
+                            ", ".join(trips) or "none"])
+        nominal = entry["plants"][next(iter(plants))]["points"]
+        for p in nominal:
+            point_rows.append([display(label), f"{p['f_hz']:g} Hz", f"{p['amplitude_rad']:.3g}"]
+                              + ([tripped_text(p), "-", "-"] if "tripped" in p else
+                                 [f"{p['amplitude_error_pct']:+.2f} %", f"{-p['phase_deg']:.2f}",
+                                  "yes" if p["dual_ten"] else "no"]))
+        results["controllers"][label] = entry
+    _bode(out / "bode.png", results, plants)
+    margin_rows = [[display(k), f"{v['gain_margin_k1']:.3g}"] for k, v in results["controllers"].items()]
+    text = (f"# Loading bandwidth (rated set, gradient loading C = {RATED_C:g} N.m/rad)\n\n"
+            f"Dual-ten: |amplitude error| <= {100 * DUAL_TEN_AMPLITUDE:g} % and |phase lag| <= "
+            f"{DUAL_TEN_PHASE_DEG:g} deg at every frequency up to the bandwidth. The full "
+            f"{RATED_AMPLITUDE_RAD:g} rad actuator amplitude is impossible within the motor's speed "
+            f"rating above {full_hz:.2f} Hz (N A 2 pi f (1 + C/K_s) <= speed_max); from "
+            f"{reduced_hz:.2f} Hz the amplitude is {SPEED_HEADROOM:g} x that limit.\n\n"
+            + markdown_table(["controller", "plant", "dual-ten bandwidth", "tripped runs"], bw_rows)
+            + "\nGain margin on K1 (plant K_d scaled, controller model nominal, "
+            f"{MARGIN_SCENARIO}):\n\n" + markdown_table(["controller", "gain margin"], margin_rows)
+            + "\nNominal plant, per frequency (lag > 0: T behind T_ref):\n\n"
+            + markdown_table(["controller", "f", "amplitude [rad]", "amplitude error", "phase lag [deg]",
+                              "dual-ten"], point_rows))
+    (out / "results.md").write_text(text)
+    write_json(out / "results.json", results)
+    return results
+
+
+def _bode(path: Path, results: dict, plants: dict) -> None:
+    """Amplitude ratio and phase per controller (columns), nominal and corners, band drawn."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = list(results["controllers"])
+    fig, axes = plt.subplots(2, len(labels), figsize=(4.2 * len(labels), 6.0), dpi=110,
+                             sharex=True, squeeze=False)
+    for col, label in enumerate(labels):
+        amp_ax, ph_ax = axes[0, col], axes[1, col]
+        for name, data in results["controllers"][label]["plants"].items():
+            ok = [p for p in data["points"] if "tripped" not in p]
+            style = dict(linewidth=2.0, color="k") if name == "nominal" else dict(linewidth=0.9)
+            f = [p["f_hz"] for p in ok]
+            amp_ax.plot(f, [p["amplitude_ratio"] for p in ok], marker=".", label=name, **style)
+            ph_ax.plot(f, [p["phase_deg"] for p in ok], marker=".", label=name, **style)
+            for p in data["points"]:
+                if "tripped" in p:
+                    amp_ax.axvline(p["f_hz"], color="r", alpha=0.15)
+        amp_ax.axhspan(1.0 - DUAL_TEN_AMPLITUDE, 1.0 + DUAL_TEN_AMPLITUDE, color="g", alpha=0.12)
+        ph_ax.axhspan(-DUAL_TEN_PHASE_DEG, DUAL_TEN_PHASE_DEG, color="g", alpha=0.12)
+        for ax in (amp_ax, ph_ax):
+            ax.set_xscale("log")
+            ax.axvline(results["full_amplitude_limit_hz"], color="grey", linestyle="--", linewidth=0.8)
+            ax.grid(True, which="both", alpha=0.3)
+        amp_ax.set_title(display(label))
+        amp_ax.set_ylabel("|T| / |T_ref|")
+        ph_ax.set_ylabel("phase of T vs T_ref [deg]")
+        ph_ax.set_xlabel("frequency [Hz]")
+    axes[0, 0].legend(fontsize=7, loc="best")
+    fig.suptitle("Closed-loop loading response (green: dual-ten band; dashed: full amplitude limit; "
+                 "red: a run tripped)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+RATED_ONLY = {"bandwidth": "the thesis set's 50 rad sines are beyond every rating of the bench"}
+
+
+def check_set(name: str, scenario_set: str) -> None:
+    """ConfigError if the experiment does not run on that scenario set (before any work)."""
+    if scenario_set != "rated" and name in RATED_ONLY:
+        raise ConfigError(f"experiment {name}: only the rated set (--set rated): {RATED_ONLY[name]}")
+
+
+EXPERIMENTS = {"extra-torque": extra_torque, "compare": compare, "step": step, "random": random,
+               "bandwidth": bandwidth}
