@@ -43,8 +43,8 @@ class GainSpec:
 
 
 # The project's box is Table 4.4's except the STSMC's q: q <= 10 1/s caps the error dynamics on
-# the surface (de/dt = -q e) and the optimum lies on that bound (IAE 5.2 on rated-sine-1hz);
-# up to 1000 1/s GWO finds q ~ 340 and IAE 1.7 (docs/model.md, "Tuning").
+# the surface (de/dt = -q e) and the optimum lies on that bound (IAE 1.8 on rated-sine-1hz);
+# up to 1000 1/s GWO finds q = 360-500 1/s and IAE 1.1-1.3 (docs/model.md, "Tuning").
 # STSMC: q, Y1, Y2 must stay positive (q > 0 makes e decay on s = 0, Y1, Y2 > 0 make s converge),
 # so admissible keeps Table 4.4's lower bound and allows 10x its upper bound, except q: up to the
 # project's bound, since the loader must accept what the tuner writes.
