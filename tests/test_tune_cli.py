@@ -38,7 +38,8 @@ def tune(*args: str) -> subprocess.CompletedProcess:
 
 def test_the_readme_job_reaches_the_shipped_stsmc_cost_and_says_so(tmp_path):
     """The README's command on its defaults (seed fixed, so the run is reproducible): with q up to
-    1000 1/s the IAE is the shipped file's 1.69, not the 5.2 of Table 4.4's q <= 10."""
+    1000 1/s the IAE is near the shipped file's (1.09-1.28 over seeds 1-6, the file 1.235); Table
+    4.4's q <= 10 gives 1.80 (docs/model.md, "Tuning")."""
     out = tmp_path / "stsmc_gwo.yaml"
     result = tune("--controller", "stsmc", "--method", "gwo", "--seed", "1", "--out", str(out))
     assert result.returncode == 0, result.stderr
