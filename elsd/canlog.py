@@ -53,6 +53,7 @@ class CanLog:
         self.capacity = capacity
         self._frames: deque[can.Message] = deque()
         self.frames_written = 0         # writer thread only
+        self.frames_flushed = 0         # of those, handed to the OS (flushed): in the file
         self.frames_dropped = 0         # record()'s thread, then close()
         self.error: str | None = None
         self._closed = False
@@ -91,6 +92,7 @@ class CanLog:
                 if self.frames_written % YIELD_EVERY_FRAMES == 0:
                     time.sleep(0)
             writer.file.flush()
+            self.frames_flushed = self.frames_written
         except (OSError, ValueError) as exc:
             self.error = f"{self.path}: {exc}"
             log.error("CAN log: cannot write %s (%s); further frames are counted as dropped",

@@ -307,6 +307,7 @@ class Telemetry:
         self._file_sent_at = time.monotonic()
         self.batches_sent = 0
         self.samples_sent = 0
+        self.samples_flushed = 0        # of those, in the file (flushed after each file batch)
         self.events_sent = 0
         self.send_errors = 0
         self._closed = False
@@ -372,6 +373,8 @@ class Telemetry:
         self._pending_rows, self._pending_events = [], []
         try:
             _send(self._file, batch, self._entities)
+            # so that samples_flushed says what a reader would find if this process died now
+            self._file.flush(timeout_sec=FILE_CLOSE_WAIT_S)
         except Exception:
             self.send_errors += 1
             if self.send_errors == 1:
@@ -380,6 +383,7 @@ class Telemetry:
         else:
             self.batches_sent += 1
             self.samples_sent += batch.samples
+            self.samples_flushed = self.samples_sent
             self.events_sent += len(batch.events)
 
     def close(self) -> None:

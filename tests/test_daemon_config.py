@@ -36,6 +36,7 @@ def test_defaults_are_the_documented_ones():
     assert c.supervisor.torque_timeout_periods == 3
     assert (c.realtime.answer_wait, c.realtime.time_scale) == ("block", 1.0)
     assert c.realtime.cpu_latency_us == 0
+    assert c.telemetry.optional is False, "a lost telemetry makes the exit status say so"
 
 
 def test_the_cpu_latency_request_can_be_left_out(tmp_path):
@@ -103,6 +104,9 @@ def test_gain_file_is_relative_to_the_configuration_file(tmp_path):
     ({"telemetry": {"rrd": False, "spawn": True}}, "field telemetry.rrd"),
     ({"telemetry": {"spawn": True, "connect": "rerun+http://127.0.0.1:9876/proxy"}},
      "field telemetry.connect"),
+    ({"telemetry": {"optional": "yes"}}, "field telemetry.optional"),
+    ({"telemetry": {"optional": 1}}, "field telemetry.optional"),
+    ({"telemetry": {"rrd": False, "optional": True}}, "field telemetry.optional"),
     ({"output_dir": 5}, "field output_dir"),
     ({"control_socket": "/tmp/" + "x" * 120}, "field control_socket"),
     ({"can_log": None}, "field can_log"),

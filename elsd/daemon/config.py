@@ -81,6 +81,9 @@ class TelemetryConfig:
     rrd: bool                   # record to <run dir>/telemetry.rrd; false: no telemetry at all
     spawn: bool                 # also start a local rerun viewer
     connect: str | None         # or stream to a viewer already running at this address
+    optional: bool = False      # a lost telemetry (its recorder died, rows dropped) is logged
+                                # and counted but does not make the exit status 3; the CAN
+                                # log is never optional
 
 
 @dataclass(frozen=True)
@@ -145,6 +148,7 @@ _FIELDS: tuple[tuple[str, str, object, object], ...] = (
     ("telemetry.rrd", "bool", True, None),
     ("telemetry.spawn", "bool", False, None),
     ("telemetry.connect", "str?", None, None),
+    ("telemetry.optional", "bool", False, None),
     ("output_dir", "str", "runs", None),
     ("control_socket", "str?", None, None),
     ("can_log", "bool", True, None),
@@ -196,6 +200,9 @@ def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
         fail("telemetry.connect", "a viewer is either spawned or connected to: set spawn: false")
     if (v["telemetry.spawn"] or v["telemetry.connect"] is not None) and not v["telemetry.rrd"]:
         fail("telemetry.rrd", "a live viewer gets the recording that is written: needs rrd: true")
+    if v["telemetry.optional"] and not v["telemetry.rrd"]:
+        fail("telemetry.optional", "there is no telemetry to be optional (rrd: false): "
+                                   "set rrd: true or leave optional out")
     socket_path = None if v["control_socket"] is None else Path(v["control_socket"])
     if socket_path is not None and len(str(socket_path.absolute())) > SOCKET_PATH_MAX:
         fail("control_socket", f"path longer than {SOCKET_PATH_MAX} bytes (the Unix socket limit)")
@@ -214,7 +221,8 @@ def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
         params=params,
         limits=LimitsConfig(params.T_rated * v["limits.torque_margin"], params.U_d_max),
         supervisor=SupervisorConfig(v["supervisor.torque_timeout_periods"], v["supervisor.ramp_down_s"]),
-        telemetry=TelemetryConfig(v["telemetry.rrd"], v["telemetry.spawn"], v["telemetry.connect"]),
+        telemetry=TelemetryConfig(v["telemetry.rrd"], v["telemetry.spawn"], v["telemetry.connect"],
+                                  v["telemetry.optional"]),
         output_dir=Path(v["output_dir"]),
         control_socket=socket_path,
         can_log=v["can_log"],

@@ -190,7 +190,9 @@ def daemon_config(path: Path, bus: dict, **fields) -> Path:
 
 
 def run_demo(profile: str, duration_s: float, controller: str, out: Path | None) -> int:
-    from elsd.daemon.service import FILES, check_profile
+    """The daemon's exit status: EXIT_OK, EXIT_FAULT or EXIT_RECORDS_INCOMPLETE (1 for
+    anything else: the daemon killed, no summary)."""
+    from elsd.daemon.service import EXIT_FAULT, EXIT_OK, EXIT_RECORDS_INCOMPLETE, FILES, check_profile
 
     check_profile(profile)
     if out is None:
@@ -222,9 +224,12 @@ def run_demo(profile: str, duration_s: float, controller: str, out: Path | None)
     summary_path = out / FILES["summary"]
     if not summary_path.exists():
         print(f"elsd demo: the daemon wrote no summary (exit status {status}); see {out}/elsd.log")
-        return 1
+        return EXIT_FAULT
     print_summary(json.loads(summary_path.read_text()), out)
-    return 0 if status == 0 else 1
+    if status not in (EXIT_OK, EXIT_FAULT, EXIT_RECORDS_INCOMPLETE):
+        print(f"elsd demo: the daemon exited with status {status}")
+        return EXIT_FAULT
+    return status
 
 
 def print_summary(summary: dict, out: Path) -> None:
@@ -254,3 +259,24 @@ def print_summary(summary: dict, out: Path) -> None:
           f"dropped {frames['dropped_total']}")
     for name, path in summary["files"].items():
         print(f"{name}: {path}")
+    records = summary.get("recordings") or {}
+    if records.get("complete") is False:
+        print("RECORDS INCOMPLETE" + (" (telemetry optional)" if records["telemetry_optional"] else ""))
+        for kind in ("telemetry", "can_log"):
+            print_record_loss(kind, records.get(kind))
+
+
+def print_record_loss(kind: str, record: dict | None) -> None:
+    """What a record lost: its writer's death, the rows or frames not in its file."""
+    if record is None:
+        return
+    unit = "rows" if kind == "telemetry" else "frames"
+    lost, offered = record[f"{unit}_lost"], record[f"{unit}_offered"]
+    death = record["death"]
+    if not death and not lost:
+        return
+    how = f"recorder died: {death['reason']}" if death else "recorder ran"
+    where = (f"truncated file {record['file']}" if record["truncated"]
+             else f"no file {record['file']}" if death and not Path(record["file"]).exists()
+             else record["file"])
+    print(f"  {kind}: {how}; {lost} of {offered} {unit} lost; {where}")

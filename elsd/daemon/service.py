@@ -12,8 +12,11 @@ wakes while another thread runs.
 
 Signals: SIGTERM, SIGINT -> orderly stop (ramp to zero, disable, flush, summary, exit 0);
 SIGHUP -> reload the gain file (validated completely first, same controller type only).
-Exit status: 0 after an orderly stop, 1 if the session ended in FAULT or the bus failed,
-2 for a configuration error (cli.main), nothing started.
+Exit status (docs/operations.md): EXIT_OK after an orderly stop with complete records,
+EXIT_FAULT if the session ended in FAULT or the bus failed (whatever the records),
+EXIT_CONFIG for a configuration error (cli.main), nothing started, EXIT_RECORDS_INCOMPLETE after
+an orderly stop with a record incomplete: a recorder child died or rows or frames were lost
+(not for the telemetry alone when `telemetry.optional` is true).
 """
 from __future__ import annotations
 
@@ -37,6 +40,7 @@ from elsd.daemon.config import SOCKET_PATH_MAX, DaemonConfig
 from elsd.daemon.control_socket import ControlServer
 from elsd.daemon.drive import ElsCanDrive, drive_fault_names
 from elsd.daemon.loop import ROW_FIELDS, ControlLoop, Profile, Request, RunRecord
+from elsd.daemon.recorder import WRITER_NAMES, Recorder
 from elsd.daemon.state import Fault, Limits, State, format_detail, utc_text
 from elsd.rt import CpuLatencyRequest, LoopStats, PeriodicClock, gc_suspended, prepare_realtime
 from elsd.sim.scenario import SCENARIOS, get_scenario
@@ -50,6 +54,7 @@ SWITCH_INTERVAL_S = 50e-6
 REQUEST_TIMEOUT_S = 2.0
 SHUTDOWN_MARGIN_S = 2.0
 DEFAULT_PROFILE = "rated-sine-1hz"
+EXIT_OK, EXIT_FAULT, EXIT_CONFIG, EXIT_RECORDS_INCOMPLETE = 0, 1, 2, 3
 FILES = {"summary": "summary.json", "log": "elsd.log", "rrd": "telemetry.rrd", "can_log": "can.log",
          "socket": "elsd.sock"}
 
@@ -164,6 +169,8 @@ class Service:
             raise BusUnavailable(f"cannot open the CAN bus {c.bus.interface} {c.bus.channel}: {exc}") from exc
         if c.telemetry.rrd or c.can_log:
             self.recorder = _open_recorder(c, self.paths)
+            self.log("recorders: " + ", ".join(f"{WRITER_NAMES[kind]} pid {w.process.pid} -> {w.file}"
+                                               for kind, w in self.recorder.writers.items()))
         drive = ElsCanDrive(self.bus, recorder=self.recorder.canlog.record
                             if self.recorder and self.recorder.canlog else None,
                             spin=c.realtime.answer_wait == "spin")
@@ -185,9 +192,35 @@ class Service:
         """Finalize the .rrd and the CAN log, so their counters in summary.json are final."""
         if self.recorder:
             try:
-                self.recorder.close()
+                self._report_dead(self.recorder.close(self._cycle()))
             except Exception as exc:
                 self.log(f"closing the recorder: {type(exc).__name__}: {exc}")
+
+    def _check_recorders(self) -> None:
+        if self.recorder:
+            self._report_dead(self.recorder.check(self._cycle()))
+
+    def _report_dead(self, writers) -> None:
+        """A recorder child died: the event in elsd.log, in the telemetry's text log if the
+        telemetry lives on, and (through recordings) in summary.json, written now."""
+        for writer in writers:
+            lost = "row" if writer.kind == "telemetry" else "frame"
+            text = f"{writer.describe()}; every {lost} it did not save is lost (counted in summary.json)"
+            self.log(f"RECORDS INCOMPLETE: {text}")
+            self.recorder.post_event(text, "ERROR", cycle=self._cycle(),
+                                     t_s=(time.monotonic_ns() - self.t0_ns) * 1e-9)
+        if writers and self.loop:
+            self.write_summary(final=False)
+
+    def _cycle(self) -> int | None:
+        return self.loop.cycle if self.loop else None
+
+    def records_incomplete(self) -> list[str]:
+        """The records whose loss makes the exit status EXIT_RECORDS_INCOMPLETE."""
+        if not self.recorder:
+            return []
+        return [kind for kind in self.recorder.incomplete()
+                if not (kind == "telemetry" and self.config.telemetry.optional)]
 
     def close(self) -> None:
         self._close_recorders()
@@ -230,6 +263,7 @@ class Service:
             while self.loop_thread.is_alive():
                 self.loop_thread.join(MAIN_TICK_S)
                 self._drain_events()
+                self._check_recorders()
                 if time.monotonic() >= checkpoint:
                     self.write_summary(final=False)
                     checkpoint = time.monotonic() + SUMMARY_CHECKPOINT_S
@@ -245,7 +279,14 @@ class Service:
             self._close_recorders()
             self.write_summary(final=True)
             self.log(f"stopped in state {loop.state.name}; summary {self.paths['summary']}")
-        return 1 if loop.state is State.FAULT or self.loop_error else 0
+        if loop.state is State.FAULT or self.loop_error:
+            return EXIT_FAULT
+        incomplete = self.records_incomplete()
+        if incomplete:
+            self.log(f"exit status {EXIT_RECORDS_INCOMPLETE}: records incomplete: "
+                     + ", ".join(f"{WRITER_NAMES[k]} {self.recorder.writers[k].file.name}" for k in incomplete))
+            return EXIT_RECORDS_INCOMPLETE
+        return EXIT_OK
 
     def _loop_main(self) -> None:
         c = self.config
@@ -412,10 +453,13 @@ class Service:
             "frames": loop.drive.frame_counts(),
             "transitions": [t.as_dict(self.wall_start) | {"reason": self._describe(t)}
                             for t in loop.transitions],
-            "recordings": self.recorder.stats() if self.recorder else None,
+            "recordings": None if not self.recorder else
+            {"complete": self.recorder.complete, "telemetry_optional": self.config.telemetry.optional}
+            | self.recorder.stats(),
+            # the files that exist and are complete (or being written, while "final" is false)
             "files": {name: str(path) for name, path in self.paths.items()
-                      if name != "socket" and (name != "rrd" or self.config.telemetry.rrd)
-                      and (name != "can_log" or self.config.can_log)},
+                      if name in ("summary", "log")
+                      or (self.recorder and RECORDS.get(name) in self.recorder.complete_files())},
         }
         try:
             write_json_atomic(self.paths["summary"], doc)
@@ -461,9 +505,11 @@ RING_S = 2.0               # the shared rings hold this long of rows and frames 
 MIN_FRAME_BITS = 50        # shortest classic frame: 47 bits with no data and no stuffing, + 3 IFS
 
 
+RECORDS = {"rrd": "telemetry", "can_log": "can_log"}    # run file -> its recorder
+
+
 def _open_recorder(config: DaemonConfig, paths: dict):
-    """Telemetry and CAN log in a child process (elsd/daemon/recorder.py says why)."""
-    from elsd.daemon.recorder import Recorder
+    """Telemetry and CAN log in child processes (elsd/daemon/recorder.py says why)."""
     periods = round(RING_S / config.period_s)
     bus = config.bus
     # frames: as many as the bus can carry (foreign traffic included), so the CAN log is complete
@@ -485,7 +531,7 @@ def run(config: DaemonConfig, options: RunOptions) -> int:
     except BusUnavailable as exc:
         service.log(str(exc))
         service.close()
-        return 1
+        return EXIT_FAULT
     try:
         return service.serve()
     finally:

@@ -45,6 +45,9 @@ telemetry:
   rrd: true                # record to <run dir>/telemetry.rrd (rerun); false: no telemetry at all
   spawn: false             # also start a local rerun viewer (needs rrd: true)
   connect: null            # or stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy
+  optional: false          # true: a lost telemetry (recorder died, rows dropped) is logged and in
+                           # summary.json, but exits 0, not 3 (records incomplete); needs rrd: true.
+                           # The CAN log is never optional.
 
 output_dir: runs           # each `elsd run` writes into output_dir/elsd-<UTC time>/ unless --out
 control_socket: null       # operator socket; null: <run dir>/elsd.sock
