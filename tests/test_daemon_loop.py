@@ -390,3 +390,42 @@ def test_heartbeat_every_100_ms_and_on_each_change_of_state():
     start(loop)
     run_cycles(loop, ARM_STEADY_CYCLES + 3, 301)
     assert drive.heartbeats[-2:] == [State.ARMED, State.RUNNING]
+
+
+def play(loop, k, prof):
+    """Start `prof` at cycle k and step until the loop is IDLE again; the run's |e| per sample."""
+    start(loop, prof)
+    errors = {}
+    while True:
+        loop.step(k, 0)
+        k += 1
+        run = loop.run
+        if run is not None and run.samples and run.samples - 1 not in errors:
+            errors[run.samples - 1] = abs(loop.error)
+        if loop.state is State.IDLE:
+            return k, np.array([errors[j] for j in range(len(errors))])
+        assert loop.state is not State.FAULT and k < 100_000, loop.transitions[-1].reason
+
+
+def test_a_second_run_starts_with_the_approach_drag_and_its_steady_metrics_leave_it_out():
+    """The ARMED approach drags the disabled motor through its friction: a second run starts
+    with ~100 N.m of error. The whole-run IAE counts it; the steady IAE (from STEADY_FROM_S)
+    does not, so the two runs compare."""
+    from elsd.daemon.loop import STEADY_FROM_S
+    drive = BenchDrive()
+    loop = make_loop(drive)
+    k, first_e = play(loop, 1, profile(duration_s=1.5))
+    k, second_e = play(loop, k, profile(duration_s=1.5))
+    first, second = loop.runs
+    assert first.initial_abs_error < 5.0 and second.initial_abs_error > 50.0
+    assert second.iae > 3 * first.iae, "the whole-run IAE counts the drag"
+    n = round(STEADY_FROM_S / DT)
+    for run, e in ((first, first_e), (second, second_e)):
+        assert len(e) == run.samples == 1500
+        assert run.initial_abs_error == e[0]
+        assert run.iae == pytest.approx(np.trapezoid(e) * DT)
+        assert run.steady_iae == pytest.approx(np.trapezoid(e[n:]) * DT)
+        assert run.steady_max_abs_error == e[n:].max()
+    # measured here: whole-run IAE 0.597 and 12.96 N.m.s, steady 0.135 and 0.150 (the plant's
+    # state after the approach is not quite a first run's: +11 %, against x22 for the whole run)
+    assert second.steady_iae == pytest.approx(first.steady_iae, rel=0.2)

@@ -241,7 +241,12 @@ def print_summary(summary: dict, out: Path) -> None:
         j, c = loop["jitter_us"], loop["compute_us"]
         print(f"run {run['profile']}: {run['outcome']}, {run['samples']} samples "
               f"({run['duration_s']:g} s)")
-        print(f"  IAE {run['iae_nm_s']:.4g} N*m*s, max |e| {run['max_abs_error_nm']:.4g} N*m")
+        print(f"  IAE {run['iae_nm_s']:.4g} N*m*s, max |e| {run['max_abs_error_nm']:.4g} N*m"
+              f" (|e| at start {run['initial_abs_error_nm']:.3g} N*m)")
+        if run["steady"]:
+            s = run["steady"]
+            print(f"  from {s['from_s']:g} s on: IAE {s['iae_nm_s']:.4g} N*m*s, "
+                  f"max |e| {s['max_abs_error_nm']:.4g} N*m")
         print(f"  wake-up jitter p50 {j['p50']:.1f} us, p99 {j['p99']:.1f} us, "
               f"p99.9 {j['p99.9']:.1f} us, max {j['max']:.1f} us")
         print(f"  compute p50 {c['p50']:.1f} us, p99 {c['p99']:.1f} us, max {c['max']:.1f} us; "

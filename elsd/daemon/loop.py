@@ -56,6 +56,12 @@ ARM_POSITION_TOL_RAD = 0.05    # ... and how close it must be before the drive e
 ARM_MAX_WAY_RAD = 10.0         # ... and the longest way it is given time for
 NEVER_ENABLED = 1 << 62
 ESTOP_REPEAT_S = 0.1
+# A run's steady metrics leave out its first STEADY_FROM_S: a run that follows another one in
+# the same daemon starts with the shaft twist the ARMED approach left (the disabled motor's
+# friction, ~100 N.m of error at sample 0), which the controller takes up in ~0.1 s, and an
+# overshoot gone by ~0.4 s (measured at 1 kHz: docs/operations.md). The same window for every
+# run makes the runs of one daemon comparable; the whole-run IAE stays the thesis' figure.
+STEADY_FROM_S = 0.5
 
 # Telemetry row layout (one float64 row per period).
 ROW_FIELDS = ("t_s", "cycle", "state", "t_ref_nm", "torque_nm", "error_nm", "u_d_v",
@@ -99,6 +105,9 @@ class RunRecord:
     samples: int = 0                # samples the controller stepped on
     iae: float = 0.0                # trapezoidal integral of |e| over those samples, N.m.s
     max_abs_error: float = 0.0
+    initial_abs_error: float = 0.0  # |e| at sample 0
+    steady_iae: float = 0.0         # the same from STEADY_FROM_S on
+    steady_max_abs_error: float = 0.0
     outcome: str = ""               # completed | stopped | fault, set when the run ends
     answers_missing: int = 0        # RUNNING periods whose three answers were not all in in time
     overruns: int = 0               # periods whose work, waiting included, ended after the next deadline
@@ -141,6 +150,7 @@ class ControlLoop:
         self.heartbeat_cycles = max(1, round(HEARTBEAT_PERIOD_S / period_s))
         self.estop_cycles = max(1, round(ESTOP_REPEAT_S / period_s))
         self.arm_timeout_cycles = max(1, round(ARM_TIMEOUT_S / period_s))
+        self.steady_from = round(STEADY_FROM_S / period_s)     # the first steady sample
 
         self.state = State.IDLE
         self.cycle = 0
@@ -291,8 +301,14 @@ class ControlLoop:
         ae = abs(e)
         if j > 0:
             run.iae += 0.5 * (self.last_abs_error + ae) * self.period_s
+            if j > self.steady_from:
+                run.steady_iae += 0.5 * (self.last_abs_error + ae) * self.period_s
+        else:
+            run.initial_abs_error = ae
         if ae > run.max_abs_error:
             run.max_abs_error = ae
+        if j >= self.steady_from and ae > run.steady_max_abs_error:
+            run.steady_max_abs_error = ae
         run.samples = j + 1
         self.last_abs_error = ae
         self.last_error = e

@@ -39,7 +39,7 @@ from elsd.daemon import reload as gain_reload
 from elsd.daemon.config import SOCKET_PATH_MAX, DaemonConfig
 from elsd.daemon.control_socket import ControlServer
 from elsd.daemon.drive import ElsCanDrive, drive_fault_names
-from elsd.daemon.loop import ROW_FIELDS, ControlLoop, Profile, Request, RunRecord
+from elsd.daemon.loop import ROW_FIELDS, STEADY_FROM_S, ControlLoop, Profile, Request, RunRecord
 from elsd.daemon.recorder import WRITER_NAMES, Recorder
 from elsd.daemon.state import Fault, Limits, State, format_detail, utc_text
 from elsd.rt import CpuLatencyRequest, LoopStats, PeriodicClock, gc_suspended, prepare_realtime
@@ -481,6 +481,11 @@ def run_summary(run: RunRecord, period_s: float) -> dict:
         "end_cycle": run.end_cycle,
         "iae_nm_s": run.iae,
         "max_abs_error_nm": run.max_abs_error,
+        "initial_abs_error_nm": run.initial_abs_error,
+        # from STEADY_FROM_S on: comparable between the runs of one daemon (loop.py says why)
+        "steady": None if run.samples * period_s <= STEADY_FROM_S else {
+            "from_s": STEADY_FROM_S, "iae_nm_s": run.steady_iae,
+            "max_abs_error_nm": run.steady_max_abs_error},
         "gain_files": run.gain_files,
         "reloads": run.reloads,
         "loop": {
