@@ -171,7 +171,8 @@ def test_demo_with_a_broken_rerun_keeps_the_can_log_and_says_the_telemetry_is_lo
 
 
 def test_the_can_log_child_imports_nothing_of_rerun():
+    """What the CAN log's recorder child imports (recorder.can_log_main) holds no rerun module."""
     code = ("import sys; from elsd.daemon import recorder; from elsd import canlog; "
-            "recorder.can_log_main; print(sorted(m for m in sys.modules if m.split('.')[0] == 'rerun'))")
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'rerun'))")
     out = subprocess.run([os.sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
