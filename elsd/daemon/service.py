@@ -14,7 +14,7 @@ Signals: SIGTERM, SIGINT -> orderly stop (ramp to zero, disable, flush, summary,
 SIGHUP -> reload the gain file (validated completely first, same controller type only).
 Exit status (docs/operations.md): EXIT_OK after an orderly stop with complete records,
 EXIT_FAULT if the session ended in FAULT or the bus failed (whatever the records),
-EXIT_CONFIG for a configuration error (cli.main), nothing started, EXIT_RECORDS_INCOMPLETE after
+2 for a configuration error (cli.main), nothing started, EXIT_RECORDS_INCOMPLETE after
 an orderly stop with a record incomplete: a recorder child died or rows or frames were lost
 (not for the telemetry alone when `telemetry.optional` is true).
 """
@@ -54,7 +54,7 @@ SWITCH_INTERVAL_S = 50e-6
 REQUEST_TIMEOUT_S = 2.0
 SHUTDOWN_MARGIN_S = 2.0
 DEFAULT_PROFILE = "rated-sine-1hz"
-EXIT_OK, EXIT_FAULT, EXIT_CONFIG, EXIT_RECORDS_INCOMPLETE = 0, 1, 2, 3
+EXIT_OK, EXIT_FAULT, EXIT_RECORDS_INCOMPLETE = 0, 1, 3    # 2: a configuration error (cli.main)
 FILES = {"summary": "summary.json", "log": "elsd.log", "rrd": "telemetry.rrd", "can_log": "can.log",
          "socket": "elsd.sock"}
 
