@@ -90,7 +90,7 @@ def test_a_killed_can_log_child_is_found_its_file_marked_and_the_loss_counted(tm
     os.kill(rec.writers["can_log"].process.pid, signal.SIGKILL)
     [dead] = wait_dead(rec)
     assert dead.kind == "can_log" and dead.death["reason"] == "killed by SIGKILL"
-    assert dead.death["cycle"] == 7 and "found dead at cycle 7" in dead.describe()
+    assert dead.death["found_at_cycle"] == 7 and "found dead at cycle 7" in dead.describe()
     for msg in frames[200:]:
         rec.canlog.record(msg)                 # the loop goes on: into the ring, never waits
     for k in range(100):

@@ -167,10 +167,11 @@ class Writer:
             return {}
 
     def died(self, how: str, cycle: int | None) -> None:
-        """Record the death and mark what the child left of its file as truncated: a
+        """Record the death (when and at which loop cycle it was found: at the daemon's next
+        check, every 0.1 s once the loop runs) and mark what the child left of its file as truncated: a
         telemetry.rrd without its footer, a can.log that ends where the child stopped."""
-        self.death = {"utc": utc_now(), "cycle": cycle, "exit_status": self.process.returncode,
-                      "reason": how}
+        self.death = {"found_utc": utc_now(), "found_at_cycle": cycle,
+                      "exit_status": self.process.returncode, "reason": how}
         if self.file.exists():
             self.truncated_file = self.file.with_name(f"{self.file.stem}.truncated{self.file.suffix}")
             try:
@@ -181,7 +182,7 @@ class Writer:
 
     def describe(self) -> str:
         d = self.death
-        where = "" if d["cycle"] is None else f" at cycle {d['cycle']}"
+        where = "" if d["found_at_cycle"] is None else f" at cycle {d['found_at_cycle']}"
         left = (f"what it wrote is kept as {self.truncated_file}" if self.truncated_file
                 else f"{self.file} was not written" if not self.file.exists()
                 else f"{self.file} is incomplete")
@@ -227,7 +228,6 @@ class Recorder:
         self.ring = RowRing(self._header, rows) if rrd else None
         self.canlog = FrameRing(self._header, self._buffer, self.layout.frames_offset,
                                 self.layout.frame_capacity) if can_log else None
-        self.rrd, self.can_log = rrd, can_log
         common = ["--shm", str(self.path), "--channels", ",".join(channels),
                   "--rows", str(self.layout.row_capacity), "--frames", str(self.layout.frame_capacity)]
         module = [sys.executable, "-m", "elsd.daemon.recorder"]
