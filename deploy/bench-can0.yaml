@@ -44,6 +44,7 @@ telemetry:
   rrd: true
   spawn: false             # no viewer on a service
   connect: null            # a viewer over TCP needs AF_INET in elsd.service's RestrictAddressFamilies
+  optional: false          # a lost telemetry exits 3 (records incomplete), like a lost CAN log
 
 output_dir: /var/lib/elsd/runs           # StateDirectory=elsd of elsd.service
 control_socket: /run/elsd/elsd.sock      # RuntimeDirectory=elsd: group elsd may connect

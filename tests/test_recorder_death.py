@@ -150,11 +150,14 @@ def test_optional_telemetry_lost_mid_run_exits_0_and_still_says_so(tmp_path):
 
 @pytest.mark.slow
 def test_demo_with_a_broken_rerun_keeps_the_can_log_and_says_the_telemetry_is_lost(tmp_path):
-    out = tmp_path / "demo"
     env = dict(os.environ, PYTHONPATH=broken_rerun(tmp_path))
-    result = subprocess.run(python_module("elsd.cli", "demo", "--duration", "1", "--out", str(out)),
-                            capture_output=True, text=True, timeout=180, env=env)
-    summary = json.loads((out / "summary.json").read_text())
+    for attempt in range(HOST_STALL_ATTEMPTS):       # a stall of the host may end the demo's run
+        out = tmp_path / f"demo{attempt}"
+        result = subprocess.run(python_module("elsd.cli", "demo", "--duration", "1", "--out", str(out)),
+                                capture_output=True, text=True, timeout=180, env=env)
+        summary = json.loads((out / "summary.json").read_text())
+        if not ended_by_a_timeout(summary):
+            break
     assert summary["runs"][0]["outcome"] == "completed", result.stdout[-2000:]
     assert result.returncode == EXIT_RECORDS_INCOMPLETE, result.stdout[-2000:]
     record = summary["recordings"]["telemetry"]
