@@ -19,8 +19,8 @@ import rerun as rr
 from elsd.daemon.demo import python_module
 from elsd.daemon.service import EXIT_OK, EXIT_RECORDS_INCOMPLETE
 from tests.conftest import HOST_PERIOD_S, BusUnderTest
-from tests.test_integration import (HOST_STALL_ATTEMPTS, LOGIC_PERIOD_S, PROFILE, Rig,
-                                    ended_by_a_timeout)
+from tests.test_integration import (EMULATOR_WATCHDOG_S, HOST_STALL_ATTEMPTS, LOGIC_PERIOD_S,
+                                    PROFILE, Rig, ended_by_a_timeout)
 
 DURATION_S = 3.0
 KILL_AFTER_S = 1.5
@@ -179,3 +179,35 @@ def test_the_can_log_child_imports_nothing_of_rerun():
             "print(sorted(m for m in sys.modules if m.split('.')[0] == 'rerun'))")
     out = subprocess.run([os.sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+@pytest.mark.slow
+def test_with_both_recorders_dead_a_fault_still_zeroes_the_command_and_exit_1_wins(tmp_path):
+    """The supervisor does not depend on the recorders: with both killed, killing the emulator
+    still faults the daemon (no valid TORQUE) and ramps the command to zero; the exit status is
+    the fault's, and the records say what they lost."""
+    # a stall of the host before the emulator's kill must not end the run: the tolerances of
+    # closed_loop_run (tests/test_integration.py)
+    with Rig(tmp_path, unix_bus(),
+             emulator={"drive": {"watchdog_timeout_s": EMULATOR_WATCHDOG_S, "max_cycle_gap": 15}},
+             daemon={"supervisor": {"torque_timeout_periods": 20}}) as rig:
+        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", "30")
+        rig.wait_state("RUNNING")
+        pids = [recorder_pid(rig, kind) for kind in ("telemetry", "can_log")]
+        for pid in pids:
+            os.kill(pid, signal.SIGKILL)
+        rig.wait_for(lambda: all(rig.summary()["recordings"][k]["state"] == "died"
+                                 for k in ("telemetry", "can_log")), 5, "both deaths found")
+        time.sleep(0.3)
+        rig.bench.emulator.kill()
+        rig.bench.emulator.wait()
+        status = rig.wait_exit(20)
+        summary, syncs = rig.summary(), rig.sniffer.records("SYNC")
+    assert status == 1 and summary["fault"]["kind"] == "TORQUE_TIMEOUT"
+    assert summary["recordings"]["complete"] is False
+    assert "rrd" not in summary["files"] and "can_log" not in summary["files"]
+    fault = next(t for t in summary["transitions"] if t["to"] == "FAULT")
+    ramp = [s for s in syncs if s.signals["CYCLE"] > fault["cycle"]]
+    magnitudes = [abs(s.signals["U_D"]) for s in ramp]
+    assert magnitudes == sorted(magnitudes, reverse=True), "the command only decreases"
+    assert ramp[-1].signals["U_D"] == 0.0 and ramp[-1].signals["DRIVE_ENABLE"] == 0
