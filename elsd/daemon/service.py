@@ -536,7 +536,7 @@ def run(config: DaemonConfig, options: RunOptions) -> int:
     except BusUnavailable as exc:
         service.log(str(exc))
         service.close()
-        return EXIT_FAULT
+        return 1
     try:
         return service.serve()
     finally:
