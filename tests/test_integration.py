@@ -434,13 +434,17 @@ def test_demo_leaves_summary_recording_and_can_log(tmp_path):
     out = tmp_path / "demo"
     result = subprocess.run(python_module("elsd.cli", "demo", "--duration", "1", "--out", str(out)),
                             capture_output=True, text=True, timeout=180)
-    assert result.returncode in (0, 1), result.stderr[-2000:]   # 1: the run faulted (printed)
+    # 1: the run faulted, 3: a record is incomplete (a starved recorder dropped rows); printed
+    assert result.returncode in (0, 1, 3), result.stderr[-2000:]
     # the demo tolerates stalls of the desktop (docs/operations.md), a bench does not
     emulator = yaml.safe_load((out / "emulator.yaml").read_text())
     assert emulator["drive"]["max_cycle_gap"] == 15
     assert yaml.safe_load((out / "elsd.yaml").read_text())["supervisor"]["torque_timeout_periods"] == 15
     summary = json.loads((out / "summary.json").read_text())
     assert summary["final"] and summary["runs"][0]["profile"] == PROFILE
+    assert (result.returncode == 3) == (summary["recordings"]["complete"] is False
+                                        and summary["state"] != "FAULT")
+    assert ("RECORDS INCOMPLETE" in result.stdout) == (summary["recordings"]["complete"] is False)
     assert "IAE" in result.stdout and "jitter" in result.stdout
     # the default PM QoS request (idle CPUs poll) is held where permitted, and recorded
     held = os.access(CPU_LATENCY_PATH, os.W_OK)
