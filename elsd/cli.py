@@ -20,24 +20,50 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _bounds(text: str) -> dict[str, tuple[float, float]]:
-    out = {}
+def _bounds(text: str) -> tuple[bool, dict[str, tuple[float, float]]]:
+    """`thesis` (Table 4.4's box) and/or NAME=LOW:HIGH items: (thesis box?, the overrides)."""
+    thesis, out = False, {}
     for item in filter(None, text.split(",")):
+        if item.strip() == "thesis":
+            thesis = True
+            continue
         try:
             name, rng = item.split("=")
             lo, hi = (float(v) for v in rng.split(":"))
         except ValueError:
             raise argparse.ArgumentTypeError(
-                f"expected NAME=LOW:HIGH[,NAME=LOW:HIGH...], got {item!r}") from None
+                f"expected thesis or NAME=LOW:HIGH[,NAME=LOW:HIGH...], got {item!r}") from None
         out[name.strip()] = (lo, hi)
-    return out
+    return thesis, out
+
+
+class _SubcommandParser(argparse.ArgumentParser):
+    """A subcommand's parser: options go before or after its positionals (`elsd ctl start
+    --socket P rated-step`), and a usage error shows this subcommand's usage, not `elsd`'s."""
+
+    _intermixing = False
+
+    def parse_known_args(self, args=None, namespace=None):
+        if self._intermixing:       # parse_known_intermixed_args calls back in here
+            return super().parse_known_args(args, namespace)
+        self._intermixing = True
+        try:
+            namespace, extras = self.parse_known_intermixed_args(args, namespace)
+        finally:
+            self._intermixing = False
+        if extras:
+            self.error(f"unrecognized arguments: {' '.join(extras)}")
+        return namespace, extras
 
 
 def build_parser() -> argparse.ArgumentParser:
+    import elsd
     from elsd.sim.scenario import DEFAULT_TUNING_SCENARIO, SCENARIOS
 
     parser = argparse.ArgumentParser(prog="elsd", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {elsd.__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                parser_class=_SubcommandParser)
 
     tune = sub.add_parser("tune", help="tune STSMC or PID gains offline and write a gain file")
     tune.add_argument("--controller", choices=("stsmc", "pid"), required=True)
@@ -49,8 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--iterations", type=_positive_int, default=20)
     tune.add_argument("--seed", type=int, default=None)
     tune.add_argument("--cost", choices=("iae", "ise", "itae"), default="iae")
-    tune.add_argument("--bounds", type=_bounds, default=None,
-                      help="override tuning bounds, e.g. q=0.0001:1000 (default: thesis Table 4.4)")
+    tune.add_argument("--bounds", type=_bounds, default=(False, {}), metavar="thesis|NAME=LOW:HIGH,...",
+                      help="search box: `thesis` for the thesis' Table 4.4 (STSMC q <= 10 1/s), and/or "
+                           "per-gain overrides, e.g. Y2=0.0001:100 (default: the project's box, Table "
+                           "4.4 with the STSMC's q up to 1000 1/s; docs/model.md, Tuning)")
     tune.add_argument("--period", type=float, default=1e-3, help="control period [s] (default 0.001)")
     tune.add_argument("--params", type=Path, default=None, help="plant parameter file (YAML)")
     tune.add_argument("--out", type=Path, required=True, help="gain file to write (YAML)")
@@ -75,17 +103,18 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_tune(args) -> int:
     from elsd.sim.engine import SimSetup
     from elsd.sim.scenario import get_scenario
-    from elsd.tune.tuner import tune_gwo, tune_zn, tuning_bounds, write_outputs
+    from elsd.gains import CONTROLLER_GAINS
+    from elsd.output_paths import check_output_file
+    from elsd.tune.tuner import (compare_with_shipped, output_paths, tune_gwo, tune_zn, tuning_bounds,
+                                  write_outputs)
     from plant_emulator.params import load_params
 
     if args.method == "zn" and args.controller != "pid":
         raise ConfigError("--method zn tunes a PID only (use --controller pid)")
     if not 1e-5 <= args.period <= 0.1:
         raise ConfigError(f"--period {args.period} outside [1e-05, 0.1] s")
-    if args.out.exists() and args.out.is_dir():
-        raise ConfigError(f"--out {args.out}: is a directory, expected a gain file path")
-    if not args.out.parent.exists():
-        raise ConfigError(f"--out {args.out}: folder {args.out.parent} does not exist")
+    for path in output_paths(args.out, convergence=args.method == "gwo"):
+        check_output_file(path, "--out")
     params = load_params(args.params)
     setup = SimSetup(get_scenario(args.scenario), params, args.period)
     if args.method == "zn":
@@ -93,14 +122,17 @@ def cmd_tune(args) -> int:
         print(f"ultimate gain K_u = {result.cycle.K_u:.6g} V/(N*m), period P_u = {result.cycle.P_u:.6g} s "
               f"(thesis: 58.5, 1.93 s)")
     else:
+        thesis, overrides = args.bounds
+        bounds = {s.name: s.thesis for s in CONTROLLER_GAINS[args.controller]} if thesis else {}
+        bounds |= overrides
         try:
-            tuning_bounds(args.controller, args.bounds)
+            tuning_bounds(args.controller, bounds)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
         progress = None if args.quiet else _progress_bar(args.iterations)
         try:
             result = tune_gwo(setup, args.controller, args.cost, args.agents, args.iterations,
-                              args.seed, args.bounds, progress)
+                              args.seed, bounds, progress)
         finally:
             if progress is not None:
                 progress.close()
@@ -109,10 +141,23 @@ def cmd_tune(args) -> int:
     print(f"{gf.controller} ({gf.method}) on {gf.scenario}: {gains}; {gf.cost_metric} = {gf.cost_value:.6g}")
     for path in write_outputs(result, args.out):
         print(f"wrote {path}")
+    print(compare_with_shipped(result, setup))
     return 0
 
 
 def _progress_bar(iterations: int):
+    """tqdm on a terminal; in a file or pipe (a log), no carriage-return redraws: one plain line
+    per tenth of the run."""
+    if not sys.stderr.isatty():
+        every = max(1, iterations // 10)
+
+        def line(iteration: int, best: float) -> None:      # iteration counts from 0
+            done = iteration + 1
+            if done % every == 0 or done == iterations:
+                print(f"GWO iteration {done}/{iterations}: best {best:.5g}", file=sys.stderr, flush=True)
+        line.close = lambda: None  # type: ignore[attr-defined]
+        return line
+
     from tqdm import tqdm
 
     bar = tqdm(total=iterations, desc="GWO", unit="it", file=sys.stderr)
@@ -126,28 +171,39 @@ def _progress_bar(iterations: int):
 
 def cmd_experiment(args) -> int:
     from elsd.experiments import EXPERIMENTS, check_set
-    from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
+    from elsd.output_paths import check_output_dir
     from plant_emulator.params import load_params
 
     check_set(args.name, args.scenario_set)
     params = load_params(args.params)
-    args.out.mkdir(parents=True, exist_ok=True)
+    check_output_dir(args.out, "--out")
     fn = EXPERIMENTS[args.name]
     if args.name == "extra-torque":
+        args.out.mkdir(parents=True, exist_ok=True)
         fn(params, args.scenario_set, args.out)
+    elif args.gains_dir is None and args.scenario_set == "thesis":
+        args.out.mkdir(parents=True, exist_ok=True)
+        fn(params, _tune_for_thesis_set(params, args.seed, args.out), args.scenario_set, args.out)
     else:
-        if args.gains_dir is None and args.scenario_set == "thesis":
-            controllers = _tune_for_thesis_set(params, args.seed, args.out)
-        else:
-            controllers = {}
-            for name in DEFAULT_GAIN_FILES:
-                path = args.gains_dir / f"{name}.yaml" if args.gains_dir else default_gain_path(name)
-                gf = load_gain_file(path, expect_controller=name.split("_")[0])
-                controllers[name] = (gf.controller, gf.gains, gf.options)
+        controllers = _load_gain_files(args.gains_dir)      # all of them load, or no folder is made
+        args.out.mkdir(parents=True, exist_ok=True)
         fn(params, controllers, args.scenario_set, args.out)
     print((args.out / "results.md").read_text())
     print(f"wrote {args.out}/results.json, results.md, CSV and PNG files")
     return 0
+
+
+def _load_gain_files(gains_dir: Path | None) -> dict:
+    """{name: (controller, gains, options)} of stsmc_gwo, pid_gwo, pid_zn from `gains_dir` or the
+    shipped ones."""
+    from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
+
+    controllers = {}
+    for name in DEFAULT_GAIN_FILES:
+        path = gains_dir / f"{name}.yaml" if gains_dir else default_gain_path(name)
+        gf = load_gain_file(path, expect_controller=name.split("_")[0])
+        controllers[name] = (gf.controller, gf.gains, gf.options)
+    return controllers
 
 
 def _tune_for_thesis_set(params, seed, out: Path):
@@ -157,7 +213,7 @@ def _tune_for_thesis_set(params, seed, out: Path):
     from elsd.tune.tuner import tune_gwo, tune_zn, write_outputs
 
     setup = SimSetup(get_scenario("thesis-sine-1hz"), params)
-    results = {"stsmc_gwo": tune_gwo(setup, "stsmc", seed=seed, bounds={"q": (1e-4, 1000.0)}),
+    results = {"stsmc_gwo": tune_gwo(setup, "stsmc", seed=seed),
                "pid_gwo": tune_gwo(setup, "pid", seed=seed), "pid_zn": tune_zn(setup)}
     gains_dir = out / "gains"
     gains_dir.mkdir(exist_ok=True)

@@ -11,12 +11,14 @@ import numpy as np
 
 import elsd
 from elsd.control import GAIN_NAMES
-from elsd.experiments.output import plot, write_csv
-from elsd.gains import CONTROLLER_GAINS, GainFile, write_gain_file
+from elsd.experiments.output import plot_convergence, write_csv
+from elsd.gains import (CONTROLLER_GAINS, DEFAULT_GAIN_FILES, GainFile, default_gain_path, load_gain_file,
+                        write_gain_file)
 from elsd.sim.engine import SimSetup, simulate_batch, simulate_fast
 from elsd.sim.scenario import get_scenario
 from elsd.tune import gwo
 from elsd.tune.zn import UltimateCycle, ultimate_cycle, zn_pid_gains
+from plant_emulator.params import ConfigError
 
 ZN_SCENARIO = "thesis-step"     # the ultimate-cycle test is a linear-loop test: no input limits
 
@@ -80,17 +82,66 @@ def tune_zn(setup: SimSetup, metric: str = "iae") -> TuneResult:
     return TuneResult(_gain_file("pid", gains, setup, metric, cost, None, "zn", notes), cycle=cycle)
 
 
+def output_paths(out: Path, convergence: bool) -> list[Path]:
+    """The files a tuning run writes: the gain file and, for GWO, <stem>.convergence.csv/.png."""
+    if not convergence:
+        return [out]
+    return [out, out.with_name(out.stem + ".convergence.csv"), out.with_name(out.stem + ".convergence.png")]
+
+
 def write_outputs(result: TuneResult, out: Path) -> list[Path]:
     """Gain file, and for GWO the convergence curve as <stem>.convergence.csv/.png beside it."""
     write_gain_file(out, result.gain_file)
-    written = [out]
+    written = output_paths(out, result.history is not None)
     if result.history is not None:
         it = np.arange(1, len(result.history) + 1)
-        csv_path = out.with_name(out.stem + ".convergence.csv")
-        png_path = out.with_name(out.stem + ".convergence.png")
+        _, csv_path, png_path = written
         write_csv(csv_path, {"iteration": it, "best_cost": result.history})
-        plot(png_path, it.astype(float), {"GWO best cost": result.history},
-             f"GWO convergence, {result.gain_file.controller}, {result.gain_file.scenario}",
-             f"{result.gain_file.cost_metric.upper()}")
-        written += [csv_path, png_path]
+        gf = result.gain_file
+        plot_convergence(png_path, result.history, convergence_title(gf), cost_label(gf.cost_metric))
     return written
+
+
+# The costs are integrals over the run of the torque error e [N*m] (elsd.metrics).
+COST_UNITS = {"iae": "N·m·s", "ise": "N²·m²·s", "itae": "N·m·s²"}
+
+
+def cost_label(metric: str) -> str:
+    """Axis label of a cost, with its unit: "best IAE [N·m·s]"."""
+    return f"best {metric.upper()} [{COST_UNITS[metric]}]"
+
+
+def convergence_title(gf: GainFile) -> str:
+    seed = "no seed" if gf.seed is None else f"seed {gf.seed}"
+    return f"GWO convergence: {gf.controller.upper()} on {gf.scenario}, {seed}"
+
+
+def compare_with_shipped(result: TuneResult, setup: SimSetup) -> str:
+    """One line: how this result's cost compares with the shipped gain file of the same
+    controller and method (elsd/data/gains/, read now: it may have been replaced) when that
+    file was tuned on the same scenario; both costs evaluated now on `setup`, so that a changed
+    model, period or parameter file compares like with like."""
+    gf = result.gain_file
+    name = f"{gf.controller}_{gf.method}"
+    if name not in DEFAULT_GAIN_FILES:
+        return f"no shipped gain file for {gf.controller} tuned by {gf.method} to compare with"
+    path = default_gain_path(name)
+    try:
+        shipped = load_gain_file(path, expect_controller=gf.controller)
+    except ConfigError as exc:       # this run's files are written: report, do not fail it
+        return f"cannot compare with the shipped gain file: {exc}"
+    if shipped.scenario != gf.scenario:
+        return (f"no shipped gain file for {gf.controller} ({gf.method}) on {gf.scenario} to compare "
+                f"with: the shipped {path.name} was tuned on {shipped.scenario}")
+    theirs = simulate_fast(setup, gf.controller, shipped.gains, gf.cost_metric).cost
+    ours = gf.cost_value
+    metric = gf.cost_metric.upper()
+    if not math.isfinite(theirs):
+        verdict = "the shipped gains are unstable here"
+    elif math.isclose(ours, theirs, rel_tol=1e-3):
+        verdict = "the same as the shipped gains"
+    else:
+        better = "lower (better)" if ours < theirs else "higher (worse)"
+        verdict = f"{abs(ours / theirs - 1) * 100:.1f} % {better} than the shipped gains"
+    return (f"{metric} {ours:.4g} on {gf.scenario}: {verdict} ({path.name}: {metric} {theirs:.4g} "
+            f"evaluated now, {shipped.cost_metric.upper()} {shipped.cost_value:.4g} in the file)")
