@@ -29,9 +29,9 @@ controller:
   type: stsmc
   gain_file: null          # null: the shipped stsmc_gwo.yaml; after re-tuning, e.g.
                            # /etc/elsd/gains/stsmc.yaml, then `systemctl reload elsd`
-  compensation: null       # none | motion; null: as the gain file says
-  observer: null           # none | eso; null: as the gain file says
-  observer_bandwidth_hz: null
+  compensation: null       # none | motion; null: as the gain file says (docs/model.md §12)
+  observer: null           # none | eso; null: as the gain file says (§13)
+  observer_bandwidth_hz: null  # null: the gain file's, or 50 Hz
 
 plant_params: null         # null: the built-in parameter set; the bench's own identified
                            # els-params/1 file, e.g. /etc/elsd/els_params.yaml, sets the limits
@@ -47,6 +47,7 @@ telemetry:
   rrd: true
   spawn: false             # no viewer on a service
   connect: null            # a viewer over TCP needs AF_INET in elsd.service's RestrictAddressFamilies
+  optional: false          # a lost telemetry exits 3 (records incomplete), like a lost CAN log
 
 output_dir: /var/lib/elsd/runs           # StateDirectory=elsd of elsd.service
 control_socket: /run/elsd/elsd.sock      # RuntimeDirectory=elsd: group elsd may connect

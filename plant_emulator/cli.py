@@ -17,7 +17,9 @@ from pathlib import Path
 
 import can
 
+import elsd
 from elsd.bus import INTERFACES, open_bus
+from elsd.output_paths import check_output_file
 from elsd.protocol import default_protocol
 from elsd.rt import gc_suspended, prepare_realtime
 from plant_emulator.config import DEFAULT_PATH, MODES, load_config
@@ -50,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Emulate the ELS bench's CAN nodes (LOAD_DRIVE, TORQUE_SENSOR, ACTUATOR of "
                     "elsd/data/els.dbc) around the simulated plant. Options override the "
                     "configuration file.")
+    parser.add_argument("--version", action="version", version=f"{PROG} {elsd.__version__}")
     parser.add_argument("--config", metavar="FILE", type=Path,
                         help=f"plant-emulator/1 YAML file laid over the shipped defaults "
                              f"({DEFAULT_PATH})")
@@ -87,6 +90,12 @@ def main(argv: list[str] | None = None) -> int:
         if value is not None:
             overrides[field] = value
     config = dataclasses.replace(config, **overrides)
+    if config.summary is not None:
+        try:
+            check_output_file(config.summary, "--summary" if args.summary else f"{config.source}: summary")
+        except ConfigError as exc:
+            print(f"{PROG}: {exc}", file=sys.stderr)
+            return 2
 
     stop = False
 
