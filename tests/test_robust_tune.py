@@ -112,6 +112,23 @@ def test_tune_set_writes_a_robust_gain_file_whose_cost_recomputes(tmp_path):
     assert gain_file_cost(replace(gf, compensation="none"), P) != pytest.approx(gf.cost_value, rel=1e-3)
 
 
+def test_a_robust_tune_compares_with_the_shipped_file_through_its_own_set(tmp_path, capsys):
+    shipped = load_gain_file(default_gain_path("stsmc_gwo"))
+    assert shipped.robust is not None and shipped.robust.risk == "worst"
+    out = tmp_path / "r.yaml"
+    assert main(["tune", "--controller", "stsmc", "--set", "robust", "--agents", "3", "--iterations", "1",
+                 "--seed", "4", "--compensation", "motion", "--observer", "eso",
+                 "--bounds", "q=100:200,Y1=0.02:0.04,Y2=0.02:0.03", "--quiet", "--out", str(out)]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    # the shipped gains evaluated now, with their switches, through the same set and risk
+    assert f"(stsmc_gwo.yaml: IAE {shipped.cost_value:.4g} evaluated now" in last, last
+    assert main(["tune", "--controller", "stsmc", "--set", "robust", "--risk", "mean+2std", "--agents", "3",
+                 "--iterations", "1", "--seed", "4", "--compensation", "motion", "--observer", "eso",
+                 "--bounds", "q=100:200,Y1=0.02:0.04,Y2=0.02:0.03", "--quiet", "--out", str(out)]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last == "no shipped gain file for stsmc (gwo) on robust with risk mean+2std to compare with"
+
+
 @pytest.mark.parametrize("argv,message", [
     (["--set", "robustest"], "--set robustest: unknown scenario set (sets: robust)"),
     (["--set", "robust", "--risk", "cvar"], "--risk cvar: unknown risk measure (one of worst, mean+2std)"),
