@@ -381,7 +381,8 @@ def drive_lock_step(bus, setup: SimSetup, controller, enable):
 
 
 def _controller(setup: SimSetup, name: str) -> Controller:
-    gains = load_gain_file(default_gain_path(f"{name}_gwo")).gains
+    # the nominal files: each case sets its own switches (the shipped robust files carry theirs)
+    gains = load_gain_file(default_gain_path(f"{name}_gwo", nominal=True)).gains
     return Controller(name, gains, PARAMS.loading_model(), setup.u_max, setup.dt,
                       options=setup.options, actuator=actuator_model(PARAMS))
 
@@ -440,7 +441,7 @@ def test_lock_step_over_the_bus_reproduces_the_offline_engine(hub, tmp_path, sce
     # The timing contract, exactly: the same loop offline, with the bus's rounding, is equal.
     assert np.max(np.abs(over_bus - offline_through_the_dbc(setup, controller))) <= 1e-9
     offline = simulate_reference(setup, controller, None if controller is None
-                                 else load_gain_file(default_gain_path(f"{controller}_gwo")).gains).torque
+                                 else load_gain_file(default_gain_path(f"{controller}_gwo", nominal=True)).gains).torque
     deviation = np.max(np.abs(over_bus - offline))
     print(f"{scenario}: max |T_bus - T_offline| = {deviation * 1e3:.3g} mN.m")
     assert deviation <= 0.01, f"max |T_bus - T_offline| = {deviation:.3g} N.m"

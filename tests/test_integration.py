@@ -103,7 +103,7 @@ class Rig:
         self.sniffer: Sniffer | None = None
 
     def _vm_gain_file(self) -> Path:
-        doc = yaml.safe_load(default_gain_path("stsmc_gwo").read_text())
+        doc = yaml.safe_load(default_gain_path("stsmc_gwo", nominal=True).read_text())  # no switches
         for name, value in VM_STSMC_GAINS.items():
             doc["gains"][name]["value"] = value
         doc.update(method="manual", period_s=self.period_s, seed=None)
@@ -242,9 +242,9 @@ def test_closed_loop_over_the_bus_has_the_offline_iae(tmp_path, bus_under_test, 
     summary, _ = closed_loop_run(tmp_path, bus_under_test, period, duration, mode)
     run = summary["runs"][0]
     assert run["outcome"] == "completed" and run["samples"] == round(duration / period)
-    gains = load_gain_file(summary["gain_file"]).gains
+    gain_file = load_gain_file(summary["gain_file"])      # run with its switches, as the daemon does
     offline = simulate_fast(SimSetup(get_scenario(PROFILE).with_(duration_s=duration), load_params(),
-                                     period), "stsmc", gains)
+                                     period, options=gain_file.options), "stsmc", gain_file.gains)
     assert run["iae_nm_s"] == pytest.approx(offline.cost, rel=0.10), (run["loop"], offline.cost)
     for name in ("summary", "rrd", "can_log", "log"):
         assert Path(summary["files"][name]).exists(), name
@@ -286,9 +286,9 @@ def test_slow_motion_runs_the_same_closed_loop_on_a_slower_clock(tmp_path):
     assert summary["realtime"]["time_scale"] == scale
     spacing = sorted(b.timestamp - a.timestamp for a, b in zip(syncs, syncs[1:]))
     assert spacing[len(spacing) // 2] == pytest.approx(scale * LOGIC_PERIOD_S, rel=0.05)
-    gains = load_gain_file(summary["gain_file"]).gains
+    gain_file = load_gain_file(summary["gain_file"])      # run with its switches, as the daemon does
     offline = simulate_fast(SimSetup(get_scenario(PROFILE).with_(duration_s=duration), load_params(),
-                                     LOGIC_PERIOD_S), "stsmc", gains)
+                                     LOGIC_PERIOD_S, options=gain_file.options), "stsmc", gain_file.gains)
     assert run["iae_nm_s"] == pytest.approx(offline.cost, rel=0.10), (run["loop"], offline.cost)
 
 
