@@ -1,8 +1,10 @@
 """SampleRing (the loop's side of telemetry) and Telemetry (ring -> rerun .rrd and viewer)."""
 
+import contextlib
 import logging
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import threading
@@ -30,10 +32,19 @@ def rerun_cli(*args, **kwargs) -> subprocess.Popen | subprocess.CompletedProcess
         pytest.skip("the `rerun` CLI (rerun-sdk) is not on PATH")
     env = dict(os.environ, CI="1")
     if kwargs.pop("background", False):
+        # its own session: `rerun` is a Python launcher whose child is the viewer binary, and
+        # the caller ends both by signalling the group (stop_background)
         return subprocess.Popen(["rerun", *args], env=env, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL)
+                                stderr=subprocess.DEVNULL, start_new_session=True)
     return subprocess.run(["rerun", *args], env=env, capture_output=True, text=True,
                           check=False, **kwargs)
+
+
+def stop_background(proc: subprocess.Popen) -> None:
+    """End a `rerun_cli(..., background=True)` and the viewer binary it started."""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGTERM)
+    proc.wait(10)
 
 
 def loop_row(k: int) -> np.ndarray:
@@ -387,8 +398,7 @@ def test_a_listening_viewer_receives_every_sample(tmp_path):
                 break
             time.sleep(0.2)
     finally:
-        viewer.terminate()
-        viewer.wait(10)
+        stop_background(viewer)
     del rows["/__properties"]
     assert rows == expected_rows(2000, events=1)
     assert_complete_recording(tmp_path / "t.rrd", 2000, events=1)
