@@ -36,23 +36,22 @@ def tune(*args: str) -> subprocess.CompletedProcess:
 
 # --- §3 the default box, the thesis box, the comparison with the shipped file -------------------
 
-def test_the_readme_job_reaches_the_shipped_stsmc_cost_and_says_so(tmp_path):
-    """The README's command on its defaults (seed fixed, so the run is reproducible): with q up to
-    1000 1/s the IAE is near the shipped file's (1.09-1.28 over seeds 1-6, the file 1.235); Table
-    4.4's q <= 10 gives 1.80 (docs/model.md, "Tuning")."""
+def test_a_nominal_tune_reaches_the_shipped_nominal_stsmc_cost_and_says_so(tmp_path):
+    """The single-scenario tune on its defaults (seed fixed, so the run is reproducible): with q up
+    to 1000 1/s the IAE is near the shipped nominal file's (seeds 1-6: 1.09-1.28, the file 1.235);
+    Table 4.4's q <= 10 gives 1.80 (docs/model.md, "Tuning"). The shipped stsmc_gwo.yaml is a
+    robust tune, so the line compares with its nominal counterpart."""
     out = tmp_path / "stsmc_gwo.yaml"
     result = tune("--controller", "stsmc", "--method", "gwo", "--seed", "1", "--out", str(out))
     assert result.returncode == 0, result.stderr
     gf = load_gain_file(out)
     assert "q=[0.0001, 1000]" in gf.notes and gf.cost_value < 2.0, (gf.notes, gf.cost_value)
-    shipped = load_gain_file(default_gain_path("stsmc_gwo"))        # as it is now (it may be replaced)
+    shipped = load_gain_file(default_gain_path("stsmc_gwo", nominal=True))
+    assert shipped.scenario == gf.scenario and shipped.robust is None
+    theirs = simulate_fast(SimSetup(get_scenario(gf.scenario), P), "stsmc", shipped.gains).cost
     last = result.stdout.strip().splitlines()[-1]
-    if shipped.scenario == gf.scenario:
-        theirs = simulate_fast(SimSetup(get_scenario(gf.scenario), P), "stsmc", shipped.gains).cost
-        assert last.startswith(f"IAE {gf.cost_value:.4g} on rated-sine-1hz: ") and \
-            f"(stsmc_gwo.yaml: IAE {theirs:.4g} evaluated now" in last, last
-    else:
-        assert last.endswith(f"the shipped stsmc_gwo.yaml was tuned on {shipped.scenario}"), last
+    assert last.startswith(f"IAE {gf.cost_value:.4g} on rated-sine-1hz: ") and \
+        f"(nominal/stsmc_gwo.yaml: IAE {theirs:.4g} evaluated now" in last, last
 
 
 def test_bounds_thesis_searches_table_4_4(tmp_path):
@@ -78,13 +77,14 @@ def test_the_comparison_reads_the_shipped_file_when_the_tune_ends(tmp_path, monk
     doc.pop("robust", None)         # a single-scenario file (the shipped one is a robust tune)
     replaced = tmp_path / "pid_gwo.yaml"
     replaced.write_text(yaml.safe_dump(doc))
-    monkeypatch.setattr(tuner, "default_gain_path", lambda name: replaced)
+    monkeypatch.setattr(tuner, "default_gain_path", lambda name, nominal=False: replaced)
     argv = ["tune", "--controller", "pid", "--agents", "4", "--iterations", "2", "--seed", "1",
             "--quiet", "--out", str(tmp_path / "g.yaml")]
     assert cli.main(argv) == 0
     last = capsys.readouterr().out.strip().splitlines()[-1]
     assert last == ("no shipped gain file for pid (gwo) on rated-sine-1hz to compare with: "
-                    "the shipped pid_gwo.yaml was tuned on rated-step")
+                    "the shipped pid_gwo.yaml was tuned on rated-step and "
+                    "nominal/pid_gwo.yaml was tuned on rated-step")
 
 
 # --- §5 plots ---------------------------------------------------------------------------------

@@ -3,7 +3,7 @@ gain file (with the convergence curve as CSV and PNG beside it)."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -164,24 +164,33 @@ def convergence_title(gf: GainFile) -> str:
 
 def compare_with_shipped(result: TuneResult, setup: SimSetup) -> str:
     """One line: how this result's cost compares with the shipped gain file of the same
-    controller and method (elsd/data/gains/, read now: it may have been replaced) when that
-    file was tuned on the same scenario; both costs evaluated now on `setup`, so that a changed
-    model, period or parameter file compares like with like."""
+    controller and method (elsd/data/gains/, read now: it may have been replaced) tuned the same
+    way: a robust result against the robust file, a single-scenario result against the one of
+    its scenario (the robust files' nominal counterparts are in elsd/data/gains/nominal/). Both
+    costs are evaluated now on `setup`, so that a changed model, period or parameter file
+    compares like with like."""
     gf = result.gain_file
     name = f"{gf.controller}_{gf.method}"
     if name not in DEFAULT_GAIN_FILES:
         return f"no shipped gain file for {gf.controller} tuned by {gf.method} to compare with"
-    path = default_gain_path(name)
-    try:
-        shipped = load_gain_file(path, expect_controller=gf.controller)
-    except ConfigError as exc:       # this run's files are written: report, do not fail it
-        return f"cannot compare with the shipped gain file: {exc}"
-    if shipped.scenario != gf.scenario:
+    tried = []
+    for nominal in (False, True):
+        path = default_gain_path(name, nominal=nominal)
+        label = f"nominal/{path.name}" if nominal else path.name
+        try:
+            shipped = load_gain_file(path, expect_controller=gf.controller)
+        except ConfigError as exc:       # this run's files are written: report, do not fail it
+            return f"cannot compare with the shipped gain file: {exc}"
+        if shipped.scenario == gf.scenario and (shipped.robust is None) == (gf.robust is None):
+            break
+        tried.append(f"{label} was tuned on {shipped.scenario}")
+    else:
         return (f"no shipped gain file for {gf.controller} ({gf.method}) on {gf.scenario} to compare "
-                f"with: the shipped {path.name} was tuned on {shipped.scenario}")
-    if gf.robust is None:
-        theirs = simulate_fast(setup, gf.controller, shipped.gains, gf.cost_metric).cost
-    elif shipped.robust is None or shipped.robust.risk != gf.robust.risk:
+                f"with: the shipped {' and '.join(tried)}")
+    if gf.robust is None:    # the shipped gains with their own switches, on this run's scenario
+        theirs = simulate_fast(replace(setup, options=shipped.options), gf.controller, shipped.gains,
+                               gf.cost_metric).cost
+    elif shipped.robust.risk != gf.robust.risk:
         return (f"no shipped gain file for {gf.controller} ({gf.method}) on {gf.scenario} with risk "
                 f"{gf.robust.risk} to compare with")
     else:                   # the shipped gains with their own switches, through this run's set
@@ -198,5 +207,5 @@ def compare_with_shipped(result: TuneResult, setup: SimSetup) -> str:
     else:
         better = "lower (better)" if ours < theirs else "higher (worse)"
         verdict = f"{abs(ours / theirs - 1) * 100:.1f} % {better} than the shipped gains"
-    return (f"{metric} {ours:.4g} on {gf.scenario}: {verdict} ({path.name}: {metric} {theirs:.4g} "
+    return (f"{metric} {ours:.4g} on {gf.scenario}: {verdict} ({label}: {metric} {theirs:.4g} "
             f"evaluated now, {shipped.cost_metric.upper()} {shipped.cost_value:.4g} in the file)")
