@@ -118,6 +118,22 @@ def test_convergence_plot_is_cost_with_its_unit_over_iteration(tmp_path, saved_f
     assert list(line.get_xdata()) == [1, 2, 3]
 
 
+def test_a_robust_convergence_plot_names_its_risk_and_marks_the_penalty_iterations(tmp_path, saved_figures):
+    """A robust tune's best is a risk over the set, and while no agent is feasible it is a ranking
+    penalty (RobustCost.infeasible_floor), not a cost: the plot and its CSV say which is which."""
+    gf = load_gain_file(default_gain_path("pid_gwo"))
+    assert gf.robust is not None and gf.robust.risk == "worst"
+    history = np.array([6000.0, 5500.0, 300.0, 219.8])
+    result = tuner.TuneResult(gf, history, feasible=history < 5000.0)
+    tuner.write_outputs(result, tmp_path / "g.yaml")
+    (figure,) = saved_figures
+    assert figure["y"] == "best worst-case IAE over the set [N·m·s]" and figure["title_fits"]
+    marked = figure["lines"]["no feasible agent yet (ranking penalty, not a cost)"]
+    assert list(marked.get_xdata()) == [1, 2]
+    rows = np.loadtxt(tmp_path / "g.convergence.csv", delimiter=",", skiprows=1)
+    assert rows[:, 2].tolist() == [0, 0, 1, 1]
+
+
 SHIPPED_CURVES = sorted(default_gain_path("stsmc_gwo").parent.glob("*.convergence.csv"))
 
 
@@ -132,7 +148,7 @@ def test_shipped_convergence_plots_are_drawn_from_their_csv_by_this_code(tmp_pat
     data = np.loadtxt(csv, delimiter=",", skiprows=1)
     gf = load_gain_file(gains)
     redrawn = tmp_path / "redrawn.png"
-    plot_convergence(redrawn, data[:, 1], convergence_title(gf), cost_label(gf.cost_metric))
+    plot_convergence(redrawn, data[:, 1], data[:, 2] == 1, convergence_title(gf), cost_label(gf))
     shipped = mpimg.imread(gains.with_name(f"{name}.convergence.png"))
     assert shipped.shape == mpimg.imread(redrawn).shape and np.array_equal(shipped, mpimg.imread(redrawn))
 

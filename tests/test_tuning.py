@@ -79,7 +79,8 @@ def test_tune_command_writes_a_loadable_gain_file_and_convergence_curve(tmp_path
     assert gf.plant_params_sha256 == P.digest and gf.scenario == "rated-sine-1hz"
     assert gf.robust is None                   # the nominal tune stays the default
     curve = np.loadtxt(tmp_path / "g.convergence.csv", delimiter=",", skiprows=1)
-    assert curve.shape == (3, 2) and np.all(np.diff(curve[:, 1]) <= 0)
+    assert curve.shape == (3, 3) and np.all(np.diff(curve[:, 1]) <= 0)    # iteration, best, feasible
+    assert np.array_equal(curve[:, 2] == 1, np.isfinite(curve[:, 1]))
     assert (tmp_path / "g.convergence.png").stat().st_size > 1000
 
 

@@ -65,14 +65,24 @@ def plot(path: Path, t: np.ndarray, series: dict[str, np.ndarray], title: str, y
     _save(fig, path)
 
 
-def plot_convergence(path: Path, best_cost: np.ndarray, title: str, ylabel: str) -> None:
+def plot_convergence(path: Path, best_cost: np.ndarray, feasible: np.ndarray, title: str,
+                     ylabel: str) -> None:
     """An optimizer's best cost after each iteration (1, 2, ...): logarithmic cost axis, since the
-    first iterations fall by decades and the last ones by percent."""
+    first iterations fall by decades and the last ones by percent. Iterations whose best is not
+    a cost (feasible False: a robust tune's ranking penalty) are drawn apart and say so."""
     from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator, NullFormatter
 
     fig, ax = _axes(title)
     iterations = np.arange(1, len(best_cost) + 1)
-    ax.plot(iterations, best_cost, marker="o", markersize=3, linewidth=1.0, color="tab:blue")
+    feasible = np.asarray(feasible, dtype=bool)
+    shown = np.where(np.isfinite(best_cost), best_cost, np.nan)
+    ax.plot(iterations, np.where(feasible, shown, np.nan), marker="o", markersize=3, linewidth=1.0,
+            color="tab:blue")
+    penalty = ~feasible & np.isfinite(best_cost)     # an infinite best (all diverged) has no point
+    if penalty.any():
+        ax.plot(iterations[penalty], shown[penalty], linestyle="none", marker="x", color="tab:red",
+                label="no feasible agent yet (ranking penalty, not a cost)")
+        ax.legend(loc="upper right", fontsize=8)
     ax.set_yscale("log")
     ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))    # 1, 2, 5, 10, 20, 50 ...
     ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))

@@ -26,10 +26,18 @@ ZN_SCENARIO = "thesis-step"     # the ultimate-cycle test is a linear-loop test:
 
 @dataclass(frozen=True)
 class TuneResult:
+    """history: the best cost after each GWO iteration; feasible: whether that best is a cost
+    (False: a robust tune's ranking penalty while no agent has kept every run untripped and the
+    margin, or a diverged nominal run)."""
     gain_file: GainFile
     history: np.ndarray | None = None
     evaluations: int = 0
     cycle: UltimateCycle | None = None
+    feasible: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.history is not None and self.feasible is None:
+            object.__setattr__(self, "feasible", np.isfinite(self.history))
 
 
 def tuning_bounds(controller: str, overrides: dict[str, tuple[float, float]] | None = None):
@@ -104,7 +112,8 @@ def tune_robust(params: PlantParams, controller: str, scenario_set=DEFAULT_SET, 
                          f"keeps every run untripped and the K1 margin {cost.set.k1_margin:g}")
     gf = _file(controller, gains, dt, cost.set.name, params, options, metric, result.cost, seed, "gwo",
                f"{notes}; risk {measure} over {len(cost.cases)} runs", cost.provenance())
-    return TuneResult(gf, np.asarray(result.history), result.evaluations)
+    history = np.asarray(result.history)
+    return TuneResult(gf, history, result.evaluations, feasible=history < cost.infeasible_floor)
 
 
 def gain_file_cost(gf: GainFile, params: PlantParams) -> float:
@@ -142,9 +151,10 @@ def write_outputs(result: TuneResult, out: Path) -> list[Path]:
     if result.history is not None:
         it = np.arange(1, len(result.history) + 1)
         _, csv_path, png_path = written
-        write_csv(csv_path, {"iteration": it, "best_cost": result.history})
+        write_csv(csv_path, {"iteration": it, "best_cost": result.history,
+                             "feasible": result.feasible.astype(int)})
         gf = result.gain_file
-        plot_convergence(png_path, result.history, convergence_title(gf), cost_label(gf.cost_metric))
+        plot_convergence(png_path, result.history, result.feasible, convergence_title(gf), cost_label(gf))
     return written
 
 
@@ -152,14 +162,22 @@ def write_outputs(result: TuneResult, out: Path) -> list[Path]:
 COST_UNITS = {"iae": "N·m·s", "ise": "N²·m²·s", "itae": "N·m·s²"}
 
 
-def cost_label(metric: str) -> str:
-    """Axis label of a cost, with its unit: "best IAE [N·m·s]"."""
-    return f"best {metric.upper()} [{COST_UNITS[metric]}]"
+RISK_LABELS = {"worst": "worst-case", "mean+2std": "mean + 2σ"}
+
+
+def cost_label(gf: GainFile) -> str:
+    """Axis label of a gain file's cost, with its unit: "best IAE [N·m·s]", or for a robust tune
+    "best worst-case IAE over the set [N·m·s]"."""
+    metric = gf.cost_metric
+    if gf.robust is None:
+        return f"best {metric.upper()} [{COST_UNITS[metric]}]"
+    return f"best {RISK_LABELS[gf.robust.risk]} {metric.upper()} over the set [{COST_UNITS[metric]}]"
 
 
 def convergence_title(gf: GainFile) -> str:
     seed = "no seed" if gf.seed is None else f"seed {gf.seed}"
-    return f"GWO convergence: {gf.controller.upper()} on {gf.scenario}, {seed}"
+    where = gf.scenario if gf.robust is None else f"the {gf.robust.set} set"
+    return f"GWO convergence: {gf.controller.upper()} on {where}, {seed}"
 
 
 def compare_with_shipped(result: TuneResult, setup: SimSetup) -> str:
