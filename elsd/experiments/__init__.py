@@ -267,14 +267,20 @@ def frequency_point(setup: SimSetup, controller: str, gains, f_hz: float, measur
     out = tripped(run)
     if out is not None:
         return out
-    window = whole_periods(run.t.size, setup.dt, f_hz, measure_s)
-    t = run.t[window]
-    amp_t, ph_t = sine_fit(t, run.torque[window], f_hz)
-    amp_r, ph_r = sine_fit(t, run.sig[2][window], f_hz)
+    return {**sine_response(run.t, run.torque, run.sig[2], setup.dt, f_hz, measure_s),
+            "max_motor_speed_rad_s": float(np.max(np.abs(run.trace[4])))}
+
+
+def sine_response(t: np.ndarray, torque: np.ndarray, t_ref: np.ndarray, dt: float, f_hz: float,
+                  measure_s: float) -> dict:
+    """Amplitude ratio, phase of T against T_ref at f_hz and the dual-ten verdict, from sine fits
+    over the record's last whole periods (about measure_s)."""
+    window = whole_periods(t.size, dt, f_hz, measure_s)
+    amp_t, ph_t = sine_fit(t[window], torque[window], f_hz)
+    amp_r, ph_r = sine_fit(t[window], t_ref[window], f_hz)
     phase = float(np.degrees(np.angle(np.exp(1j * (ph_t - ph_r)))))
     ratio = amp_t / amp_r
-    return {"amplitude_ratio": ratio, "amplitude_error_pct": 100.0 * (ratio - 1.0),
-            "phase_deg": phase, "max_motor_speed_rad_s": float(np.max(np.abs(run.trace[4]))),
+    return {"amplitude_ratio": ratio, "amplitude_error_pct": 100.0 * (ratio - 1.0), "phase_deg": phase,
             "dual_ten": bool(abs(ratio - 1.0) <= DUAL_TEN_AMPLITUDE and abs(phase) <= DUAL_TEN_PHASE_DEG)}
 
 

@@ -9,7 +9,9 @@
 Timing (both engines, and the bench over the bus): at t_k the torque is sampled and the
 controller computes u_k; u_k reaches the drive with the next SYNC and is held over
 [t_{k+1}, t_{k+2}) while the plant is substepped — one control period of transport delay,
-because the loading-drive command rides on the SYNC frame (docs/protocol.md). The actuator's
+because the loading-drive command rides on the SYNC frame (docs/protocol.md). A slower link or
+drive is `SimSetup.delay_periods` = d >= 1: u_k acts over [t_{k+d}, t_{k+d+1}) (the commands in
+flight wait in a ring of d; the controller is not told, as the bench's would not be). The actuator's
 position reference is a known profile and is sent one period ahead, so theta_ref(t_k) acts
 over [t_k, t_{k+1}) without delay.
 
@@ -77,7 +79,7 @@ def protection_trip(measured, u_applied, omega_m, lim):
 
 
 @njit(cache=True)
-def _closed_loop(kind, coef, p, flags, lim, sig, dt, n_sub, metric, trace):
+def _closed_loop(kind, coef, p, flags, lim, sig, dt, n_sub, metric, delay, trace):
     """(cost, trip code, trip sample); trace rows are filled up to the trip sample."""
     x = np.zeros(N_STATE)
     cstate = np.zeros(CTRL_N_STATE)
@@ -87,8 +89,9 @@ def _closed_loop(kind, coef, p, flags, lim, sig, dt, n_sub, metric, trace):
     torque = 0.0
     cost = 0.0
     prev = 0.0
-    u_applied = 0.0          # the command computed one period earlier
+    in_flight = np.zeros(delay)     # in_flight[k % delay]: the command computed delay periods ago
     for k in range(n):
+        u_applied = in_flight[k % delay]
         measured = torque + sig[SIG_NOISE, k]
         e = sig[SIG_T_REF, k] - measured
         trip = protection_trip(measured, u_applied, x[X_OMEGA_M], lim)
@@ -119,19 +122,19 @@ def _closed_loop(kind, coef, p, flags, lim, sig, dt, n_sub, metric, trace):
             trace[TR_OMEGA_M, k] = x[X_OMEGA_M]
         torque = advance(x, p, u_applied, sig[SIG_THETA_REF, k], sig[SIG_OMEGA_REF, k],
                          sig[SIG_T_DIST, k], h, n_sub, flags)
-        u_applied = u
+        in_flight[k % delay] = u
     return cost, TRIP_NONE, n
 
 
 @njit(parallel=True, cache=True)
-def _batch(kind, coefs, p, flags, lim, sig, dt, n_sub, metric):
+def _batch(kind, coefs, p, flags, lim, sig, dt, n_sub, metric, delay):
     costs = np.empty(coefs.shape[0])
     trips = np.empty(coefs.shape[0], dtype=np.int64)
     samples = np.empty(coefs.shape[0], dtype=np.int64)
     empty = np.zeros((TRACE_ROWS, 0))
     for a in prange(coefs.shape[0]):
         costs[a], trips[a], samples[a] = _closed_loop(kind, coefs[a], p, flags, lim, sig, dt,
-                                                      n_sub, metric, empty)
+                                                      n_sub, metric, delay, empty)
     return costs, trips, samples
 
 
@@ -151,6 +154,11 @@ class SimSetup:
     model: PlantParams | None = None
     protect: bool = True
     options: ControlOptions = ControlOptions()     # compensation and observer of the controller
+    delay_periods: int = 1      # transport delay of the loading command, whole periods >= 1
+
+    def __post_init__(self):
+        if isinstance(self.delay_periods, bool) or not isinstance(self.delay_periods, int) or self.delay_periods < 1:
+            raise ValueError(f"delay_periods must be a whole number >= 1, got {self.delay_periods!r}")
 
     @property
     def controller_model(self) -> PlantParams:
@@ -205,7 +213,8 @@ def simulate_batch(setup: SimSetup, controller: str, gains_batch: np.ndarray,
     sig = setup.signals() if sig is None else sig
     coefs = np.stack([setup.coefficients(controller, g) for g in np.atleast_2d(gains_batch)])
     return Batch(*_batch(setup.kind(controller), coefs, setup.params.vector(), setup.scenario.flags,
-                         setup.limits(), sig, setup.dt, setup.n_sub, METRICS[metric]))
+                         setup.limits(), sig, setup.dt, setup.n_sub, METRICS[metric],
+                         setup.delay_periods))
 
 
 def simulate_grid(setups, controller: str, gains_batch: np.ndarray, metric: str = "iae") -> Batch:
@@ -267,7 +276,8 @@ def simulate_fast(setup: SimSetup, controller: str | None, gains=None, metric: s
     coef = setup.coefficients(controller, gains) if kind != KIND_OPEN_LOOP else np.zeros(1)
     trace = np.zeros((TRACE_ROWS, sig.shape[1]))
     cost, trip, k = _closed_loop(kind, coef, setup.params.vector(), setup.scenario.flags,
-                                 setup.limits(), sig, setup.dt, setup.n_sub, METRICS[metric], trace)
+                                 setup.limits(), sig, setup.dt, setup.n_sub, METRICS[metric],
+                                 setup.delay_periods, trace)
     return _run(sig, trace, setup.dt, cost, trip, k)
 
 
@@ -285,9 +295,10 @@ def simulate_reference(setup: SimSetup, controller: str | None, gains=None, metr
     trace = np.zeros((TRACE_ROWS, n))
     weight = {"iae": lambda e, t: abs(e), "ise": lambda e, t: e * e, "itae": lambda e, t: t * abs(e)}[metric]
     cost = 0.0
-    u_applied = 0.0
+    in_flight = [0.0] * setup.delay_periods
     for k in range(n):
         t = k * setup.dt
+        u_applied = in_flight[k % setup.delay_periods]
         measured = plant.torque + sig[SIG_NOISE, k]
         t_ref = sig[SIG_T_REF, k]
         trip = protection_trip(measured, u_applied, plant.x[X_OMEGA_M], lim)
@@ -303,5 +314,5 @@ def simulate_reference(setup: SimSetup, controller: str | None, gains=None, metr
         if k > 0:
             cost += 0.5 * (weight(trace[TR_ERR, k - 1], t - setup.dt) + weight(trace[TR_ERR, k], t)) * setup.dt
         plant.advance(u_applied, sig[SIG_THETA_REF, k], sig[SIG_OMEGA_REF, k], sig[SIG_T_DIST, k], setup.dt)
-        u_applied = u
+        in_flight[k % setup.delay_periods] = u
     return _run(sig, trace, setup.dt, cost, TRIP_NONE, n)
