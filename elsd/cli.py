@@ -1,4 +1,4 @@
-"""`elsd` command line: tune, experiment (offline); run, demo, ctl (the daemon)."""
+"""`elsd` command line: tune, experiment, campaign (offline); run, demo, ctl (the daemon)."""
 from __future__ import annotations
 
 import argparse
@@ -67,9 +67,63 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--params", type=Path, default=None)
     exp.add_argument("--out", type=Path, required=True)
 
+    camp = sub.add_parser("campaign", help="closed-loop runs over uncertain plants, delays, scenarios "
+                                           "and gain sets (docs/campaigns.md)")
+    camp.add_argument("spec", type=Path, help="campaign spec (YAML, schema els-campaign/1)")
+    camp.add_argument("--out", type=Path, required=True, help="output folder (created; must be empty)")
+    _executor_options(camp)
+    camp.add_argument("--resume", action="store_true",
+                      help="continue an interrupted campaign in --out from the batches it wrote")
+    camp.add_argument("--quiet", action="store_true", help="no progress bar")
+
     from elsd import daemon_cli
     daemon_cli.add_commands(sub)
     return parser
+
+
+def _executor_options(parser) -> None:
+    parser.add_argument("--executor", choices=("local", "dask"), default=None,
+                        help="where the runs go: local (default: this machine's cores) or dask "
+                             "(pip install \"elsd[dask]\"); --scheduler or --dask-local imply dask")
+    parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
+                        help="a running Dask scheduler")
+    parser.add_argument("--dask-local", type=_positive_int, default=None, metavar="N",
+                        help="start a Dask LocalCluster of N worker processes on 127.0.0.1")
+
+
+def _executor(args):
+    from elsd.campaign.executors import make_executor
+    from elsd.campaign.runs import warm
+
+    name = args.executor or ("dask" if args.scheduler or args.dask_local else "local")
+    return make_executor(name, args.scheduler, args.dask_local, warm)
+
+
+def cmd_campaign(args) -> int:
+    from elsd.campaign import prepare, run_campaign
+    from elsd.campaign.spec import load_spec
+
+    spec = load_spec(args.spec)
+    done = prepare(spec, args.out, args.resume)     # a wrong --out is refused before any worker starts
+    executor = _executor(args)
+    bar = None
+    if not args.quiet and sys.stderr.isatty():
+        from tqdm import tqdm
+        bar = tqdm(total=spec.n_runs, desc="campaign", unit="run", file=sys.stderr)
+    try:
+        summary = run_campaign(spec, args.out, executor, progress=bar.update if bar else None, done=done)
+    except KeyboardInterrupt:
+        print(f"elsd campaign: interrupted; the finished batches are in {args.out}/parts; continue with "
+              f"elsd campaign {args.spec} --out {args.out} --resume", file=sys.stderr)
+        return 130
+    finally:
+        if bar is not None:
+            bar.close()
+        executor.close()
+    print((args.out / "summary.md").read_text())
+    print(f"wrote {args.out}/runs.parquet, runs.csv, summary.md, summary.json and 3 PNG plots "
+          f"({summary['runs']} runs on {summary['executor']})")
+    return 0
 
 
 def cmd_tune(args) -> int:
@@ -169,7 +223,7 @@ def _tune_for_thesis_set(params, seed, out: Path):
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    handlers = {"tune": cmd_tune, "experiment": cmd_experiment}
+    handlers = {"tune": cmd_tune, "experiment": cmd_experiment, "campaign": cmd_campaign}
     try:
         if args.command in handlers:
             return handlers[args.command](args)

@@ -1,0 +1,144 @@
+"""Uncertainty campaigns: every run of a spec (elsd/campaign/spec.py) on an executor, one row per
+run streamed to disk, then the table, a summary and plots.
+
+Output folder:
+- parts/batch-NNNNNNN.parquet: each finished batch, written whole to a temporary name and renamed,
+  so a part is either complete or absent; `--resume` runs only the batches without one.
+- campaign.json: the spec's digest and the cut into batches; a resume must match it.
+- runs.parquet, runs.csv: the parts concatenated in run order, streamed part by part (the
+  memory a campaign needs does not grow with its runs). The same spec gives the same bytes on
+  any executor, with any number of workers, resumed or not.
+- summary.md and the plots (elsd/campaign/report.py), from the table's columns.
+"""
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from elsd.campaign.runs import batch_runs, batches, frequency_hz, make_task, run_inputs, run_task, scenario_of
+from elsd.campaign.spec import CampaignSpec
+from elsd.sim.engine import TRIP_NAMES
+from plant_emulator.params import ConfigError
+
+MANIFEST = "campaign.json"
+PARTS = "parts"
+
+
+def _schema(spec: CampaignSpec):
+    import pyarrow as pa
+
+    return pa.schema(
+        [("run", pa.int64()), ("controller", pa.string()), ("scenario", pa.string()),
+         ("delay_periods", pa.int64()), ("plant", pa.string())]
+        + [(name, pa.float64()) for name in spec.varied]
+        + [("iae", pa.float64()), ("ise", pa.float64()), ("max_abs_error", pa.float64()),
+           ("frequency_hz", pa.float64()), ("amplitude_error_pct", pa.float64()),
+           ("phase_lag_deg", pa.float64()), ("dual_ten", pa.bool_()), ("tripped", pa.string()),
+           ("trip_time_s", pa.float64())])
+
+
+def batch_table(spec: CampaignSpec, first: int, result: dict):
+    """The rows of one batch: its inputs (from the spec) and its results."""
+    import pyarrow as pa
+
+    n = result["trip"].size
+    runs = np.arange(first, first + n)
+    c, s, d, m0 = run_inputs(spec, first)
+    plants = [spec.plant(m) for m in range(m0, m0 + n)]
+    f_hz = frequency_hz(scenario_of(spec, spec.scenarios[s]))
+    dual = result["dual_ten"]
+    columns = {
+        "run": runs, "controller": [spec.controllers[c].label] * n, "scenario": [spec.scenarios[s]] * n,
+        "delay_periods": np.full(n, spec.delays[d]), "plant": [label for label, _ in plants],
+        **{name: np.array([values[name] for _, values in plants]) for name in spec.varied},
+        "iae": result["iae"], "ise": result["ise"], "max_abs_error": result["max_abs_error"],
+        "frequency_hz": np.full(n, f_hz), "amplitude_error_pct": result["amplitude_error_pct"],
+        "phase_lag_deg": result["phase_lag_deg"],
+        "dual_ten": pa.array(dual == 1, mask=dual < 0),
+        "tripped": pa.array([TRIP_NAMES[t] for t in result["trip"]], mask=result["trip"] == 0),
+        "trip_time_s": result["trip_time_s"],
+    }
+    return pa.table(columns, schema=_schema(spec))
+
+
+def _write_atomic(path: Path, write: Callable[[Path], None]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def _part(out: Path, batch: int) -> Path:
+    return out / PARTS / f"batch-{batch:07d}.parquet"
+
+
+def prepare(spec: CampaignSpec, out: Path, resume: bool) -> set[int]:
+    """Check or create the output folder; the batches already written (resume)."""
+    manifest = {"schema": "els-campaign-run/1", "spec": spec.source, "spec_digest": spec.digest,
+                "runs": spec.n_runs, "batch_runs": batch_runs(spec), "batches": len(batches(spec))}
+    path = out / MANIFEST
+    if path.exists():
+        if not resume:
+            raise ConfigError(f"--out {out}: holds a campaign already; --resume continues it, "
+                              f"or choose another folder")
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"--out {out}: {MANIFEST} unreadable: {exc}") from None
+        if {k: old.get(k) for k in ("spec_digest", "runs", "batch_runs")} != \
+                {k: manifest[k] for k in ("spec_digest", "runs", "batch_runs")}:
+            raise ConfigError(f"--resume: {out} holds a campaign of another spec (digest "
+                              f"{old.get('spec_digest')}, this spec {spec.digest})")
+    elif resume:
+        raise ConfigError(f"--resume: {out} holds no campaign ({MANIFEST} missing)")
+    elif out.exists() and any(out.iterdir()):
+        raise ConfigError(f"--out {out}: folder exists and is not empty")
+    (out / PARTS).mkdir(parents=True, exist_ok=True)
+    if not path.exists():
+        _write_atomic(path, lambda p: p.write_text(json.dumps(manifest, indent=2) + "\n"))
+    return {int(p.stem.split("-")[1]) for p in (out / PARTS).glob("batch-*.parquet")}
+
+
+def run_campaign(spec: CampaignSpec, out: Path, executor, resume: bool = False,
+                 progress: Callable[[int], None] | None = None, done: set[int] | None = None) -> dict:
+    """Run every batch not written yet on executor, write its part, then the table, the summary
+    and the plots. progress(runs) after each batch. done: what `prepare` returned, if called
+    already. KeyboardInterrupt: the parts written stay."""
+    import pyarrow.parquet as pq
+
+    from elsd.campaign import report
+
+    out = Path(out)
+    done = prepare(spec, out, resume) if done is None else done
+    cut = batches(spec)
+    if progress is not None:
+        progress(sum(n for b, (_, n) in enumerate(cut) if b in done))
+    todo = (make_task(spec, b, first, n) for b, (first, n) in enumerate(cut) if b not in done)
+    for task, result in executor.map(run_task, todo):
+        path = _part(out, task.batch)
+        if not path.exists():
+            table = batch_table(spec, task.first_run, result)
+            _write_atomic(path, lambda p: pq.write_table(table, p))
+        if progress is not None:
+            progress(task.plants.shape[0])
+    write_table(spec, out, len(cut))
+    return report.write(spec, out, executor.describe())
+
+
+def write_table(spec: CampaignSpec, out: Path, n_batches: int) -> None:
+    """runs.parquet and runs.csv from the parts in run order, one part in memory at a time."""
+    import pyarrow.csv as pcsv
+    import pyarrow.parquet as pq
+
+    schema = _schema(spec)
+    tmp_pq, tmp_csv = out / ".runs.parquet.tmp", out / ".runs.csv.tmp"
+    with pq.ParquetWriter(tmp_pq, schema) as pw, pcsv.CSVWriter(tmp_csv, schema) as cw:
+        for b in range(n_batches):
+            table = pq.read_table(_part(out, b), schema=schema)
+            pw.write_table(table)
+            cw.write_table(table)
+    os.replace(tmp_pq, out / "runs.parquet")
+    os.replace(tmp_csv, out / "runs.csv")

@@ -1,0 +1,332 @@
+"""Campaign spec files (schema els-campaign/1): what to run, validated completely before any run.
+
+A campaign is controllers x scenarios x transport delays x plant samples. The plant samples are
+a seeded Monte Carlo draw from declared distributions, a grid (the product of value lists), or
+the corners of elsd/sim/corners.py; every parameter is named and valued as in the plant
+parameter file (`J_d` in kg*m^2, `K_s` in N*m/rad, ...). Sample i of a Monte Carlo draw comes
+from its own generator, numpy's default_rng([seed, i]): the same i gives the same plant whatever
+the batching, the executor or the number of workers. docs/campaigns.md has the format.
+"""
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from elsd.control import ControlOptions
+from elsd.gains import DEFAULT_GAIN_FILES, _GainFileLoader, default_gain_path, load_gain_file
+from elsd.sim.corners import corners
+from elsd.sim.scenario import SCENARIOS
+from plant_emulator.params import _SCHEMA as PARAM_SCHEMA
+from plant_emulator.params import ConfigError, PlantParams, load_params, read_yaml, typed_value
+
+SCHEMA = "els-campaign/1"
+DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"), "log-normal": ("median", "sigma")}
+TRUNCATE_SIGMA = 6.0        # normal and log-normal draws are clipped at +-6 sigma (p = 2e-9)
+MAX_DELAY_PERIODS = 100
+MAX_RUNS = 10**8
+# the disturbance group describes an input of the scenarios (its signals are sampled once per
+# scenario), not the plant: it is not a campaign's uncertainty
+NOT_UNCERTAIN = ("rms", "f_low", "f_high", "seed")
+PARAM_BOUNDS = {name: (lo, hi) for group, name, lo, hi in PARAM_SCHEMA if name not in NOT_UNCERTAIN}
+_TOP = ("schema", "params", "period_s", "duration_s", "controllers", "scenarios", "delay_periods",
+        "plant", "batch_runs")
+
+
+@dataclass(frozen=True)
+class Distribution:
+    """One uncertain parameter: uniform(low, high), normal(mean, std), log-normal(median, sigma
+    of the log); a, b are those two numbers."""
+    param: str
+    kind: str
+    a: float
+    b: float
+
+    def support(self) -> tuple[float, float]:
+        if self.kind == "uniform":
+            return self.a, self.b
+        if self.kind == "normal":
+            return self.a - TRUNCATE_SIGMA * self.b, self.a + TRUNCATE_SIGMA * self.b
+        return self.a * math.exp(-TRUNCATE_SIGMA * self.b), self.a * math.exp(TRUNCATE_SIGMA * self.b)
+
+    def draw(self, rng: np.random.Generator) -> float:
+        lo, hi = self.support()
+        if self.kind == "uniform":
+            return float(rng.uniform(self.a, self.b))
+        if self.kind == "normal":
+            return float(min(hi, max(lo, rng.normal(self.a, self.b))))
+        return float(min(hi, max(lo, self.a * math.exp(rng.normal(0.0, self.b)))))
+
+
+@dataclass(frozen=True)
+class ControllerEntry:
+    label: str
+    controller: str
+    gains: tuple[float, ...]       # in GAIN_NAMES order
+    options: ControlOptions
+    source: str                    # the gain file
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    source: str
+    params: PlantParams            # the nominal plant; the controllers' model
+    period_s: float
+    duration_s: float | None       # None: each scenario's own
+    controllers: tuple[ControllerEntry, ...]
+    scenarios: tuple[str, ...]
+    delays: tuple[int, ...]
+    mode: str                      # monte_carlo | grid | corners
+    samples: int
+    seed: int | None
+    distributions: tuple[Distribution, ...] = ()
+    grid: tuple[tuple[str, tuple[float, ...]], ...] = ()
+    batch_runs: int | None = None
+    digest: str = ""
+
+    @property
+    def varied(self) -> tuple[str, ...]:
+        """The parameters the plant samples change, in the table's column order."""
+        if self.mode == "monte_carlo":
+            return tuple(d.param for d in self.distributions)
+        if self.mode == "grid":
+            return tuple(name for name, _ in self.grid)
+        return ("J_d", "K_s", "K_d", "J_a")
+
+    @property
+    def n_runs(self) -> int:
+        return len(self.controllers) * len(self.scenarios) * len(self.delays) * self.samples
+
+    def plant(self, i: int) -> tuple[str, dict[str, float]]:
+        """(label, {parameter: value}) of plant sample i."""
+        if self.mode == "monte_carlo":
+            rng = np.random.default_rng([self.seed, i])
+            return f"mc-{i}", {d.param: d.draw(rng) for d in self.distributions}
+        if self.mode == "grid":
+            values, rest = {}, i
+            for name, axis in reversed(self.grid):
+                rest, j = divmod(rest, len(axis))
+                values[name] = axis[j]
+            return f"grid-{i}", {name: values[name] for name, _ in self.grid}
+        name, p = list(corners(self.params).items())[i]
+        return name, {k: getattr(p, k) for k in self.varied}
+
+    def plant_params(self, values: dict[str, float]) -> PlantParams:
+        return replace(self.params, **values)
+
+
+def load_spec(path: str | Path) -> CampaignSpec:
+    """Read and validate a campaign spec; ConfigError naming the file, the field and the reason."""
+    path = Path(path)
+    where = str(path)
+    doc = read_yaml(path, where, "campaign spec", _GainFileLoader)
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{where}: top level must be a mapping, got {type(doc).__name__}")
+
+    def fail(field: str, problem: str):
+        raise ConfigError(f"{where}: field {field}: {problem}")
+
+    for key in doc:
+        if key not in _TOP:
+            raise ConfigError(f"{where}: unknown key '{key}' (allowed: {', '.join(_TOP)})")
+    for key in ("schema", "controllers", "scenarios", "plant"):
+        if key not in doc:
+            raise ConfigError(f"{where}: missing key '{key}'")
+    if doc["schema"] != SCHEMA:
+        fail("schema", f"must be '{SCHEMA}', got {doc['schema']!r}")
+    base = path.parent
+    params_path = typed_value(where, "params", "str?", doc.get("params"))
+    try:
+        params = load_params(None if params_path is None else _input(base, params_path))
+    except ConfigError as exc:
+        fail("params", str(exc))
+    period = typed_value(where, "period_s", "float", doc.get("period_s", 1e-3))
+    if not 1e-5 <= period <= 0.1:
+        fail("period_s", f"must be in [1e-05, 0.1] s, got {period:g}")
+    duration = typed_value(where, "duration_s", "float?", doc.get("duration_s"))
+    if duration is not None and not 10 * period <= duration <= 3600.0:
+        fail("duration_s", f"must be in [{10 * period:g}, 3600] s (ten periods to an hour), got {duration:g}")
+    controllers = _controllers(where, base, doc["controllers"], fail)
+    scenarios = _list(where, "scenarios", doc["scenarios"], "str")
+    for i, name in enumerate(scenarios):
+        if name not in SCENARIOS:
+            fail(f"scenarios[{i}]", f"unknown scenario {name!r} (known: {', '.join(sorted(SCENARIOS))})")
+        if not SCENARIOS[name].loading_enabled:
+            fail(f"scenarios[{i}]", f"{name} is an open-loop scenario (U_d = 0): no controller to assess")
+    if len(set(scenarios)) != len(scenarios):
+        fail("scenarios", "lists a scenario twice")
+    delays = _list(where, "delay_periods", doc.get("delay_periods", [1]), "int")
+    for i, d in enumerate(delays):
+        if not 1 <= d <= MAX_DELAY_PERIODS:
+            fail(f"delay_periods[{i}]", f"must be in [1, {MAX_DELAY_PERIODS}] periods (1: the bench's "
+                                        f"transport delay), got {d}")
+    if len(set(delays)) != len(delays):
+        fail("delay_periods", "lists a delay twice")
+    plant = _plant(where, doc["plant"], params, fail)
+    batch_runs = typed_value(where, "batch_runs", "int?", doc.get("batch_runs"))
+    if batch_runs is not None and not 1 <= batch_runs <= 100_000:
+        fail("batch_runs", f"must be in [1, 100000], got {batch_runs}")
+    spec = CampaignSpec(where, params, period, duration, controllers, tuple(scenarios), tuple(delays),
+                        batch_runs=batch_runs, **plant)
+    f_c, f_s = _range(spec, "F_c"), _range(spec, "F_s")
+    if f_c[1] > f_s[0]:
+        fail("plant", f"friction F_c reaches {f_c[1]:g} N*m, above F_s's lowest {f_s[0]:g} N*m: the static "
+                      f"friction must stay >= the Coulomb one (as the parameter file requires)")
+    if spec.n_runs > MAX_RUNS:
+        fail("plant", f"{spec.n_runs} runs: more than {MAX_RUNS}")
+    return replace(spec, digest=_digest(spec))
+
+
+def _range(spec: CampaignSpec, name: str) -> tuple[float, float]:
+    """The lowest and highest value parameter `name` takes in the spec's plants."""
+    for d in spec.distributions:
+        if d.param == name:
+            return d.support()
+    for axis, values in spec.grid:
+        if axis == name:
+            return min(values), max(values)
+    value = getattr(spec.params, name)
+    return value, value
+
+
+def _input(base: Path, text: str) -> Path:
+    p = Path(text).expanduser()
+    return p if p.is_absolute() else base / p
+
+
+def _list(where: str, field: str, value, kind: str) -> list:
+    if not isinstance(value, list) or not value:
+        raise ConfigError(f"{where}: field {field}: must be a non-empty list, got {value!r}")
+    return [typed_value(where, f"{field}[{i}]", kind, v) for i, v in enumerate(value)]
+
+
+def _keys(where: str, field: str, block, required: tuple, optional: tuple = ()) -> dict:
+    if not isinstance(block, dict):
+        raise ConfigError(f"{where}: field {field}: must be a mapping, got {block!r}")
+    for key in block:
+        if key not in required + optional:
+            raise ConfigError(f"{where}: unknown key '{field}.{key}' (allowed: {', '.join(required + optional)})")
+    for key in required:
+        if key not in block:
+            raise ConfigError(f"{where}: missing key '{field}.{key}'")
+    return block
+
+
+def _controllers(where: str, base: Path, value, fail) -> tuple[ControllerEntry, ...]:
+    from elsd.control import GAIN_NAMES
+
+    if not isinstance(value, list) or not value:
+        fail("controllers", f"must be a non-empty list of {{shipped: NAME}} or {{gains: FILE}}, got {value!r}")
+    out = []
+    for i, item in enumerate(value):
+        field = f"controllers[{i}]"
+        block = _keys(where, field, item, (), ("shipped", "gains", "label"))
+        if ("shipped" in block) == ("gains" in block):
+            fail(field, "needs exactly one of 'shipped' (a shipped gain file's name) or 'gains' (a path)")
+        if "shipped" in block:
+            name = typed_value(where, f"{field}.shipped", "str", block["shipped"])
+            if name not in DEFAULT_GAIN_FILES:
+                fail(f"{field}.shipped", f"must be one of {', '.join(DEFAULT_GAIN_FILES)}, got {name!r}")
+            file, label = default_gain_path(name), name
+        else:
+            file = _input(base, typed_value(where, f"{field}.gains", "str", block["gains"]))
+            label = file.stem
+        try:
+            gf = load_gain_file(file)
+        except ConfigError as exc:
+            fail(field, str(exc))
+        label = typed_value(where, f"{field}.label", "str", block.get("label", label))
+        if not label or any(c in label for c in ",\n"):
+            fail(f"{field}.label", f"must be a non-empty name without commas, got {label!r}")
+        out.append(ControllerEntry(label, gf.controller, tuple(gf.gains[n] for n in GAIN_NAMES[gf.controller]),
+                                   gf.options, str(file)))
+    labels = [c.label for c in out]
+    if len(set(labels)) != len(labels):
+        fail("controllers", f"two controllers have the same label ({', '.join(labels)}): set 'label'")
+    return tuple(out)
+
+
+def _parameter(where: str, field: str, name: str) -> tuple[float, float]:
+    if name not in PARAM_BOUNDS:
+        allowed = ", ".join(PARAM_BOUNDS)
+        hint = " (the disturbance is a scenario input)" if name in NOT_UNCERTAIN else ""
+        raise ConfigError(f"{where}: field {field}: unknown plant parameter {name!r}{hint}; "
+                          f"names and units are those of the parameter file: {allowed}")
+    return PARAM_BOUNDS[name]
+
+
+def _plant(where: str, value, params: PlantParams, fail) -> dict:
+    block = _keys(where, "plant", value, (), ("monte_carlo", "grid", "corners"))
+    if len(block) != 1:
+        fail("plant", "needs exactly one of monte_carlo, grid, corners")
+    mode, body = next(iter(block.items()))
+    if mode == "corners":
+        if body is not True:
+            fail("plant.corners", f"must be true (the nominal plant and the corners of "
+                                  f"elsd/sim/corners.py), got {body!r}")
+        return {"mode": "corners", "samples": len(corners(params)), "seed": None}
+    if mode == "grid":
+        if not isinstance(body, dict) or not body:
+            fail("plant.grid", f"must map parameter names to value lists, got {body!r}")
+        axes, samples = [], 1
+        for name, values in body.items():
+            field = f"plant.grid.{name}"
+            lo, hi = _parameter(where, field, name)
+            values = _list(where, field, values, "float")
+            for j, v in enumerate(values):
+                if not lo <= v <= hi:
+                    fail(f"{field}[{j}]", f"= {v:g} outside the parameter file's range [{lo:g}, {hi:g}]")
+            axes.append((name, tuple(values)))
+            samples *= len(values)
+        return {"mode": "grid", "samples": samples, "seed": None, "grid": tuple(axes)}
+    body = _keys(where, "plant.monte_carlo", body, ("samples", "seed", "parameters"))
+    samples = typed_value(where, "plant.monte_carlo.samples", "int", body["samples"])
+    if not 1 <= samples <= MAX_RUNS:
+        fail("plant.monte_carlo.samples", f"must be in [1, {MAX_RUNS}], got {samples}")
+    seed = typed_value(where, "plant.monte_carlo.seed", "int", body["seed"])
+    if seed < 0:
+        fail("plant.monte_carlo.seed", f"must be >= 0, got {seed}")
+    parameters = body["parameters"]
+    if not isinstance(parameters, dict) or not parameters:
+        fail("plant.monte_carlo.parameters", f"must map parameter names to distributions, got {parameters!r}")
+    dists = []
+    for name, d in parameters.items():
+        field = f"plant.monte_carlo.parameters.{name}"
+        lo, hi = _parameter(where, field, name)
+        d = _keys(where, field, d, ("distribution",), tuple(itertools.chain(*DISTRIBUTIONS.values())))
+        kind = typed_value(where, f"{field}.distribution", "str", d["distribution"])
+        if kind not in DISTRIBUTIONS:
+            fail(f"{field}.distribution", f"must be one of {', '.join(DISTRIBUTIONS)}, got {kind!r}")
+        names = DISTRIBUTIONS[kind]
+        _keys(where, field, d, ("distribution",) + names)
+        a, b = (typed_value(where, f"{field}.{n}", "float", d[n]) for n in names)
+        if kind == "uniform" and not a < b:
+            fail(f"{field}.high", f"must exceed low = {a:g}, got {b:g}")
+        if kind != "uniform" and not b > 0.0:
+            fail(f"{field}.{names[1]}", f"must be > 0, got {b:g}")
+        if kind == "log-normal" and not a > 0.0:
+            fail(f"{field}.median", f"must be > 0, got {a:g}")
+        dist = Distribution(name, kind, a, b)
+        s_lo, s_hi = dist.support()
+        if not lo <= s_lo <= s_hi <= hi:
+            cut = "" if kind == "uniform" else f" (at +-{TRUNCATE_SIGMA:g} sigma)"
+            fail(field, f"reaches [{s_lo:.4g}, {s_hi:.4g}]{cut}, outside the parameter file's range "
+                        f"[{lo:g}, {hi:g}] for {name}")
+        dists.append(dist)
+    return {"mode": "monte_carlo", "samples": samples, "seed": seed, "distributions": tuple(dists)}
+
+
+def _digest(spec: CampaignSpec) -> str:
+    """What the results depend on, canonical: a resumed campaign must have the same."""
+    doc = {"params": spec.params.digest, "period_s": spec.period_s, "duration_s": spec.duration_s,
+           "controllers": [[c.label, c.controller, list(c.gains), repr(c.options)] for c in spec.controllers],
+           "scenarios": list(spec.scenarios), "delays": list(spec.delays), "mode": spec.mode,
+           "samples": spec.samples, "seed": spec.seed,
+           "distributions": [[d.param, d.kind, d.a, d.b] for d in spec.distributions],
+           "grid": [[n, list(v)] for n, v in spec.grid], "batch_runs": spec.batch_runs}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
