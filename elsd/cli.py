@@ -100,7 +100,10 @@ def _executor(args):
 
 
 def cmd_campaign(args) -> int:
-    from elsd.campaign import prepare, run_campaign
+    import signal
+    import threading
+
+    from elsd.campaign import Interrupted, prepare, run_campaign
     from elsd.campaign.spec import load_spec
 
     spec = load_spec(args.spec)
@@ -110,13 +113,23 @@ def cmd_campaign(args) -> int:
     if not args.quiet and sys.stderr.isatty():
         from tqdm import tqdm
         bar = tqdm(total=spec.n_runs, desc="campaign", unit="run", file=sys.stderr)
+    # SIGINT stops between two batches (a signal inside a numba kernel would abort the batch
+    # with an unhelpful error); a second one interrupts at once
+    stop = threading.Event()
+
+    def on_sigint(signum, frame):
+        stop.set()
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    previous = signal.signal(signal.SIGINT, on_sigint)
     try:
-        summary = run_campaign(spec, args.out, executor, progress=bar.update if bar else None, done=done)
-    except KeyboardInterrupt:
-        print(f"elsd campaign: interrupted; the finished batches are in {args.out}/parts; continue with "
-              f"elsd campaign {args.spec} --out {args.out} --resume", file=sys.stderr)
+        summary = run_campaign(spec, args.out, executor, progress=bar.update if bar else None, done=done,
+                               stop=stop.is_set)
+    except (Interrupted, KeyboardInterrupt) as exc:
+        print(f"elsd campaign: interrupted ({exc or 'at once'}); continue with: elsd campaign "
+              f"{args.spec} --out {args.out} --resume", file=sys.stderr)
         return 130
     finally:
+        signal.signal(signal.SIGINT, previous)
         if bar is not None:
             bar.close()
         executor.close()

@@ -26,6 +26,7 @@ from plant_emulator.params import ConfigError
 
 MANIFEST = "campaign.json"
 PARTS = "parts"
+ROW_GROUP = 65_536      # runs per row group of runs.parquet
 
 
 def _schema(spec: CampaignSpec):
@@ -102,11 +103,16 @@ def prepare(spec: CampaignSpec, out: Path, resume: bool) -> set[int]:
     return {int(p.stem.split("-")[1]) for p in (out / PARTS).glob("batch-*.parquet")}
 
 
+class Interrupted(Exception):
+    """The campaign stopped on request between two batches; the parts written stay."""
+
+
 def run_campaign(spec: CampaignSpec, out: Path, executor, resume: bool = False,
-                 progress: Callable[[int], None] | None = None, done: set[int] | None = None) -> dict:
+                 progress: Callable[[int], None] | None = None, done: set[int] | None = None,
+                 stop: Callable[[], bool] | None = None) -> dict:
     """Run every batch not written yet on executor, write its part, then the table, the summary
     and the plots. progress(runs) after each batch. done: what `prepare` returned, if called
-    already. KeyboardInterrupt: the parts written stay."""
+    already. stop() true after a batch: raise Interrupted (the CLI's SIGINT)."""
     import pyarrow.parquet as pq
 
     from elsd.campaign import report
@@ -124,21 +130,29 @@ def run_campaign(spec: CampaignSpec, out: Path, executor, resume: bool = False,
             _write_atomic(path, lambda p: pq.write_table(table, p))
         if progress is not None:
             progress(task.plants.shape[0])
+        if stop is not None and stop():
+            raise Interrupted(f"{len(list((out / PARTS).glob('batch-*.parquet')))} of {len(cut)} batches written")
     write_table(spec, out, len(cut))
     return report.write(spec, out, executor.describe())
 
 
 def write_table(spec: CampaignSpec, out: Path, n_batches: int) -> None:
-    """runs.parquet and runs.csv from the parts in run order, one part in memory at a time."""
+    """runs.parquet and runs.csv from the parts in run order, a row group's worth in memory at a
+    time. The row groups are ROW_GROUP runs whatever the batches were, so the bytes are too."""
+    import pyarrow as pa
     import pyarrow.csv as pcsv
     import pyarrow.parquet as pq
 
     schema = _schema(spec)
     tmp_pq, tmp_csv = out / ".runs.parquet.tmp", out / ".runs.csv.tmp"
     with pq.ParquetWriter(tmp_pq, schema) as pw, pcsv.CSVWriter(tmp_csv, schema) as cw:
+        pending = schema.empty_table()
         for b in range(n_batches):
-            table = pq.read_table(_part(out, b), schema=schema)
-            pw.write_table(table)
-            cw.write_table(table)
+            pending = pa.concat_tables([pending, pq.read_table(_part(out, b), schema=schema)])
+            while pending.num_rows >= ROW_GROUP or (b == n_batches - 1 and pending.num_rows):
+                group, pending = pending.slice(0, ROW_GROUP), pending.slice(ROW_GROUP)
+                group = group.combine_chunks()
+                pw.write_table(group, row_group_size=ROW_GROUP)
+                cw.write_table(group)
     os.replace(tmp_pq, out / "runs.parquet")
     os.replace(tmp_csv, out / "runs.csv")

@@ -53,9 +53,10 @@ class DaskExecutor:
             raise ConfigError("the dask executor needs Dask: pip install \"elsd[dask]\"") from None
         self.cluster = None
         if local_workers is not None:
-            # host and dashboard: nothing listens beyond the loopback interface
+            # scheduler, workers, nannies and the HTTP endpoint all on the loopback interface, free ports
             self.cluster = LocalCluster(n_workers=local_workers, threads_per_worker=1, processes=True,
-                                        host=LOOPBACK, dashboard_address=None, scheduler_port=0)
+                                        host=LOOPBACK, scheduler_port=0, dashboard_address=None,
+                                        scheduler_kwargs={"dashboard_address": f"{LOOPBACK}:0"})
             self.client = Client(self.cluster)
         else:
             try:

@@ -151,13 +151,13 @@ def _plots(spec, cols, bw, out: Path) -> None:
     fig, axes = plt.subplots(1, len(names), figsize=(3.4 * len(names), 3.6), dpi=110, squeeze=False, sharey=True)
     top = np.nanmax(cols["iae"]) if ok.any() else 1.0
     for ax, name in zip(axes[0], names):
-        for label in labels:
+        for j, label in enumerate(labels):
             mine = cols["controller"] == label
             line, = ax.plot(cols[name][mine & ok], cols["iae"][mine & ok], ".", markersize=2, alpha=0.5,
                             label=label)
             bad = mine & ~ok
             if bad.any():
-                ax.plot(cols[name][bad], np.full(int(bad.sum()), top * 2.0), "x", color=line.get_color(),
+                ax.plot(cols[name][bad], np.full(int(bad.sum()), top * 1.6 ** (j + 1)), "x", color=line.get_color(),
                         markersize=5)
         ax.set_yscale("log")
         ax.set_xlabel(name)
