@@ -44,15 +44,16 @@ def rss_mb() -> float:
     return float("nan")
 
 
-def timed(spec, out: Path, executor) -> tuple[float, list[tuple[int, float]]]:
+def timed(spec, out: Path, executor) -> tuple[float, float, list[tuple[int, float]]]:
+    """(wall, this process's CPU time, [(runs done, RSS MB)])."""
     done, samples = [0], []
 
     def progress(runs):
         done[0] += runs
         samples.append((done[0], rss_mb()))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     run_campaign(spec, out, executor, progress=progress)
-    return time.perf_counter() - t0, samples
+    return time.perf_counter() - t0, time.process_time() - c0, samples
 
 
 def task_overhead(executor: DaskExecutor, n: int = 400) -> float:
@@ -67,6 +68,26 @@ def _nothing(item, parallel):
     return item
 
 
+def client_cost(spec, folder: Path, n_batches: int = 10) -> tuple[float, float]:
+    """The client's CPU per run (what does not spread over workers): building the tasks, and
+    turning a batch's results into rows and writing its part."""
+    from elsd.campaign import _write_atomic, batch_table
+    from elsd.campaign.runs import batches, make_task, run_task
+    import pyarrow.parquet as pq
+
+    cut = batches(spec)[:n_batches]
+    runs = sum(n for _, n in cut)
+    c0 = time.process_time()
+    tasks = [make_task(spec, b, first, n) for b, (first, n) in enumerate(cut)]
+    c1 = time.process_time()
+    result = run_task(tasks[0], True)
+    c2 = time.process_time()
+    for task in tasks:
+        table = batch_table(spec, task.first_run, result)
+        _write_atomic(folder / f"part-{task.batch}.parquet", lambda p: pq.write_table(table, p))
+    return (c1 - c0) / runs, (time.process_time() - c2) / runs
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--samples", type=int, default=2500)
@@ -78,9 +99,12 @@ def main() -> None:
         print(f"{spec.n_runs} runs of 10 s at 1 kHz, {batch_runs(spec)} runs a batch")
         local = LocalExecutor()
         warm(True)
-        wall_local, rss = timed(spec, tmp / "local", local)
+        tasks, rows = client_cost(spec, tmp)
+        print(f"client CPU per run: tasks {1e3 * tasks:.3f} ms, rows and part {1e3 * rows:.3f} ms")
+        wall_local, cpu_local, rss = timed(spec, tmp / "local", local)
         quarter = next(r for n, r in rss if n >= spec.n_runs // 4)
-        print(f"local ({local.workers} threads): wall {wall_local:.1f} s, {1e3 * wall_local / spec.n_runs:.2f} ms/run; "
+        print(f"local ({local.workers} threads): wall {wall_local:.1f} s, {1e3 * wall_local / spec.n_runs:.2f} ms/run, "
+              f"CPU {1e3 * cpu_local / spec.n_runs:.2f} core-ms/run; "
               f"RSS {quarter:.0f} MB at {spec.n_runs // 4} runs, {rss[-1][1]:.0f} MB at {spec.n_runs} "
               f"(max {max(r for _, r in rss):.0f} MB)")
         t0 = time.perf_counter()
@@ -88,12 +112,13 @@ def main() -> None:
         start = time.perf_counter() - t0
         try:
             per_task = task_overhead(dask)
-            wall_dask, _ = timed(spec, tmp / "dask", dask)
+            wall_dask, cpu_client, _ = timed(spec, tmp / "dask", dask)
         finally:
             dask.close()
         same = (tmp / "local" / "runs.parquet").read_bytes() == (tmp / "dask" / "runs.parquet").read_bytes()
         print(f"LocalCluster(2 workers): start {start:.1f} s, wall {wall_dask:.1f} s, ratio to local "
-              f"{wall_dask / wall_local:.2f}; empty task {1e3 * per_task:.2f} ms; tables bit-identical: {same}")
+              f"{wall_dask / wall_local:.2f}; client CPU {1e3 * cpu_client / spec.n_runs:.3f} ms/run; "
+              f"empty task through the executor {1e3 * per_task:.2f} ms; tables bit-identical: {same}")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

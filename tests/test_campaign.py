@@ -103,6 +103,13 @@ def test_dask_table_is_bit_identical_to_local_whatever_the_batching(tmp_path, lo
     assert table_bytes(tmp_path / "out") == table_bytes(out)
 
 
+def test_workers_compiled_the_kernel_once_when_they_joined(dask2):
+    # one signature per worker after the campaign above: compiled (or loaded) at join by the
+    # warm-up plugin, for the types every task has, and never again for a task
+    counts = dask2.client.run(lambda: len(__import__("elsd.campaign.runs", fromlist=["_"])._runs_serial.signatures))
+    assert len(counts) == 2 and set(counts.values()) == {1}
+
+
 def test_dask_local_cluster_listens_on_loopback_only(dask2):
     host = dask2.address.split("://")[1].rsplit(":", 1)[0]
     assert host == "127.0.0.1"
