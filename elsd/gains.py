@@ -1,9 +1,9 @@
 """Gain files: the YAML a tuning run writes and the control daemon loads (schema els-gains/1).
 
 `CONTROLLER_GAINS` is the one definition of each controller's gains: name, SI unit, the tuning
-bounds the optimizer searches (thesis Table 4.4) and the wider admissible range a loaded file
-must respect, wide enough for Ziegler-Nichols results (the thesis' ZN Kp = 35.1 V/(N*m) is
-outside Table 4.4). A file is validated completely before anything is returned or written.
+bounds the optimizer searches by default (the project's), the thesis' Table 4.4 bounds
+(`elsd tune --bounds thesis`) and the wider admissible range a loaded file must respect, wide
+enough for Ziegler-Nichols results (the thesis' ZN Kp = 35.1 V/(N*m) is outside Table 4.4). A file is validated completely before anything is returned or written.
 """
 from __future__ import annotations
 
@@ -30,43 +30,68 @@ SCHEMA = "els-gains/1"
 class GainSpec:
     """One controller gain.
 
-    tuning: (lower, upper) the optimizer searches, thesis Table 4.4.
-    admissible: (lower, upper) a gain file may hold whatever method produced it; contains tuning.
+    tuning: (lower, upper) the optimizer searches by default, the project's box.
+    thesis: (lower, upper) of thesis Table 4.4, searched with `elsd tune --bounds thesis`.
+    admissible: (lower, upper) a gain file may hold whatever method produced it; contains both.
     """
 
     name: str
     unit: str
     tuning: tuple[float, float]
+    thesis: tuple[float, float]
     admissible: tuple[float, float]
 
 
+# The project's box is Table 4.4's except the STSMC's q: q <= 10 1/s caps the error dynamics on
+# the surface (de/dt = -q e) and the optimum lies on that bound (IAE 1.8 on rated-sine-1hz);
+# up to 1000 1/s GWO finds q = 360-500 1/s and IAE 1.1-1.3 (docs/model.md, "Tuning").
 # STSMC: q, Y1, Y2 must stay positive (q > 0 makes e decay on s = 0, Y1, Y2 > 0 make s converge),
-# so admissible keeps Table 4.4's lower bound and allows 10x its upper bound, except q: the thesis
-# reproduction widens q's search to 1000 1/s, and the loader must accept what the tuner writes.
+# so admissible keeps Table 4.4's lower bound and allows 10x its upper bound, except q: up to the
+# project's bound, since the loader must accept what the tuner writes.
 # PID: admissible starts at 0 so that a hand-written P, PI or PD controller loads.
 CONTROLLER_GAINS: dict[str, tuple[GainSpec, ...]] = {
     "stsmc": (
-        GainSpec("q", "1/s", (1e-4, 10.0), (1e-4, 1000.0)),
-        GainSpec("Y1", "V/(N*m/s)^0.5", (1e-4, 15.0), (1e-4, 150.0)),
-        GainSpec("Y2", "V/s", (1e-4, 30.0), (1e-4, 300.0)),
+        GainSpec("q", "1/s", (1e-4, 1000.0), (1e-4, 10.0), (1e-4, 1000.0)),
+        GainSpec("Y1", "V/(N*m/s)^0.5", (1e-4, 15.0), (1e-4, 15.0), (1e-4, 150.0)),
+        GainSpec("Y2", "V/s", (1e-4, 30.0), (1e-4, 30.0), (1e-4, 300.0)),
     ),
     "pid": (
-        GainSpec("Kp", "V/(N*m)", (1e-4, 25.0), (0.0, 1e3)),
-        GainSpec("Ki", "V/(N*m*s)", (1e-4, 15.0), (0.0, 1e4)),
-        GainSpec("Kd", "V*s/(N*m)", (1e-4, 10.0), (0.0, 100.0)),
+        GainSpec("Kp", "V/(N*m)", (1e-4, 25.0), (1e-4, 25.0), (0.0, 1e3)),
+        GainSpec("Ki", "V/(N*m*s)", (1e-4, 15.0), (1e-4, 15.0), (0.0, 1e4)),
+        GainSpec("Kd", "V*s/(N*m)", (1e-4, 10.0), (1e-4, 10.0), (0.0, 100.0)),
     ),
 }
 COST_METRICS = ("iae", "ise", "itae")
+# risk measures of a robust tune over a set of runs (elsd/tune/robust.py computes them)
+RISK_MEASURES = ("worst", "mean+2std")
 METHODS = ("gwo", "zn", "manual")
 DEFAULT_GAIN_FILES = ("stsmc_gwo", "pid_gwo", "pid_zn")
 
 _REQUIRED_KEYS = ("schema", "controller", "gains", "period_s", "scenario", "cost", "plant_params_sha256",
                   "seed", "method", "package_version", "created_utc")
-_OPTIONAL_KEYS = ("compensation", "observer", "observer_bandwidth_hz", "notes")
+_OPTIONAL_KEYS = ("compensation", "observer", "observer_bandwidth_hz", "notes", "robust")
 # The observer's bandwidth: above a fifth of the sampling rate its discrete poles
 # exp(-2 pi f_o dt) crowd the origin and it passes the sensor's noise on one for one.
 OBSERVER_BANDWIDTH_MIN_HZ, OBSERVER_BANDWIDTH_MAX_PERIODS = 0.1, 0.2
+_ROBUST_KEYS = ("set", "risk", "scenarios", "corners", "k1_margin")
 _DIGEST = re.compile(r"[0-9a-f]{16,64}")
+
+
+@dataclass(frozen=True)
+class RobustProvenance:
+    """How a robust tune's cost was made; in the file the optional `robust:` block.
+
+    set: name of the scenario set (also the file's `scenario`).
+    risk: one of RISK_MEASURES, taken over every scenario x corner run's cost.
+    scenarios, corners: the set's members, in order; corners name plant variants.
+    k1_margin: the loop had to stay stable with K1 multiplied by this (>= 1).
+    """
+
+    set: str
+    risk: str
+    scenarios: tuple[str, ...]
+    corners: tuple[str, ...]
+    k1_margin: float
 
 
 @dataclass(frozen=True)
@@ -81,6 +106,8 @@ class GainFile:
     compensation: none | motion (elsd/control/motion.py); absent in a file: none.
     observer: none | eso (elsd/control/observer.py); absent: none. observer_bandwidth_hz: only
     with observer eso, in [0.1 Hz, 0.2 / period_s]; absent: DEFAULT_OBSERVER_BANDWIDTH_HZ.
+    robust: for a robust tune, the set, risk measure and margin the cost was made with; None:
+        tuned on the one scenario `scenario` (files without the block load as before).
     """
 
     controller: str
@@ -104,13 +131,18 @@ class GainFile:
         """The controller's switches as the kernels take them."""
         return ControlOptions(self.compensation, self.observer,
                               self.observer_bandwidth_hz or DEFAULT_OBSERVER_BANDWIDTH_HZ)
+    robust: RobustProvenance | None = None
 
 
-def default_gain_path(name: str) -> Path:
-    """Path of a gain file shipped in elsd/data/gains/ (stsmc_gwo, pid_gwo or pid_zn)."""
+def default_gain_path(name: str, nominal: bool = False) -> Path:
+    """Path of a gain file shipped in elsd/data/gains/ (stsmc_gwo, pid_gwo or pid_zn): the robust
+    tunes the daemon and the experiments use by default. nominal: the one in
+    elsd/data/gains/nominal/, the thesis reproduction's single-scenario tunes without
+    compensation (pid_zn is the same Ziegler-Nichols file in both)."""
     if name not in DEFAULT_GAIN_FILES:
         raise ValueError(f"default gain file must be one of {', '.join(DEFAULT_GAIN_FILES)}, got {name!r}")
-    return Path(resources.files("elsd").joinpath("data", "gains", f"{name}.yaml"))
+    folder = ("data", "gains", "nominal") if nominal else ("data", "gains")
+    return Path(resources.files("elsd").joinpath(*folder, f"{name}.yaml"))
 
 
 def load_gain_file(path: str | os.PathLike, expect_controller: str | None = None) -> GainFile:
@@ -205,6 +237,10 @@ def _document(gain_file: GainFile) -> dict:
         doc["observer_bandwidth_hz"] = gain_file.observer_bandwidth_hz
     if gain_file.notes is not None:
         doc["notes"] = gain_file.notes
+    if gain_file.robust is not None:
+        r = gain_file.robust
+        doc["robust"] = {"set": r.set, "risk": r.risk, "scenarios": list(r.scenarios),
+                         "corners": list(r.corners), "k1_margin": r.k1_margin}
     return doc
 
 
@@ -256,6 +292,8 @@ def _parse(doc: object, where: str, expect_controller: str | None) -> GainFile:
     notes = doc.get("notes")
     if notes is not None and not isinstance(notes, str):
         raise ConfigError(f"{where}: field 'notes' must be a string, got {notes!r}")
+    scenario = _text(where, "scenario", doc["scenario"])
+    robust = _robust(where, doc["robust"], scenario) if "robust" in doc else None
     compensation = _choice(where, "compensation", doc.get("compensation", "none"), COMPENSATIONS)
     observer = _choice(where, "observer", doc.get("observer", "none"), OBSERVERS)
     bandwidth = doc.get("observer_bandwidth_hz")
@@ -273,7 +311,7 @@ def _parse(doc: object, where: str, expect_controller: str | None) -> GainFile:
         controller=controller,
         gains=gains,
         period_s=period_s,
-        scenario=_text(where, "scenario", doc["scenario"]),
+        scenario=scenario,
         cost_metric=cost_metric,
         cost_value=cost_value,
         plant_params_sha256=digest,
@@ -285,7 +323,27 @@ def _parse(doc: object, where: str, expect_controller: str | None) -> GainFile:
         compensation=compensation,
         observer=observer,
         observer_bandwidth_hz=bandwidth,
+        robust=robust,
     )
+
+
+def _robust(where: str, value, scenario: str) -> RobustProvenance:
+    block = _mapping(where, "robust", value)
+    _check_keys(where, block, "robust.", _ROBUST_KEYS)
+    name = _text(where, "robust.set", block["set"])
+    if name != scenario:
+        raise ConfigError(f"{where}: field 'robust.set' must equal field 'scenario' ({scenario!r}), got {name!r}")
+    members = {}
+    for field in ("scenarios", "corners"):
+        items = block[field]
+        if not isinstance(items, list) or not items:
+            raise ConfigError(f"{where}: field 'robust.{field}' must be a non-empty list of names, got {items!r}")
+        members[field] = tuple(_text(where, f"robust.{field}[{i}]", item) for i, item in enumerate(items))
+    margin = _real(where, "robust.k1_margin", block["k1_margin"])
+    if not margin >= 1.0:
+        raise ConfigError(f"{where}: field 'robust.k1_margin' must be >= 1, got {margin:g}")
+    return RobustProvenance(set=name, risk=_choice(where, "robust.risk", block["risk"], RISK_MEASURES),
+                            scenarios=members["scenarios"], corners=members["corners"], k1_margin=margin)
 
 
 def _check_keys(where: str, block: dict, prefix: str, required: tuple[str, ...],

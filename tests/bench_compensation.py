@@ -16,13 +16,12 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from dataclasses import replace
-
 import numpy as np
 
-from elsd.control import ControlOptions
+from elsd.control import ControlOptions, Controller, actuator_model
 from elsd.gains import default_gain_path, load_gain_file
 from elsd.reference import Hold
+from elsd.sim.corners import corners
 from elsd.sim.engine import SimSetup, simulate_fast
 from elsd.sim.scenario import SIG_T_REF, get_scenario
 from plant_emulator.params import load_params
@@ -34,15 +33,6 @@ DURATION_S = 6.0
 SETTLED_S = 1.0
 
 
-def corners(params) -> dict:
-    out = {"nominal": params}
-    for name in ("J_d", "K_s", "K_d"):
-        for factor in (0.7, 1.3):
-            out[f"{name} x{factor:g}"] = replace(params, **{name: getattr(params, name) * factor})
-    out["J_a x1.3"] = replace(params, J_a=params.J_a * 1.3)
-    return out
-
-
 def sine_fit(t, y, f_hz):
     w = 2 * math.pi * f_hz
     basis = np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t)])
@@ -52,8 +42,9 @@ def sine_fit(t, y, f_hz):
 
 def measure(setup: SimSetup, controller: str, gains, f_hz: float) -> dict:
     run = simulate_fast(setup, controller, gains)
-    if not math.isfinite(run.cost):
-        return {"iae": math.inf, "max": math.inf, "max_settled": math.inf, "amp": math.inf, "lag": math.inf}
+    if run.tripped or not math.isfinite(run.cost):
+        return {"iae": math.inf, "max": math.inf, "max_settled": math.inf, "amp": math.inf,
+                "lag": math.inf, "trip": run.trip_name}
     tail = run.t >= run.t[-1] / 2
     amp_t, ph_t = sine_fit(run.t[tail], run.torque[tail], f_hz)
     amp_r, ph_r = sine_fit(run.t[tail], run.sig[SIG_T_REF][tail], f_hz)
@@ -69,7 +60,8 @@ def dual_ten(m: dict) -> bool:
 
 def feed_forward_alone(nominal) -> None:
     """The feed-forward with every feedback gain at zero and T_ref = 0: the torque the actuator's
-    motion still puts on the shaft (peak after the first second)."""
+    motion still puts on the shaft (peak after the first second). Protections off: without the
+    feed-forward the twist passes the 150 N.m torque limit."""
     zero = {"Kp": 0.0, "Ki": 0.0, "Kd": 0.0}
     print("feed-forward alone (PID gains 0, T_ref = 0): peak |T| after 1 s, N.m")
     print("| friction | f | " + " | ".join(SOURCES) + " |")
@@ -80,9 +72,28 @@ def feed_forward_alone(nominal) -> None:
                                                               friction=friction)
             peaks = []
             for source in SOURCES:
-                run = simulate_fast(SimSetup(scenario, nominal, options=ControlOptions(source)), "pid", zero)
+                run = simulate_fast(SimSetup(scenario, nominal, options=ControlOptions(source),
+                                             protect=False), "pid", zero)
                 peaks.append(np.max(np.abs(run.torque[run.t >= 1.0])))
             print(f"| {'on' if friction else 'off'} | {f} Hz | " + " | ".join(f"{p:.3g}" for p in peaks) + " |")
+
+
+def step_cost(nominal) -> None:
+    """What the switches cost the daemon's loop: Controller.step from Python, as _control calls it."""
+    gains = load_gain_file(default_gain_path("stsmc_gwo")).gains
+    print("Controller.step from Python, median of 5 x 20,000 calls, us:")
+    for options in (ControlOptions(), ControlOptions("motion"), ControlOptions("motion", "eso")):
+        ctrl = Controller("stsmc", gains, nominal.loading_model(), nominal.U_d_max, 1e-3,
+                          options=options, actuator=actuator_model(nominal))
+        ctrl.step(0.0, 0.0, 0.0, 0.0)
+        times = []
+        for _ in range(5):
+            start = time.perf_counter_ns()
+            for k in range(20_000):
+                ctrl.step(1.0, 2.0, 3.0, 4.0, 0.1, 0.2, 0.1, 0.2, 0.1, 0.2, 0.1, 0.2)
+            times.append((time.perf_counter_ns() - start) / 20_000 / 1e3)
+        print(f"  compensation {options.compensation}, observer {options.observer}: "
+              f"{sorted(times)[2]:.2f}")
 
 
 def main() -> None:
@@ -94,6 +105,7 @@ def main() -> None:
     nominal = load_params()
     plants = {"nominal": nominal} if args.quick else corners(nominal)
     start = time.perf_counter()
+    step_cost(nominal)
     feed_forward_alone(nominal)
     print(f"rated sines, {DURATION_S:g} s, 1 kHz, one period of transport delay; observer "
           f"{args.bandwidth:g} Hz; 'worst' = worst over {len(plants)} plants (controller model nominal)")
@@ -124,6 +136,11 @@ def main() -> None:
                     cells = " | ".join(
                         f"{row[f]['iae']:.3g} / {row[f]['max']:.3g} / {row[f]['max_settled']:.3g} / "
                         f"{row[f]['amp']:+.1f} / {row[f]['lag']:+.1f}" for f in FREQUENCIES_HZ)
+                    trips = sorted({f"{p} {f} Hz: {results[p][f]['trip']}" for p in plants
+                                    for f in FREQUENCIES_HZ if "trip" in results[p][f]}) if plant != "nominal" \
+                        else [f"{f} Hz: {row[f]['trip']}" for f in FREQUENCIES_HZ if "trip" in row[f]]
+                    if trips:
+                        cells += " | tripped: " + "; ".join(trips)
                     ok = all(dual_ten(row[f]) for f in FREQUENCIES_HZ)
                     print(f"| {name} | {source} | {observer} | {plant} | {cells} | "
                           f"{'yes' if ok else 'no'} |", flush=True)

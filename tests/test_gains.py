@@ -110,8 +110,11 @@ def test_a_file_without_the_switches_runs_the_thesis_law_and_a_written_one_keeps
     loaded = load_gain_file(write_document(tmp_path, PID_DOCUMENT))
     assert (loaded.compensation, loaded.observer, loaded.observer_bandwidth_hz) == ("none", "none", None)
     assert loaded.options == ControlOptions()
+    # the thesis-reproduction files name no switches; the shipped robust GWO files were tuned with them
     for name in gains.DEFAULT_GAIN_FILES:
-        assert load_gain_file(default_gain_path(name)).options == ControlOptions()
+        assert load_gain_file(default_gain_path(name, nominal=True)).options == ControlOptions()
+    for name in ("stsmc_gwo", "pid_gwo"):
+        assert load_gain_file(default_gain_path(name)).options == ControlOptions("motion", "eso", 50.0)
     switched = replace(PID_GAIN_FILE, compensation="motion", observer="eso", observer_bandwidth_hz=80.0)
     path = tmp_path / "switched.yaml"
     write_gain_file(path, switched)
@@ -151,8 +154,8 @@ def test_a_written_file_is_readable_by_the_daemon_user(tmp_path):
 
 # --- the gain table ----------------------------------------------------------------------------
 
-def test_tuning_bounds_are_those_of_thesis_table_4_4():
-    table = {c: {s.name: (s.unit, s.tuning) for s in specs} for c, specs in CONTROLLER_GAINS.items()}
+def test_thesis_bounds_are_those_of_thesis_table_4_4():
+    table = {c: {s.name: (s.unit, s.thesis) for s in specs} for c, specs in CONTROLLER_GAINS.items()}
     assert table == {
         "stsmc": {"q": ("1/s", (1e-4, 10.0)), "Y1": ("V/(N*m/s)^0.5", (1e-4, 15.0)),
                   "Y2": ("V/s", (1e-4, 30.0))},
@@ -161,18 +164,29 @@ def test_tuning_bounds_are_those_of_thesis_table_4_4():
     }
 
 
+def test_default_tuning_bounds_are_table_4_4_but_the_stsmc_q_up_to_1000():
+    """The project's box (issue 9 §3): the shipped stsmc_gwo.yaml was tuned with q <= 1000 1/s."""
+    for specs in CONTROLLER_GAINS.values():
+        for spec in specs:
+            assert spec.tuning == ((1e-4, 1000.0) if spec.name == "q" else spec.thesis), spec.name
+
+
 ALL_GAINS = [spec for specs in CONTROLLER_GAINS.values() for spec in specs]
 
 
 @pytest.mark.parametrize("spec", ALL_GAINS, ids=[spec.name for spec in ALL_GAINS])
 def test_the_admissible_range_contains_the_tuning_bounds(spec):
     assert spec.admissible[0] <= spec.tuning[0] < spec.tuning[1] <= spec.admissible[1]
+    assert spec.admissible[0] <= spec.thesis[0] < spec.thesis[1] <= spec.admissible[1]
 
 
 @pytest.mark.parametrize("name", ["stsmc_gwo", "pid_gwo", "pid_zn"])
 def test_default_gain_path_is_in_the_package_data(name):
     path = default_gain_path(name)
     assert path == Path(gains.__file__).parent / "data" / "gains" / f"{name}.yaml"
+    nominal = default_gain_path(name, nominal=True)
+    assert nominal == Path(gains.__file__).parent / "data" / "gains" / "nominal" / f"{name}.yaml"
+    assert nominal.is_file()
 
 
 def test_default_gain_path_refuses_an_unknown_name():
@@ -364,3 +378,52 @@ def test_refuses_a_file_for_another_controller_than_expected(tmp_path):
 def test_expect_controller_must_name_a_controller(tmp_path):
     with pytest.raises(ValueError, match="expect_controller"):
         load_gain_file(write_document(tmp_path, PID_DOCUMENT), expect_controller="PID")
+
+
+# --- robust provenance (optional block: files without it load as before) ----------------------
+
+ROBUST_DOCUMENT = {
+    **STSMC_DOCUMENT,
+    "scenario": "robust",
+    "robust": {"set": "robust", "risk": "mean+2std", "scenarios": ["rated-sine-1hz", "rated-chirp"],
+               "corners": ["nominal", "J_d-30%"], "k1_margin": 2.0},
+}
+
+
+def test_a_robust_block_loads_as_the_provenance_and_round_trips(tmp_path):
+    loaded = load_gain_file(write_document(tmp_path, ROBUST_DOCUMENT))
+    assert loaded.robust == gains.RobustProvenance(
+        set="robust", risk="mean+2std", scenarios=("rated-sine-1hz", "rated-chirp"),
+        corners=("nominal", "J_d-30%"), k1_margin=2.0)
+    path = tmp_path / "again.yaml"
+    write_gain_file(path, loaded)
+    assert yaml.safe_load(path.read_text()) == ROBUST_DOCUMENT
+    assert load_gain_file(path) == loaded
+
+
+def test_a_file_without_the_robust_block_has_no_provenance(tmp_path):
+    assert load_gain_file(write_document(tmp_path, PID_DOCUMENT)).robust is None
+    assert "robust" not in yaml.safe_load(default_gain_path("pid_zn").read_text())
+
+
+ROBUST_REFUSALS = [
+    ("not_mapping", edit("robust", "robust"), ["'robust'", "mapping"]),
+    ("unknown_key", edit("robust.agents", 20), ["'robust.agents'", "set, risk, scenarios, corners, k1_margin"]),
+    *[(f"missing_{key}", drop(f"robust.{key}"), [f"'robust.{key}'"]) for key in ROBUST_DOCUMENT["robust"]],
+    ("set_not_the_scenario", edit("robust.set", "rated"), ["'robust.set'", "'scenario'", "'robust'"]),
+    ("risk_other", edit("robust.risk", "cvar"), ["'robust.risk'", "worst, mean+2std"]),
+    ("scenarios_empty", edit("robust.scenarios", []), ["'robust.scenarios'", "non-empty list"]),
+    ("scenarios_a_string", edit("robust.scenarios", "rated-chirp"), ["'robust.scenarios'", "list"]),
+    ("corner_not_str", edit("robust.corners", ["nominal", 3]), ["'robust.corners[1]'", "string"]),
+    ("margin_below_1", edit("robust.k1_margin", 0.5), ["'robust.k1_margin'", ">= 1"]),
+    ("margin_bool", edit("robust.k1_margin", True), ["'robust.k1_margin'", "number"]),
+]
+
+
+@pytest.mark.parametrize("change, words", [r[1:] for r in ROBUST_REFUSALS], ids=[r[0] for r in ROBUST_REFUSALS])
+def test_refuses_a_wrong_robust_block_naming_the_field(tmp_path, change, words):
+    doc = copy.deepcopy(ROBUST_DOCUMENT)
+    change(doc)
+    message = refusal(write_document(tmp_path, doc))
+    for word in words:
+        assert word in message, message

@@ -10,13 +10,16 @@ from pathlib import Path
 import numpy as np
 
 import elsd
-from elsd.control import GAIN_NAMES
-from elsd.experiments.output import plot, write_csv
-from elsd.gains import CONTROLLER_GAINS, GainFile, write_gain_file
+from elsd.control import GAIN_NAMES, ControlOptions
+from elsd.experiments.output import plot_convergence, write_csv
+from elsd.gains import (CONTROLLER_GAINS, DEFAULT_GAIN_FILES, GainFile, default_gain_path, load_gain_file,
+                        write_gain_file)
 from elsd.sim.engine import SimSetup, simulate_batch, simulate_fast
 from elsd.sim.scenario import get_scenario
 from elsd.tune import gwo
+from elsd.tune.robust import DEFAULT_RISK, DEFAULT_SET, RobustCost
 from elsd.tune.zn import UltimateCycle, ultimate_cycle, zn_pid_gains
+from plant_emulator.params import ConfigError, PlantParams
 
 ZN_SCENARIO = "thesis-step"     # the ultimate-cycle test is a linear-loop test: no input limits
 
@@ -45,28 +48,73 @@ def tuning_bounds(controller: str, overrides: dict[str, tuple[float, float]] | N
 
 
 def _gain_file(controller, gains, setup, metric, cost, seed, method, notes=None) -> GainFile:
+    return _file(controller, gains, setup.dt, setup.scenario.name, setup.params, setup.options,
+                 metric, cost, seed, method, notes)
+
+
+def _file(controller, gains, period_s, scenario, params, options: ControlOptions, metric, cost, seed,
+          method, notes=None, robust=None) -> GainFile:
+    """The gain file of a tune; it names the controller's switches the gains were tuned with (the
+    observer's bandwidth too, so that a later change of the default does not change this file)."""
+    eso = options.observer == "eso"
     return GainFile(
-        controller=controller, gains={k: float(v) for k, v in gains.items()}, period_s=setup.dt,
-        scenario=setup.scenario.name, cost_metric=metric, cost_value=float(cost),
-        plant_params_sha256=setup.params.digest, seed=seed, method=method,
+        controller=controller, gains={k: float(v) for k, v in gains.items()}, period_s=period_s,
+        scenario=scenario, cost_metric=metric, cost_value=float(cost),
+        plant_params_sha256=params.digest, seed=seed, method=method,
         package_version=elsd.__version__,
-        created_utc=datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"), notes=notes)
+        created_utc=datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"), notes=notes,
+        compensation=options.compensation, observer=options.observer,
+        observer_bandwidth_hz=options.observer_bandwidth_hz if eso else None, robust=robust)
+
+
+def _gwo_log(cost, controller, agents, iterations, seed, bounds, progress):
+    """GWO over log10 of the gains: the optimum gains on this plant lie 2-4 decades below Table
+    4.4's upper bounds (K1 = 1.6e5 N.m/s^2/V makes small gains strong), where a linear search
+    box of [1e-4, 25] puts almost no agents (docs/model.md, "Tuning").
+    Returns (gains by name, the GWO result, the notes naming the bounds)."""
+    lb, ub = tuning_bounds(controller, bounds)
+    result = gwo.minimize(lambda u: cost(10.0 ** u), np.log10(lb), np.log10(ub), agents=agents,
+                          iterations=iterations, seed=seed, callback=progress)
+    gains = dict(zip(GAIN_NAMES[controller], 10.0 ** np.asarray(result.x)))
+    notes = "bounds " + ", ".join(f"{n}=[{lo:g}, {hi:g}]" for n, lo, hi in zip(GAIN_NAMES[controller], lb, ub))
+    return gains, result, notes
 
 
 def tune_gwo(setup: SimSetup, controller: str, metric: str = "iae", agents: int = 20,
              iterations: int = 20, seed: int | None = None, bounds=None, progress=None) -> TuneResult:
-    """GWO over log10 of the gains: the optimum gains on this plant lie 2-4 decades below Table
-    4.4's upper bounds (K1 = 1.6e5 N.m/s^2/V makes small gains strong), where a linear search
-    box of [1e-4, 25] puts almost no agents (docs/model.md, "Tuning")."""
-    lb, ub = tuning_bounds(controller, bounds)
+    """GWO on the one scenario of `setup` (the thesis' nominal tune)."""
     sig = setup.signals()
-    result = gwo.minimize(lambda u: simulate_batch(setup, controller, 10.0 ** u, metric, sig).costs,
-                          np.log10(lb), np.log10(ub), agents=agents, iterations=iterations,
-                          seed=seed, callback=progress)
-    gains = dict(zip(GAIN_NAMES[controller], 10.0 ** np.asarray(result.x)))
-    notes = "bounds " + ", ".join(f"{n}=[{lo:g}, {hi:g}]" for n, lo, hi in zip(GAIN_NAMES[controller], lb, ub))
+    gains, result, notes = _gwo_log(lambda pack: simulate_batch(setup, controller, pack, metric, sig).costs,
+                                    controller, agents, iterations, seed, bounds, progress)
     return TuneResult(_gain_file(controller, gains, setup, metric, result.cost, seed, "gwo", notes),
                       np.asarray(result.history), result.evaluations)
+
+
+def tune_robust(params: PlantParams, controller: str, scenario_set=DEFAULT_SET, measure: str = DEFAULT_RISK,
+                metric: str = "iae", agents: int = 20, iterations: int = 20, seed: int | None = None,
+                bounds=None, progress=None, dt: float = 1e-3,
+                options: ControlOptions = ControlOptions()) -> TuneResult:
+    """GWO on the risk over a scenario set x plant corners (elsd/tune/robust.py); the gain file's
+    `robust` block names the set, the measure and the margin. An infeasible best (every gain
+    vector tried tripped, diverged or lost the margin) is refused."""
+    cost = RobustCost(params, controller, scenario_set, measure, metric, dt, options)
+    gains, result, notes = _gwo_log(cost, controller, agents, iterations, seed, bounds, progress)
+    if not cost.feasible(result.cost):
+        raise ValueError(f"robust tune of {controller} on set {cost.set.name}: no gain vector tried "
+                         f"keeps every run untripped and the K1 margin {cost.set.k1_margin:g}")
+    gf = _file(controller, gains, dt, cost.set.name, params, options, metric, result.cost, seed, "gwo",
+               f"{notes}; risk {measure} over {len(cost.cases)} runs", cost.provenance())
+    return TuneResult(gf, np.asarray(result.history), result.evaluations)
+
+
+def gain_file_cost(gf: GainFile, params: PlantParams) -> float:
+    """The cost of a gain file's gains recomputed as its provenance says it was made."""
+    if gf.robust is None:
+        setup = SimSetup(get_scenario(gf.scenario), params, gf.period_s, options=gf.options)
+        return simulate_fast(setup, gf.controller, gf.gains, gf.cost_metric).cost
+    cost = RobustCost(params, gf.controller, gf.robust.set, gf.robust.risk, gf.cost_metric, gf.period_s,
+                      gf.options)
+    return float(cost([gf.gains[n] for n in GAIN_NAMES[gf.controller]])[0])
 
 
 def tune_zn(setup: SimSetup, metric: str = "iae") -> TuneResult:
@@ -80,17 +128,75 @@ def tune_zn(setup: SimSetup, metric: str = "iae") -> TuneResult:
     return TuneResult(_gain_file("pid", gains, setup, metric, cost, None, "zn", notes), cycle=cycle)
 
 
+def output_paths(out: Path, convergence: bool) -> list[Path]:
+    """The files a tuning run writes: the gain file and, for GWO, <stem>.convergence.csv/.png."""
+    if not convergence:
+        return [out]
+    return [out, out.with_name(out.stem + ".convergence.csv"), out.with_name(out.stem + ".convergence.png")]
+
+
 def write_outputs(result: TuneResult, out: Path) -> list[Path]:
     """Gain file, and for GWO the convergence curve as <stem>.convergence.csv/.png beside it."""
     write_gain_file(out, result.gain_file)
-    written = [out]
+    written = output_paths(out, result.history is not None)
     if result.history is not None:
         it = np.arange(1, len(result.history) + 1)
-        csv_path = out.with_name(out.stem + ".convergence.csv")
-        png_path = out.with_name(out.stem + ".convergence.png")
+        _, csv_path, png_path = written
         write_csv(csv_path, {"iteration": it, "best_cost": result.history})
-        plot(png_path, it.astype(float), {"GWO best cost": result.history},
-             f"GWO convergence, {result.gain_file.controller}, {result.gain_file.scenario}",
-             f"{result.gain_file.cost_metric.upper()}")
-        written += [csv_path, png_path]
+        gf = result.gain_file
+        plot_convergence(png_path, result.history, convergence_title(gf), cost_label(gf.cost_metric))
     return written
+
+
+# The costs are integrals over the run of the torque error e [N*m] (elsd.metrics).
+COST_UNITS = {"iae": "N·m·s", "ise": "N²·m²·s", "itae": "N·m·s²"}
+
+
+def cost_label(metric: str) -> str:
+    """Axis label of a cost, with its unit: "best IAE [N·m·s]"."""
+    return f"best {metric.upper()} [{COST_UNITS[metric]}]"
+
+
+def convergence_title(gf: GainFile) -> str:
+    seed = "no seed" if gf.seed is None else f"seed {gf.seed}"
+    return f"GWO convergence: {gf.controller.upper()} on {gf.scenario}, {seed}"
+
+
+def compare_with_shipped(result: TuneResult, setup: SimSetup) -> str:
+    """One line: how this result's cost compares with the shipped gain file of the same
+    controller and method (elsd/data/gains/, read now: it may have been replaced) when that
+    file was tuned on the same scenario; both costs evaluated now on `setup`, so that a changed
+    model, period or parameter file compares like with like."""
+    gf = result.gain_file
+    name = f"{gf.controller}_{gf.method}"
+    if name not in DEFAULT_GAIN_FILES:
+        return f"no shipped gain file for {gf.controller} tuned by {gf.method} to compare with"
+    path = default_gain_path(name)
+    try:
+        shipped = load_gain_file(path, expect_controller=gf.controller)
+    except ConfigError as exc:       # this run's files are written: report, do not fail it
+        return f"cannot compare with the shipped gain file: {exc}"
+    if shipped.scenario != gf.scenario:
+        return (f"no shipped gain file for {gf.controller} ({gf.method}) on {gf.scenario} to compare "
+                f"with: the shipped {path.name} was tuned on {shipped.scenario}")
+    if gf.robust is None:
+        theirs = simulate_fast(setup, gf.controller, shipped.gains, gf.cost_metric).cost
+    elif shipped.robust is None or shipped.robust.risk != gf.robust.risk:
+        return (f"no shipped gain file for {gf.controller} ({gf.method}) on {gf.scenario} with risk "
+                f"{gf.robust.risk} to compare with")
+    else:                   # the shipped gains with their own switches, through this run's set
+        cost = RobustCost(setup.params, gf.controller, gf.robust.set, gf.robust.risk, gf.cost_metric,
+                          setup.dt, shipped.options)
+        theirs = float(cost([shipped.gains[n] for n in GAIN_NAMES[gf.controller]])[0])
+        theirs = theirs if cost.feasible(theirs) else math.inf
+    ours = gf.cost_value
+    metric = gf.cost_metric.upper()
+    if not math.isfinite(theirs):
+        verdict = "the shipped gains are unstable here"
+    elif math.isclose(ours, theirs, rel_tol=1e-3):
+        verdict = "the same as the shipped gains"
+    else:
+        better = "lower (better)" if ours < theirs else "higher (worse)"
+        verdict = f"{abs(ours / theirs - 1) * 100:.1f} % {better} than the shipped gains"
+    return (f"{metric} {ours:.4g} on {gf.scenario}: {verdict} ({path.name}: {metric} {theirs:.4g} "
+            f"evaluated now, {shipped.cost_metric.upper()} {shipped.cost_value:.4g} in the file)")

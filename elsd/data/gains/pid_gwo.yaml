@@ -2,22 +2,44 @@ schema: els-gains/1
 controller: pid
 gains:
   Kp:
-    value: 0.5155823981031494
+    value: 0.06790391053407431
     unit: V/(N*m)
   Ki:
-    value: 0.006044909092780619
+    value: 0.0003218279638076857
     unit: V/(N*m*s)
   Kd:
-    value: 0.0018430658389849085
+    value: 0.0016557731081439557
     unit: V*s/(N*m)
 period_s: 0.001
-scenario: rated-sine-1hz
+scenario: robust
 cost:
   metric: iae
-  value: 5.4112511822716876
+  value: 219.7764260961548
 plant_params_sha256: 9954ac30301114ce
-seed: 1
+seed: 2
 method: gwo
 package_version: 0.1.0
-created_utc: '2026-12-13T04:24:17Z'
-notes: "bounds Kp=[0.0001, 25], Ki=[0.0001, 15], Kd=[0.0001, 10]; cost re-evaluated on rated-sine-1hz with its 0.5 s fade-in (tuned before it)"
+created_utc: '2026-12-16T16:18:37Z'
+compensation: motion
+observer: eso
+observer_bandwidth_hz: 50.0
+notes: bounds Kp=[0.0001, 25], Ki=[0.0001, 15], Kd=[0.0001, 10]; risk worst over 32
+  runs
+robust:
+  set: robust
+  risk: worst
+  scenarios:
+  - rated-sine-1hz
+  - rated-sine-5hz
+  - rated-sine-10hz
+  - rated-chirp
+  corners:
+  - nominal
+  - J_d x0.7
+  - J_d x1.3
+  - K_s x0.7
+  - K_s x1.3
+  - K_d x0.7
+  - K_d x1.3
+  - J_a x1.3
+  k1_margin: 2.0

@@ -1,0 +1,251 @@
+"""Robust tuning: one cost for a gain vector over a scenario set x plant corners.
+
+Every scenario of the set runs on every corner plant (the nominal plant is one of them) with the
+controller built on the *nominal* loading model, as on the bench, where the controller does not
+know which plant it drives. The runs' costs (IAE by default) are reduced to one number by a
+declared risk measure (`RISKS`):
+
+- worst:      the largest run cost (min-max tuning);
+- mean+2std:  mean + 2 standard deviations (population) over the runs.
+
+A run that trips a protection or diverges makes the gain vector infeasible under either measure,
+and so does a trip in one of the set's guards, the other rated scenarios (step, random) on the
+nominal plant, which every shipped gain file must pass but whose cost is not the risk's.
+The stability-margin constraint (gain margin >= k1_margin on K1 = K_s K_d / (N J_d)) is the
+margin scan's own stability test (elsd/sim/margin.py `instability`) at K1 x k1_margin on the
+set's margin scenario, for every gain vector that passes all runs; one that fails it is
+infeasible. "The K1 x 2 run must not trip" is not cheaper and passed 3 of 35 compensated STSMCs
+the scan finds unstable (docs/model.md, "Robust tuning").
+
+Infeasible is not +inf for the optimizer: in the default box almost no gain vector passes every
+run (0 of 60 random PIDs without compensation, tests/bench_robust_tune.py --survey), and a pack
+of +inf wolves has nothing to follow. An infeasible vector costs `infeasible_floor * (1 + lost)`,
+lost in (0, 1] the mean over the runs, the guards and the margin test of the fraction each lost
+(a run: the part after its trip; the runs after a trip are not made, to save time, and count as
+lost, as does the margin test when failed or not made), so the pack is led toward feasibility
+(Deb's rule: any feasible vector beats any infeasible one, and among infeasible ones, the
+smaller violation wins). The floor is above every feasible risk: an untripped run never sees
+|T| above the torque limit, so |e| <= limit + max|T_ref| bounds each run's cost by M, and both
+measures by 2 M (a population std of values in [0, M] is at most M / 2).
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from elsd.control import ControlOptions
+from elsd.experiments import tracking, tripped_text
+from elsd.experiments.output import markdown_table
+from elsd.gains import GainFile, RobustProvenance
+from elsd.sim.corners import corners
+from elsd.sim.engine import LIM_TORQUE, TRIP_NONE, SimSetup, simulate_batch, simulate_fast
+from elsd.sim.margin import gain_margin, instability
+from elsd.sim.scenario import SIG_T_REF, get_scenario
+from plant_emulator.params import PlantParams
+
+
+def _worst(costs: np.ndarray) -> np.ndarray:
+    return costs.max(axis=0)
+
+
+def _mean_plus_2std(costs: np.ndarray) -> np.ndarray:
+    return costs.mean(axis=0) + 2.0 * costs.std(axis=0)
+
+
+# keys: elsd.gains.RISK_MEASURES, the names a gain file may hold
+RISKS: dict[str, Callable[[np.ndarray], np.ndarray]] = {"worst": _worst, "mean+2std": _mean_plus_2std}
+
+
+def risk(costs: np.ndarray, measure: str) -> np.ndarray:
+    """Risk of each column of costs (runs x gain vectors)."""
+    return RISKS[measure](np.asarray(costs, dtype=np.float64))
+
+
+@dataclass(frozen=True)
+class ScenarioSet:
+    """scenarios x corners are the runs the risk is taken over; guards, scenarios that must not
+    trip on the nominal plant (their cost is not in the risk); on margin_scenario (run for
+    margin_duration_s) the loop must stay stable with the nominal plant's K1 x k1_margin.
+    duration_s: None runs each scenario for its own duration, a number shortens the risk's and
+    the guards' runs (quick tunes, tests)."""
+
+    name: str
+    description: str
+    scenarios: tuple[str, ...]
+    corners: tuple[str, ...] | None     # names in elsd/sim/corners.py; None: all of them
+    margin_scenario: str
+    guards: tuple[str, ...] = ()
+    k1_margin: float = 2.0
+    # the bandwidth experiment's gain-margin run (elsd/experiments/__init__.py), so that the
+    # constraint and the reported margin are the same test
+    margin_duration_s: float = 4.0
+    duration_s: float | None = None
+
+
+SCENARIO_SETS = {
+    "robust": ScenarioSet(
+        "robust", "rated 1, 5, 10 Hz sines and the rated chirp on the nominal plant and its corners",
+        ("rated-sine-1hz", "rated-sine-5hz", "rated-sine-10hz", "rated-chirp"),
+        None, margin_scenario="rated-sine-1hz", guards=("rated-step", "rated-random")),
+}
+DEFAULT_SET = "robust"
+DEFAULT_RISK = "worst"
+
+
+@dataclass(frozen=True)
+class Case:
+    """One run of the set: a scenario on a plant (setup.params), the controller on the nominal model."""
+    scenario: str
+    corner: str
+    setup: SimSetup
+    sig: np.ndarray
+
+
+class RobustCost:
+    """cost(pack) -> risk per gain vector, the function GWO minimizes (pack: agents x gains)."""
+
+    def __init__(self, params: PlantParams, controller: str, scenario_set: str | ScenarioSet = DEFAULT_SET,
+                 measure: str = DEFAULT_RISK, metric: str = "iae", dt: float = 1e-3,
+                 options: ControlOptions = ControlOptions()):
+        if isinstance(scenario_set, str):
+            if scenario_set not in SCENARIO_SETS:
+                raise ValueError(f"scenario set must be one of {', '.join(SCENARIO_SETS)}, got {scenario_set!r}")
+            scenario_set = SCENARIO_SETS[scenario_set]
+        if measure not in RISKS:
+            raise ValueError(f"risk measure must be one of {', '.join(RISKS)}, got {measure!r}")
+        self.set, self.measure, self.metric, self.controller = scenario_set, measure, metric, controller
+        self.params, self.dt, self.options = params, dt, options
+        every = corners(params)
+        names = tuple(every) if scenario_set.corners is None else scenario_set.corners
+        unknown = [n for n in names if n not in every]
+        if unknown:
+            raise ValueError(f"unknown plant corner(s) {', '.join(unknown)} (corners: {', '.join(every)})")
+        plants = {n: every[n] for n in names}
+        self.cases = [self._case(name, corner, plant)
+                      for name in scenario_set.scenarios for corner, plant in plants.items()]
+        self.guard_cases = [self._case(name, "nominal", params) for name in scenario_set.guards]
+        # the margin test's criteria are fractions of its run: never shortened by duration_s
+        self.margin_setup = SimSetup(get_scenario(scenario_set.margin_scenario).with_(
+            duration_s=scenario_set.margin_duration_s), params, dt, options=options)
+        self.infeasible_floor = 2.0 * max(self._cost_bound(c) for c in self.cases)
+
+    def _case(self, scenario: str, corner: str, plant: PlantParams) -> Case:
+        sc = get_scenario(scenario)
+        if self.set.duration_s is not None:
+            sc = sc.with_(duration_s=self.set.duration_s)
+        setup = SimSetup(sc, self.params, self.dt, options=self.options).on(plant)
+        return Case(scenario, corner, setup, setup.signals())
+
+    def _cost_bound(self, case: Case) -> float:
+        """The largest cost an untripped run of the case can have (inf without protections)."""
+        e_max = case.setup.limits()[LIM_TORQUE] + np.max(np.abs(case.sig[SIG_T_REF]))
+        duration = case.sig.shape[1] * case.setup.dt
+        return {"iae": e_max * duration, "ise": e_max**2 * duration, "itae": e_max * duration**2 / 2}[self.metric]
+
+    def runs(self, pack) -> np.ndarray:
+        """Cost of every run (cases x gain vectors), in self.cases' order; +inf where it tripped."""
+        pack = np.atleast_2d(pack)
+        return np.stack([simulate_batch(c.setup, self.controller, pack, self.metric, c.sig).costs
+                         for c in self.cases])
+
+    def margin_kept(self, pack) -> np.ndarray:
+        """True where the loop is stable with K1 x k1_margin (the margin scan's test)."""
+        return np.array([instability(self.margin_setup, self.controller, gains, self.set.k1_margin) is None
+                         for gains in np.atleast_2d(pack)], dtype=bool)
+
+    def __call__(self, pack) -> np.ndarray:
+        pack = np.atleast_2d(pack)
+        cases = (*self.guard_cases, *self.cases)        # the short guards first: they prune most
+        alive = np.ones(len(pack), dtype=bool)          # no trip so far
+        lost = np.ones((len(cases) + 1, len(pack)))     # a run not made (after a trip) is lost
+        costs = np.zeros((len(self.cases), len(pack)))
+        for i, case in enumerate(cases):
+            idx = np.flatnonzero(alive)
+            if idx.size == 0:
+                break
+            b = simulate_batch(case.setup, self.controller, pack[idx], self.metric, case.sig)
+            ok = b.trips == TRIP_NONE
+            lost[i, idx] = np.where(ok, 0.0, 1.0 - b.samples / case.sig.shape[1])
+            if i >= len(self.guard_cases):
+                costs[i - len(self.guard_cases), idx] = np.where(ok, b.costs, 0.0)
+            alive[idx[~ok]] = False
+        feasible = alive.copy()
+        feasible[alive] = self.margin_kept(pack[alive])
+        lost[-1, feasible] = 0.0
+        return np.where(feasible, risk(costs, self.measure), self.infeasible_floor * (1.0 + lost.mean(axis=0)))
+
+    def feasible(self, cost: float) -> bool:
+        return cost < self.infeasible_floor
+
+    def provenance(self) -> RobustProvenance:
+        return RobustProvenance(set=self.set.name, risk=self.measure, scenarios=self.set.scenarios,
+                                corners=tuple(dict.fromkeys(c.corner for c in self.cases)),
+                                k1_margin=self.set.k1_margin)
+
+
+def evaluate(params: PlantParams, gf: GainFile, scenario_set: str = DEFAULT_SET) -> dict:
+    """Every run of the set for one gain file, with its own switches: {"runs": {scenario:
+    {corner: tracking or trip}}, "guards": {scenario: ...}, "risk": {measure: value or None if a
+    run tripped}, "gain_margin_k1": the margin scan's factor}."""
+    cost = RobustCost(params, gf.controller, scenario_set, options=gf.options, dt=gf.period_s)
+    runs: dict = {}
+    for c in (*cost.cases, *cost.guard_cases):
+        run = simulate_fast(c.setup, gf.controller, gf.gains, sig=c.sig)
+        runs.setdefault(c.scenario, {})[c.corner] = tracking(run, c.setup.dt)
+    iaes = np.array([[runs[c.scenario][c.corner].get("iae", np.inf)] for c in cost.cases])
+    ok = bool(np.all(np.isfinite(iaes)))
+    return {"runs": {s: runs[s] for s in cost.set.scenarios},
+            "guards": {s: runs[s]["nominal"] for s in cost.set.guards},
+            "risk": {m: float(risk(iaes, m)[0]) if ok else None for m in RISKS},
+            "gain_margin_k1": gain_margin(cost.margin_setup, gf.controller, gf.gains)}
+
+
+def _cell(entry: dict) -> str:
+    return tripped_text(entry) if "tripped" in entry else f"{entry['iae']:.4g} / {entry['max_abs_error']:.4g}"
+
+
+def report(params: PlantParams, files: dict[str, GainFile], scenario_set: str = DEFAULT_SET) -> str:
+    """Markdown: per gain file, IAE / max |e| of every run of the set, the risks and the K1 margin."""
+    text = []
+    for label, gf in files.items():
+        r = evaluate(params, gf, scenario_set)
+        corner_names = list(next(iter(r["runs"].values())))
+        rows = [[s, *(_cell(per[c]) for c in corner_names)] for s, per in r["runs"].items()]
+        rows += [[f"{s} (guard)", _cell(e), *([""] * (len(corner_names) - 1))] for s, e in r["guards"].items()]
+        risks = ", ".join(f"{m} {v:.4g}" if v is not None else f"{m} - (a run tripped)" for m, v in r["risk"].items())
+        switches = f"compensation {gf.compensation}, observer {gf.observer}"
+        gains = ", ".join(f"{k} = {v:.4g}" for k, v in gf.gains.items())
+        text.append(f"## {label}: {gf.controller} ({switches}; {gains})\n\n"
+                    f"IAE [N.m.s] / max |e| [N.m] per run; risk over the set's runs: {risks}; "
+                    f"gain margin on K1: {r['gain_margin_k1']:.3g}\n\n"
+                    + markdown_table(["scenario", *corner_names], rows))
+    return "\n".join(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """python -m elsd.tune.robust GAIN_FILE... : the report of each file over the robust set."""
+    import argparse
+    import sys
+
+    from elsd.gains import load_gain_file
+    from plant_emulator.params import ConfigError, load_params
+
+    ap = argparse.ArgumentParser(prog="python -m elsd.tune.robust", description=main.__doc__)
+    ap.add_argument("gain_files", nargs="+", type=str)
+    ap.add_argument("--set", dest="scenario_set", choices=tuple(SCENARIO_SETS), default=DEFAULT_SET)
+    ap.add_argument("--params", default=None, help="plant parameter file (YAML)")
+    args = ap.parse_args(argv)
+    try:
+        params = load_params(args.params)
+        files = {path: load_gain_file(path) for path in args.gain_files}
+    except ConfigError as exc:
+        print(f"python -m elsd.tune.robust: error: {exc}", file=sys.stderr)
+        return 2
+    print(report(params, files, args.scenario_set))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,175 @@
+"""Robust tuning: the risk measures, the cost over a scenario set x corners, the K1-margin
+constraint, and `elsd tune --set/--risk` with the provenance it writes."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from elsd.cli import main
+from elsd.gains import RISK_MEASURES, default_gain_path, load_gain_file
+from elsd.sim.engine import SimSetup, simulate_fast
+from elsd.sim.scenario import get_scenario
+from elsd.tune import robust
+from elsd.sim.corners import corners
+from elsd.sim.margin import instability
+from elsd.tune.robust import RISKS, RobustCost, ScenarioSet, risk
+from elsd.tune.tuner import gain_file_cost, tune_robust
+from plant_emulator.params import load_params
+
+P = load_params()
+STSMC = load_gain_file(default_gain_path("stsmc_gwo", nominal=True)).gains
+TINY = ScenarioSet("tiny", "two short sines on two corners", ("rated-sine-1hz", "rated-sine-5hz"),
+                   ("nominal", "J_d x0.7"), margin_scenario="rated-sine-1hz", duration_s=1.0)
+
+
+def test_the_risk_measures_are_the_ones_a_gain_file_may_name():
+    assert tuple(RISKS) == RISK_MEASURES
+
+
+def test_worst_is_the_largest_run_cost_and_mean_plus_2std_uses_the_population_std():
+    costs = np.array([[1.0, 4.0], [3.0, 4.0], [8.0, 4.0]])     # 3 runs x 2 gain vectors
+    np.testing.assert_array_equal(risk(costs, "worst"), [8.0, 4.0])
+    sigma = np.sqrt(((1 - 4) ** 2 + (3 - 4) ** 2 + (8 - 4) ** 2) / 3)
+    np.testing.assert_allclose(risk(costs, "mean+2std"), [4.0 + 2 * sigma, 4.0], rtol=1e-15)
+
+
+def test_the_robust_cost_is_the_risk_over_every_scenario_on_every_corner():
+    pack = np.array([[STSMC[n] for n in ("q", "Y1", "Y2")], [100.0, 0.01, 10.0]])
+    # margin 1: the loop must be stable on the nominal plant (today's STSMC has a K1 margin < 2)
+    cost = RobustCost(P, "stsmc", replace(TINY, k1_margin=1.0), "worst")
+    plants = corners(P)
+    assert [(c.scenario, c.corner) for c in cost.cases] == [(s, c) for s in TINY.scenarios for c in TINY.corners]
+    # each run: the corner plant under a controller designed for the nominal one
+    expected = np.array([[simulate_fast(SimSetup(get_scenario(c.scenario).with_(duration_s=1.0), P).on(plants[c.corner]),
+                                        "stsmc", gains).cost for gains in pack] for c in cost.cases])
+    assert np.all(expected[1] != expected[0])                 # the corner is another plant
+    np.testing.assert_allclose(cost.runs(pack), expected, rtol=1e-12)
+    # the second gain vector trips on one run (5 Hz, nominal): infeasible, whatever the others cost
+    assert np.all(np.isfinite(expected[:, 0])) and np.isinf(expected[:, 1]).sum() == 1
+    assert np.isfinite(expected[:, 1]).sum() == 3
+    assert cost(pack)[0] == pytest.approx(expected[:, 0].max(), rel=1e-12) and cost.feasible(cost(pack)[0])
+    assert not cost.feasible(cost(pack)[1])
+
+
+@pytest.mark.parametrize("measure", RISK_MEASURES)
+def test_an_infeasible_vector_ranks_after_every_feasible_one_by_the_share_of_runs_it_lost(measure):
+    cost = RobustCost(P, "stsmc", TINY, measure)
+    # an untripped run's |e| stays below the torque limit + max |T_ref|: IAE <= 250 N.m x 1 s
+    bound = max(P.torque_limit_nm() + np.max(np.abs(c.sig[2])) for c in cost.cases) * 1.0
+    assert cost.infeasible_floor == pytest.approx(2 * bound)
+    pack = np.array([[100.0, 0.01, 10.0], [1000.0, 15.0, 30.0]])      # trips once; trips everywhere
+    lost = []
+    for gains in pack:
+        # the runs in order up to the first trip: its share cut off; the runs after it and the
+        # margin test are not made, and count as lost
+        shares = []
+        for c in cost.cases:
+            run = simulate_fast(c.setup, "stsmc", gains, sig=c.sig)
+            shares.append(1 - run.trip_sample / c.sig.shape[1] if run.tripped else 0.0)
+            if run.tripped:
+                break
+        lost.append((sum(shares) + len(cost.cases) - len(shares) + 1) / (len(cost.cases) + 1))
+    assert 0 < lost[0] < lost[1] <= 1
+    np.testing.assert_allclose(cost(pack), cost.infeasible_floor * (1 + np.array(lost)), rtol=1e-12)
+
+
+def test_a_gain_vector_that_loses_the_k1_margin_is_infeasible():
+    # today's GWO-PID has a gain margin of about 1.14 on K1: every run of the set passes, the
+    # margin scan's test at K1 x 2 fails; the ZN-PID keeps the margin
+    nominal = replace(TINY, corners=("nominal",))
+    pid = [load_gain_file(default_gain_path("pid_gwo", nominal=True)).gains[n] for n in ("Kp", "Ki", "Kd")]
+    cost = RobustCost(P, "pid", nominal, "worst")
+    assert np.all(np.isfinite(cost.runs([pid]))) and not cost.margin_kept([pid])[0]
+    assert instability(cost.margin_setup, "pid", pid, 2.0) is not None
+    assert cost([pid])[0] == pytest.approx(cost.infeasible_floor * (1 + 1 / (len(cost.cases) + 1)))
+    assert np.isfinite(RobustCost(P, "pid", replace(nominal, k1_margin=1.0), "worst")([pid])[0])
+    zn = [load_gain_file(default_gain_path("pid_zn")).gains[n] for n in ("Kp", "Ki", "Kd")]
+    assert cost.margin_kept([zn])[0] and cost.feasible(cost([zn])[0])
+
+
+def test_the_robust_tune_writes_its_provenance_and_its_cost_is_reproducible():
+    result = tune_robust(P, "stsmc", TINY, "mean+2std", agents=6, iterations=3, seed=2,
+                         bounds={"q": (1e-4, 1000.0)})
+    gf = result.gain_file
+    assert gf.scenario == "tiny" and gf.robust.set == "tiny" and gf.robust.risk == "mean+2std"
+    assert gf.robust.scenarios == TINY.scenarios and gf.robust.corners == TINY.corners
+    assert gf.robust.k1_margin == 2.0
+    pack = [[gf.gains[n] for n in ("q", "Y1", "Y2")]]
+    assert RobustCost(P, "stsmc", TINY, "mean+2std")(pack)[0] == pytest.approx(gf.cost_value, rel=1e-12)
+
+
+def test_tune_set_writes_a_robust_gain_file_whose_cost_recomputes(tmp_path):
+    out = tmp_path / "r.yaml"
+    assert main(["tune", "--controller", "stsmc", "--set", "robust", "--risk", "mean+2std", "--agents", "4",
+                 "--iterations", "1", "--seed", "4", "--bounds", "q=100:400,Y1=0.003:0.01,Y2=1:3", "--compensation", "motion", "--observer", "eso",
+                 "--quiet", "--out", str(out)]) == 0
+    gf = load_gain_file(out, expect_controller="stsmc")
+    assert gf.scenario == "robust" and gf.robust.risk == "mean+2std"
+    assert gf.robust.scenarios == robust.SCENARIO_SETS["robust"].scenarios
+    assert (gf.compensation, gf.observer) == ("motion", "eso") and gf.observer_bandwidth_hz > 0
+    # recomputed with the file's switches: without them the cost would differ
+    assert gain_file_cost(gf, P) == pytest.approx(gf.cost_value, rel=1e-12)
+    assert gain_file_cost(replace(gf, compensation="none"), P) != pytest.approx(gf.cost_value, rel=1e-3)
+
+
+def test_a_robust_tune_compares_with_the_shipped_file_through_its_own_set(tmp_path, capsys):
+    shipped = load_gain_file(default_gain_path("stsmc_gwo"))
+    assert shipped.robust is not None and shipped.robust.risk == "worst"
+    out = tmp_path / "r.yaml"
+    assert main(["tune", "--controller", "stsmc", "--set", "robust", "--agents", "3", "--iterations", "1",
+                 "--seed", "4", "--compensation", "motion", "--observer", "eso",
+                 "--bounds", "q=100:200,Y1=0.02:0.04,Y2=0.02:0.03", "--quiet", "--out", str(out)]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    # the shipped gains evaluated now, with their switches, through the same set and risk
+    assert f"(stsmc_gwo.yaml: IAE {shipped.cost_value:.4g} evaluated now" in last, last
+    assert main(["tune", "--controller", "stsmc", "--set", "robust", "--risk", "mean+2std", "--agents", "3",
+                 "--iterations", "1", "--seed", "4", "--compensation", "motion", "--observer", "eso",
+                 "--bounds", "q=100:200,Y1=0.02:0.04,Y2=0.02:0.03", "--quiet", "--out", str(out)]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last == "no shipped gain file for stsmc (gwo) on robust with risk mean+2std to compare with"
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--set", "robustest"], "--set robustest: unknown scenario set (sets: robust)"),
+    (["--set", "robust", "--risk", "cvar"], "--risk cvar: unknown risk measure (one of worst, mean+2std)"),
+    (["--risk", "worst"], "--risk applies to a robust tune only"),
+    (["--set", "robust", "--scenario", "rated-sine-5hz"], "drop --scenario"),
+    (["--set", "robust", "--method", "zn"], "drop --method zn"),
+    (["--method", "zn", "--compensation", "motion"], "drop --compensation and --observer"),
+    (["--set", "robust", "--agents", "3", "--iterations", "1", "--bounds", "Kp=10:25", "--quiet"],
+     "no gain vector tried keeps every run untripped and the K1 margin 2; widen --bounds"),
+])
+def test_tune_set_and_risk_reject_bad_values_with_one_line_and_exit_2(tmp_path, capsys, argv, message):
+    out = tmp_path / "x.yaml"
+    assert main(["tune", "--controller", "pid", *argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_a_trip_in_a_guard_makes_the_gain_vector_infeasible():
+    # today's GWO-PID overshoots the 100 N.m step past the 150 N.m torque limit
+    # (tests/test_protections.py); the step is a guard of the set, not one of its runs
+    guarded = replace(TINY, corners=("nominal",), guards=("rated-step",), k1_margin=1.0)
+    pid = [load_gain_file(default_gain_path("pid_gwo", nominal=True)).gains[n] for n in ("Kp", "Ki", "Kd")]
+    cost = RobustCost(P, "pid", guarded)
+    assert np.all(np.isfinite(cost.runs([pid])))
+    assert not cost.feasible(cost([pid])[0])
+    assert cost.feasible(RobustCost(P, "pid", replace(guarded, guards=()))([pid])[0])
+
+
+def test_the_report_prints_every_run_of_the_set_and_the_margin(capsys):
+    assert robust.main([str(default_gain_path("pid_zn"))]) == 0
+    out = capsys.readouterr().out
+    for scenario in (*robust.SCENARIO_SETS["robust"].scenarios, "rated-step (guard)"):
+        assert f"| {scenario} |" in out
+    assert "| scenario | nominal | J_d x0.7 |" in out and "gain margin on K1: " in out
+    assert "tripped: overspeed" in out or "tripped: overtorque" in out     # today's ZN-PID at 10 Hz
+
+
+def test_the_report_refuses_a_bad_gain_file_with_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("schema: els-gains/1\n")
+    assert robust.main([str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and err.count("\n") == 1
