@@ -84,6 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="motion feed-forward of the tuned controller (default none: the thesis' law)")
     tune.add_argument("--observer", choices=OBSERVERS, default="none",
                       help="disturbance observer of the tuned controller (default none)")
+    _executor_options(tune)
     tune.add_argument("--agents", type=_positive_int, default=20)
     tune.add_argument("--iterations", type=_positive_int, default=20)
     tune.add_argument("--seed", type=int, default=None)
@@ -138,6 +139,18 @@ def _executor(args):
 
     name = args.executor or ("dask" if args.scheduler or args.dask_local else "local")
     return make_executor(name, args.scheduler, args.dask_local, warm)
+
+
+def _tune_executor(args):
+    """None: the tune runs in this process (--executor local, the default); a Dask executor
+    for a robust tune that asks for one."""
+    if args.executor is None and args.scheduler is None and args.dask_local is None:
+        return None
+    executor = _executor(args)
+    if executor.name == "local":
+        executor.close()
+        return None
+    return executor
 
 
 def cmd_campaign(args) -> int:
@@ -202,6 +215,8 @@ def cmd_tune(args) -> int:
                           + ("--scenario" if args.scenario is not None else "--method zn"))
     if args.risk is not None and not robust:
         raise ConfigError("--risk applies to a robust tune only (add --set NAME)")
+    if not robust and (args.executor, args.scheduler, args.dask_local) != (None, None, None):
+        raise ConfigError("--executor, --scheduler and --dask-local apply to a robust tune only (add --set NAME)")
     if args.risk is not None and args.risk not in RISK_MEASURES:
         raise ConfigError(f"--risk {args.risk}: unknown risk measure (one of {', '.join(RISK_MEASURES)})")
     if not 1e-5 <= args.period <= 0.1:
@@ -226,15 +241,19 @@ def cmd_tune(args) -> int:
             tuning_bounds(args.controller, bounds)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
+        executor = _tune_executor(args) if robust else None
         progress = None if args.quiet else _progress_bar(args.iterations)
         try:
             if robust:
                 try:
                     result = tune_robust(params, args.controller, args.scenario_set, args.risk or DEFAULT_RISK,
                                          args.cost, args.agents, args.iterations, args.seed, bounds,
-                                         progress, args.period, options)
+                                         progress, args.period, options, executor)
                 except ValueError as exc:       # nothing feasible found: say so, write nothing
                     raise ConfigError(f"{exc}; widen --bounds or give more --agents/--iterations") from None
+                finally:
+                    if executor is not None:
+                        executor.close()
             else:
                 result = tune_gwo(setup, args.controller, args.cost, args.agents, args.iterations,
                                   args.seed, bounds, progress)

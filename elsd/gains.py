@@ -74,6 +74,7 @@ _OPTIONAL_KEYS = ("compensation", "observer", "observer_bandwidth_hz", "notes", 
 # exp(-2 pi f_o dt) crowd the origin and it passes the sensor's noise on one for one.
 OBSERVER_BANDWIDTH_MIN_HZ, OBSERVER_BANDWIDTH_MAX_PERIODS = 0.1, 0.2
 _ROBUST_KEYS = ("set", "risk", "scenarios", "corners", "k1_margin")
+EXECUTORS = ("local", "dask")      # elsd/campaign/executors.py
 _DIGEST = re.compile(r"[0-9a-f]{16,64}")
 
 
@@ -85,6 +86,8 @@ class RobustProvenance:
     risk: one of RISK_MEASURES, taken over every scenario x corner run's cost.
     scenarios, corners: the set's members, in order; corners name plant variants.
     k1_margin: the loop had to stay stable with K1 multiplied by this (>= 1).
+    executor: where the runs were made, local or dask (the same gains either way); None: not
+    recorded (files written before campaigns existed).
     """
 
     set: str
@@ -92,6 +95,7 @@ class RobustProvenance:
     scenarios: tuple[str, ...]
     corners: tuple[str, ...]
     k1_margin: float
+    executor: str | None = None
 
 
 @dataclass(frozen=True)
@@ -241,6 +245,8 @@ def _document(gain_file: GainFile) -> dict:
         r = gain_file.robust
         doc["robust"] = {"set": r.set, "risk": r.risk, "scenarios": list(r.scenarios),
                          "corners": list(r.corners), "k1_margin": r.k1_margin}
+        if r.executor is not None:
+            doc["robust"]["executor"] = r.executor
     return doc
 
 
@@ -329,7 +335,7 @@ def _parse(doc: object, where: str, expect_controller: str | None) -> GainFile:
 
 def _robust(where: str, value, scenario: str) -> RobustProvenance:
     block = _mapping(where, "robust", value)
-    _check_keys(where, block, "robust.", _ROBUST_KEYS)
+    _check_keys(where, block, "robust.", _ROBUST_KEYS, ("executor",))
     name = _text(where, "robust.set", block["set"])
     if name != scenario:
         raise ConfigError(f"{where}: field 'robust.set' must equal field 'scenario' ({scenario!r}), got {name!r}")
@@ -342,8 +348,12 @@ def _robust(where: str, value, scenario: str) -> RobustProvenance:
     margin = _real(where, "robust.k1_margin", block["k1_margin"])
     if not margin >= 1.0:
         raise ConfigError(f"{where}: field 'robust.k1_margin' must be >= 1, got {margin:g}")
+    executor = block.get("executor")
+    if executor is not None:
+        executor = _choice(where, "robust.executor", executor, EXECUTORS)
     return RobustProvenance(set=name, risk=_choice(where, "robust.risk", block["risk"], RISK_MEASURES),
-                            scenarios=members["scenarios"], corners=members["corners"], k1_margin=margin)
+                            scenarios=members["scenarios"], corners=members["corners"], k1_margin=margin,
+                            executor=executor)
 
 
 def _check_keys(where: str, block: dict, prefix: str, required: tuple[str, ...],

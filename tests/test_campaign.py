@@ -22,8 +22,11 @@ from elsd.campaign.executors import DaskExecutor, LocalExecutor, worker_pids
 from elsd.campaign.runs import warm
 from elsd.campaign.spec import load_spec
 from elsd.cli import main
+from elsd.gains import load_gain_file, write_gain_file
 from elsd.sim.engine import SimSetup, simulate_fast, simulate_reference
 from elsd.sim.scenario import get_scenario
+from elsd.tune.robust import ScenarioSet
+from elsd.tune.tuner import tune_robust
 from plant_emulator.params import load_params
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -108,6 +111,21 @@ def test_workers_compiled_the_kernel_once_when_they_joined(dask2):
     # warm-up plugin, for the types every task has, and never again for a task
     counts = dask2.client.run(lambda: len(__import__("elsd.campaign.runs", fromlist=["_"])._runs_serial.signatures))
     assert len(counts) == 2 and set(counts.values()) == {1}
+
+
+def test_robust_tune_on_dask_gives_the_local_gains_and_names_the_executor(tmp_path, dask2):
+    tiny = ScenarioSet("tiny", "two short sines on two corners", ("rated-sine-1hz", "rated-sine-5hz"),
+                       ("nominal", "J_d x0.7"), margin_scenario="rated-sine-1hz", guards=("rated-step",),
+                       duration_s=1.0)
+    P = load_params()
+    here = tune_robust(P, "stsmc", tiny, "worst", agents=6, iterations=3, seed=2)
+    there = tune_robust(P, "stsmc", tiny, "worst", agents=6, iterations=3, seed=2, executor=dask2)
+    assert there.gain_file.gains == here.gain_file.gains
+    assert there.gain_file.cost_value == here.gain_file.cost_value
+    assert np.array_equal(there.history, here.history)
+    assert (here.gain_file.robust.executor, there.gain_file.robust.executor) == ("local", "dask")
+    write_gain_file(tmp_path / "g.yaml", there.gain_file)
+    assert load_gain_file(tmp_path / "g.yaml").robust == there.gain_file.robust
 
 
 def test_dask_local_cluster_listens_on_loopback_only(dask2):

@@ -157,7 +157,10 @@ def run_task(task: Task, parallel: bool = False) -> dict[str, np.ndarray]:
 
 
 def warm(parallel: bool) -> None:
-    """Compile or load from numba's cache the kernel a worker runs: once per process."""
+    """Compile or load from numba's cache the kernels a worker runs, once per process: a
+    campaign's batch kernel, and the engine's batch and single-run kernels a robust tune's
+    tasks call (elsd/tune/robust.py)."""
+    from elsd.sim.engine import simulate_batch, simulate_fast
     from plant_emulator.params import load_params
 
     params = load_params()
@@ -166,3 +169,5 @@ def warm(parallel: bool) -> None:
                 params.vector()[None, :], setup.limits()[None, :], setup.scenario, params, setup.dt,
                 setup.n_sub, 1)
     run_task(task, parallel)
+    simulate_batch(setup, "pid", np.array([[1.0, 1.0, 0.0]]))
+    simulate_fast(setup, "pid", (1.0, 1.0, 0.0))

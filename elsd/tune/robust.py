@@ -40,7 +40,7 @@ from elsd.experiments import tracking, tripped_text
 from elsd.experiments.output import markdown_table
 from elsd.gains import GainFile, RobustProvenance
 from elsd.sim.corners import corners
-from elsd.sim.engine import LIM_TORQUE, TRIP_NONE, SimSetup, simulate_batch, simulate_fast
+from elsd.sim.engine import LIM_TORQUE, TRIP_NONE, Batch, SimSetup, simulate_batch, simulate_fast
 from elsd.sim.margin import gain_margin, instability
 from elsd.sim.scenario import SIG_T_REF, get_scenario
 from plant_emulator.params import PlantParams
@@ -108,7 +108,11 @@ class RobustCost:
 
     def __init__(self, params: PlantParams, controller: str, scenario_set: str | ScenarioSet = DEFAULT_SET,
                  measure: str = DEFAULT_RISK, metric: str = "iae", dt: float = 1e-3,
-                 options: ControlOptions = ControlOptions()):
+                 options: ControlOptions = ControlOptions(), executor=None):
+        """executor: None runs here, each case for the vectors not tripped yet; an executor
+        (elsd/campaign/executors.py) gets every case of a pack at once, as tasks (the cost is the
+        same: a run's result does not depend on which others are made)."""
+        self.executor = executor
         if isinstance(scenario_set, str):
             if scenario_set not in SCENARIO_SETS:
                 raise ValueError(f"scenario set must be one of {', '.join(SCENARIO_SETS)}, got {scenario_set!r}")
@@ -152,8 +156,25 @@ class RobustCost:
 
     def margin_kept(self, pack) -> np.ndarray:
         """True where the loop is stable with K1 x k1_margin (the margin scan's test)."""
-        return np.array([instability(self.margin_setup, self.controller, gains, self.set.k1_margin) is None
-                         for gains in np.atleast_2d(pack)], dtype=bool)
+        pack = np.atleast_2d(pack)
+        if self.executor is None or len(pack) == 0:
+            return _margin_test((self.margin_setup, self.controller, pack, self.set.k1_margin), True)
+        chunks = np.array_split(np.arange(len(pack)), min(len(pack), self.executor.workers))
+        items = [(self.margin_setup, self.controller, pack[c], self.set.k1_margin, c) for c in chunks]
+        kept = np.zeros(len(pack), dtype=bool)
+        for item, result in self.executor.map(_margin_test, items):
+            kept[item[-1]] = result
+        return kept
+
+    def _all_cases(self, cases, pack) -> list[Batch] | None:
+        """Every case's batch for the whole pack on the executor (None without one)."""
+        if self.executor is None:
+            return None
+        out: list = [None] * len(cases)
+        items = [(c.setup, self.controller, pack, self.metric, i) for i, c in enumerate(cases)]
+        for item, batch in self.executor.map(_case_batch, items):
+            out[item[-1]] = batch
+        return out
 
     def __call__(self, pack) -> np.ndarray:
         pack = np.atleast_2d(pack)
@@ -161,11 +182,13 @@ class RobustCost:
         alive = np.ones(len(pack), dtype=bool)          # no trip so far
         lost = np.ones((len(cases) + 1, len(pack)))     # a run not made (after a trip) is lost
         costs = np.zeros((len(self.cases), len(pack)))
+        made = self._all_cases(cases, pack)
         for i, case in enumerate(cases):
             idx = np.flatnonzero(alive)
             if idx.size == 0:
                 break
-            b = simulate_batch(case.setup, self.controller, pack[idx], self.metric, case.sig)
+            b = (simulate_batch(case.setup, self.controller, pack[idx], self.metric, case.sig) if made is None
+                 else Batch(*(a[idx] for a in made[i])))
             ok = b.trips == TRIP_NONE
             lost[i, idx] = np.where(ok, 0.0, 1.0 - b.samples / case.sig.shape[1])
             if i >= len(self.guard_cases):
@@ -182,7 +205,28 @@ class RobustCost:
     def provenance(self) -> RobustProvenance:
         return RobustProvenance(set=self.set.name, risk=self.measure, scenarios=self.set.scenarios,
                                 corners=tuple(dict.fromkeys(c.corner for c in self.cases)),
-                                k1_margin=self.set.k1_margin)
+                                k1_margin=self.set.k1_margin,
+                                executor="local" if self.executor is None else self.executor.name)
+
+
+def _single_threaded(parallel: bool) -> None:
+    if not parallel:            # on a Dask worker: the cluster's processes own the cores
+        import numba
+        numba.set_num_threads(1)
+
+
+def _case_batch(item, parallel: bool) -> Batch:
+    """One case's runs for a pack, where an executor puts them (the signals are sampled there)."""
+    setup, controller, pack, metric, _ = item
+    _single_threaded(parallel)
+    return simulate_batch(setup, controller, pack, metric)
+
+
+def _margin_test(item, parallel: bool) -> np.ndarray:
+    """The margin test of each gain vector of item's pack."""
+    setup, controller, pack, k1_margin, *_ = item
+    _single_threaded(parallel)
+    return np.array([instability(setup, controller, gains, k1_margin) is None for gains in pack], dtype=bool)
 
 
 def evaluate(params: PlantParams, gf: GainFile, scenario_set: str = DEFAULT_SET) -> dict:

@@ -93,11 +93,13 @@ def tune_gwo(setup: SimSetup, controller: str, metric: str = "iae", agents: int 
 def tune_robust(params: PlantParams, controller: str, scenario_set=DEFAULT_SET, measure: str = DEFAULT_RISK,
                 metric: str = "iae", agents: int = 20, iterations: int = 20, seed: int | None = None,
                 bounds=None, progress=None, dt: float = 1e-3,
-                options: ControlOptions = ControlOptions()) -> TuneResult:
+                options: ControlOptions = ControlOptions(), executor=None) -> TuneResult:
     """GWO on the risk over a scenario set x plant corners (elsd/tune/robust.py); the gain file's
-    `robust` block names the set, the measure and the margin. An infeasible best (every gain
-    vector tried tripped, diverged or lost the margin) is refused."""
-    cost = RobustCost(params, controller, scenario_set, measure, metric, dt, options)
+    `robust` block names the set, the measure, the margin and the executor (None: this process;
+    or one of elsd/campaign/executors.py, which evaluates each iteration's pack there: the same
+    gains). An infeasible best (every gain vector tried tripped, diverged or lost the margin) is
+    refused."""
+    cost = RobustCost(params, controller, scenario_set, measure, metric, dt, options, executor)
     gains, result, notes = _gwo_log(cost, controller, agents, iterations, seed, bounds, progress)
     if not cost.feasible(result.cost):
         raise ValueError(f"robust tune of {controller} on set {cost.set.name}: no gain vector tried "
