@@ -239,6 +239,9 @@ def test_bad_executor_options_are_refused(tmp_path, capsys):
     assert "--dask-local" in capsys.readouterr().err
     assert main(["campaign", str(spec), "--out", str(tmp_path / "b"), "--scheduler", "localhost:8786"]) == 2
     assert "tcp://HOST:8786" in capsys.readouterr().err
+    assert main(["tune", "--controller", "pid", "--dask-local", "2", "--out", str(tmp_path / "g.yaml")]) == 2
+    assert "robust tune only" in capsys.readouterr().err
+    assert not (tmp_path / "g.yaml").exists()
 
 
 def test_transport_delay_in_periods_matches_the_reference_loop():
