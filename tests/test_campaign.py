@@ -258,3 +258,26 @@ def test_transport_delay_in_periods_matches_the_reference_loop():
         assert not np.allclose(fast.torque, one.torque)
     with pytest.raises(ValueError, match="delay_periods"):
         SimSetup(base.scenario, base.params, delay_periods=0)
+
+
+def test_grid_and_corner_plants_in_order(tmp_path):
+    import itertools
+
+    from elsd.sim.corners import corners
+
+    grid = tmp_path / "grid.yaml"
+    grid.write_text("".join(v for k, v in GOOD.items() if k != "plant")
+                    + "plant: {grid: {K_d: [14, 20, 26], J_a: [0.04, 0.052]}}\n")
+    spec = load_spec(grid)
+    assert spec.samples == 6 and spec.varied == ("K_d", "J_a")
+    assert [spec.plant(i)[1] for i in range(6)] == [
+        {"K_d": k, "J_a": j} for k, j in itertools.product([14.0, 20.0, 26.0], [0.04, 0.052])]
+    (tmp_path / "corners.yaml").write_text("".join(GOOD.values()))
+    spec = load_spec(tmp_path / "corners.yaml")
+    named = corners(spec.params)
+    assert [spec.plant(i)[0] for i in range(spec.samples)] == list(named)
+    assert spec.plant(1)[1]["J_d"] == named["J_d x0.7"].J_d
+    # Monte Carlo: sample m's plant depends on (seed, m) only
+    mc = small_spec(tmp_path, batch=5, samples=12)
+    more = small_spec(tmp_path, batch=5, samples=40, name="more")
+    assert [mc.plant(m) for m in range(12)] == [more.plant(m) for m in range(12)]

@@ -1,7 +1,7 @@
 """Where batches run: `local` (this process, the numba kernel threaded over this machine's
 cores) or `dask` (a Dask distributed cluster: `pip install "elsd[dask]"`).
 
-One interface: `executor.map(fn, items)` yields (item, fn(item)) as the results come, keeping
+One interface: `executor.map(fn, items)` yields (item, fn(item, parallel)) as results come, keeping
 only a bounded number of items in flight (the items may be a lazy iterator of millions), and
 `executor.parallel` tells fn whether to thread inside itself. Results do not depend on the
 executor: fn is a pure function of its item.
