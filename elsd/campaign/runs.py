@@ -97,22 +97,26 @@ def make_task(spec, batch: int, first: int, n: int) -> Task:
                 setup.delay_periods)
 
 
-def _runs(kind, coef, plants, flags, limits, sig, dt, n_sub, delay, traces):
-    n = plants.shape[0]
-    costs = np.empty(n)
-    trips = np.empty(n, dtype=np.int64)
-    samples = np.empty(n, dtype=np.int64)
-    for a in prange(n):
-        costs[a], trips[a], samples[a] = _closed_loop(kind, coef, plants[a], flags, limits[a], sig, dt,
-                                                      n_sub, 0, delay, traces[a])
-    return costs, trips, samples
+@njit(cache=True)
+def _run(a, kind, coef, plants, flags, limits, sig, dt, n_sub, delay, traces, costs, trips, samples):
+    costs[a], trips[a], samples[a] = _closed_loop(kind, coef, plants[a], flags, limits[a], sig, dt, n_sub,
+                                                  0, delay, traces[a])
 
 
-# one source, two compilations: threads inside the kernel for the local executor (one process
-# owns the cores), none on Dask workers (the cluster's processes own them, and numba's default
-# threading layer must not be entered from several Dask threads at once)
-_runs_parallel = njit(parallel=True, cache=True)(_runs)
-_runs_serial = njit(cache=True)(_runs)
+# Two loops over the same run: threaded for the local executor (one process owns the cores),
+# plain on Dask workers (the cluster's processes own them, and numba's default threading layer
+# must not be entered from several threads of a worker at once). Two functions, not one
+# compiled twice: numba's on-disk cache keys a kernel by its name, not by parallel=.
+@njit(parallel=True, cache=True)
+def _runs_parallel(kind, coef, plants, flags, limits, sig, dt, n_sub, delay, traces, costs, trips, samples):
+    for a in prange(plants.shape[0]):
+        _run(a, kind, coef, plants, flags, limits, sig, dt, n_sub, delay, traces, costs, trips, samples)
+
+
+@njit(cache=True)
+def _runs_serial(kind, coef, plants, flags, limits, sig, dt, n_sub, delay, traces, costs, trips, samples):
+    for a in range(plants.shape[0]):
+        _run(a, kind, coef, plants, flags, limits, sig, dt, n_sub, delay, traces, costs, trips, samples)
 
 
 @lru_cache(maxsize=16)
@@ -129,9 +133,10 @@ def run_task(task: Task, parallel: bool = False) -> dict[str, np.ndarray]:
     sig = _signals(task.scenario, task.dt, task.nominal)
     n_runs, n = task.plants.shape[0], sig.shape[1]
     traces = np.empty((n_runs, TRACE_ROWS, n))
-    kernel = _runs_parallel if parallel else _runs_serial
-    costs, trips, samples = kernel(task.kind, task.coef, task.plants, task.scenario.flags, task.limits,
-                                   sig, task.dt, task.n_sub, task.delay, traces)
+    costs, trips, samples = np.empty(n_runs), np.empty(n_runs, dtype=np.int64), np.empty(n_runs, dtype=np.int64)
+    (_runs_parallel if parallel else _runs_serial)(task.kind, task.coef, task.plants, task.scenario.flags,
+                                                   task.limits, sig, task.dt, task.n_sub, task.delay, traces,
+                                                   costs, trips, samples)
     f_hz = frequency_hz(task.scenario)
     t = np.arange(n) * task.dt
     span = min(DUAL_TEN_SPAN_S, 0.5 * task.scenario.duration_s)
