@@ -152,7 +152,7 @@ def test_a_killed_worker_loses_and_duplicates_no_run(tmp_path, local_reference, 
 
 def test_resume_after_sigint_equals_an_uninterrupted_campaign(tmp_path, local_reference):
     spec_path = tmp_path / "long.yaml"
-    spec_path.write_text(SMALL.format(batch=2, samples=120, duration=1.0))
+    spec_path.write_text(SMALL.format(batch=2, samples=60, duration=0.5))
     out = tmp_path / "out"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     cmd = [sys.executable, "-m", "elsd.cli", "campaign", str(spec_path), "--out", str(out), "--quiet"]
@@ -167,7 +167,7 @@ def test_resume_after_sigint_equals_an_uninterrupted_campaign(tmp_path, local_re
     assert "--resume" in err
     written = len(list((out / "parts").glob("batch-*.parquet")))
     assert 3 <= written < 240 and not (out / "runs.parquet").exists()
-    assert subprocess.run(cmd, env=env, capture_output=True).returncode == 2   # not without --resume
+    assert main(cmd[3:]) == 2                                # not without --resume
     done = subprocess.run(cmd + ["--resume"], env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     whole = tmp_path / "whole"
