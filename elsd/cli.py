@@ -1,4 +1,4 @@
-"""`elsd` command line: tune, experiment (offline); run, demo, ctl (the daemon)."""
+"""`elsd` command line: tune, experiment, campaign (offline); run, demo, ctl (the daemon)."""
 from __future__ import annotations
 
 import argparse
@@ -84,6 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="motion feed-forward of the tuned controller (default none: the thesis' law)")
     tune.add_argument("--observer", choices=OBSERVERS, default="none",
                       help="disturbance observer of the tuned controller (default none)")
+    _executor_options(tune)
     tune.add_argument("--agents", type=_positive_int, default=20)
     tune.add_argument("--iterations", type=_positive_int, default=20)
     tune.add_argument("--seed", type=int, default=None)
@@ -108,9 +109,88 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--params", type=Path, default=None)
     exp.add_argument("--out", type=Path, required=True)
 
+    camp = sub.add_parser("campaign", help="closed-loop runs over uncertain plants, delays, scenarios "
+                                           "and gain sets (docs/campaigns.md)")
+    camp.add_argument("spec", type=Path, help="campaign spec (YAML, schema els-campaign/1)")
+    camp.add_argument("--out", type=Path, required=True, help="output folder (created; must be empty)")
+    _executor_options(camp)
+    camp.add_argument("--resume", action="store_true",
+                      help="continue an interrupted campaign in --out from the batches it wrote")
+    camp.add_argument("--quiet", action="store_true", help="no progress bar")
+
     from elsd import daemon_cli
     daemon_cli.add_commands(sub)
     return parser
+
+
+def _executor_options(parser) -> None:
+    parser.add_argument("--executor", choices=("local", "dask"), default=None,
+                        help="where the runs go: local (default: this machine's cores) or dask "
+                             "(pip install \"elsd[dask]\"); --scheduler or --dask-local imply dask")
+    parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
+                        help="a running Dask scheduler")
+    parser.add_argument("--dask-local", type=_positive_int, default=None, metavar="N",
+                        help="start a Dask LocalCluster of N worker processes on 127.0.0.1")
+
+
+def _executor(args):
+    from elsd.campaign.executors import make_executor
+    from elsd.campaign.runs import warm
+
+    name = args.executor or ("dask" if args.scheduler or args.dask_local else "local")
+    return make_executor(name, args.scheduler, args.dask_local, warm)
+
+
+def _tune_executor(args):
+    """None: the tune runs in this process (--executor local, the default); a Dask executor
+    for a robust tune that asks for one."""
+    if args.executor is None and args.scheduler is None and args.dask_local is None:
+        return None
+    executor = _executor(args)
+    if executor.name == "local":
+        executor.close()
+        return None
+    return executor
+
+
+def cmd_campaign(args) -> int:
+    import signal
+    import threading
+
+    from elsd.campaign import Interrupted, prepare, run_campaign
+    from elsd.campaign.spec import load_spec
+
+    spec = load_spec(args.spec)
+    done = prepare(spec, args.out, args.resume)     # a wrong --out is refused before any worker starts
+    executor = _executor(args)
+    bar = None
+    if not args.quiet and sys.stderr.isatty():
+        from tqdm import tqdm
+        bar = tqdm(total=spec.n_runs, desc="campaign", unit="run", file=sys.stderr)
+    # SIGINT stops between two batches (a signal inside a numba kernel would abort the batch
+    # with an unhelpful error); a second one interrupts at once
+    stop = threading.Event()
+
+    def on_sigint(signum, frame):
+        stop.set()
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        summary = run_campaign(spec, args.out, executor, progress=bar.update if bar else None, done=done,
+                               stop=stop.is_set)
+    except (Interrupted, KeyboardInterrupt) as exc:
+        print(f"elsd campaign: interrupted ({exc or 'at once'}); continue with: elsd campaign "
+              f"{args.spec} --out {args.out} --resume", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if bar is not None:
+            bar.close()
+        executor.close()
+    print((args.out / "summary.md").read_text())
+    print(f"wrote {args.out}/runs.parquet, runs.csv, summary.md, summary.json and 3 PNG plots "
+          f"({summary['runs']} runs on {summary['executor']})")
+    return 0
 
 
 def cmd_tune(args) -> int:
@@ -135,6 +215,8 @@ def cmd_tune(args) -> int:
                           + ("--scenario" if args.scenario is not None else "--method zn"))
     if args.risk is not None and not robust:
         raise ConfigError("--risk applies to a robust tune only (add --set NAME)")
+    if not robust and (args.executor, args.scheduler, args.dask_local) != (None, None, None):
+        raise ConfigError("--executor, --scheduler and --dask-local apply to a robust tune only (add --set NAME)")
     if args.risk is not None and args.risk not in RISK_MEASURES:
         raise ConfigError(f"--risk {args.risk}: unknown risk measure (one of {', '.join(RISK_MEASURES)})")
     if not 1e-5 <= args.period <= 0.1:
@@ -159,15 +241,19 @@ def cmd_tune(args) -> int:
             tuning_bounds(args.controller, bounds)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
+        executor = _tune_executor(args) if robust else None
         progress = None if args.quiet else _progress_bar(args.iterations)
         try:
             if robust:
                 try:
                     result = tune_robust(params, args.controller, args.scenario_set, args.risk or DEFAULT_RISK,
                                          args.cost, args.agents, args.iterations, args.seed, bounds,
-                                         progress, args.period, options)
+                                         progress, args.period, options, executor)
                 except ValueError as exc:       # nothing feasible found: say so, write nothing
                     raise ConfigError(f"{exc}; widen --bounds or give more --agents/--iterations") from None
+                finally:
+                    if executor is not None:
+                        executor.close()
             else:
                 result = tune_gwo(setup, args.controller, args.cost, args.agents, args.iterations,
                                   args.seed, bounds, progress)
@@ -263,7 +349,7 @@ def _tune_for_thesis_set(params, seed, out: Path):
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    handlers = {"tune": cmd_tune, "experiment": cmd_experiment}
+    handlers = {"tune": cmd_tune, "experiment": cmd_experiment, "campaign": cmd_campaign}
     try:
         if args.command in handlers:
             return handlers[args.command](args)
