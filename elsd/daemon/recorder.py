@@ -47,10 +47,11 @@ from pathlib import Path
 import can
 import numpy as np
 
-HEADER = 8     # int64: rows published, consumed, dropped; frames published, consumed, dropped;
-               # rows, frames written (in the file and flushed)
+HEADER = 10    # int64: rows published, consumed, dropped; frames published, consumed, dropped;
+               # rows, frames written (in the file and flushed); telemetry, CAN log ready
 (ROWS_PUBLISHED, ROWS_CONSUMED, ROWS_DROPPED, FRAMES_PUBLISHED, FRAMES_CONSUMED, FRAMES_DROPPED,
- ROWS_WRITTEN, FRAMES_WRITTEN) = range(HEADER)
+ ROWS_WRITTEN, FRAMES_WRITTEN, TELEMETRY_READY, CAN_LOG_READY) = range(HEADER)
+READY_SLOT = {"telemetry": TELEMETRY_READY, "can_log": CAN_LOG_READY}
 FRAME = struct.Struct("<dIBB2x8s")
 CAN_EFF_FLAG, CAN_RTR_FLAG, CAN_ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
 POLL_S = 0.01                   # the child copies new entries this often
@@ -246,6 +247,19 @@ class Recorder:
         self._closed = False
         self._final_header = None
 
+    def wait_ready(self, timeout_s: float) -> list[str]:
+        """Wait until each child has its writer open (its imports done, its file created) or has
+        died, so that a run's first rows are not offered to a ring nobody drains yet (in the
+        TCG test guest importing rerun takes longer than the ring holds). The writers still not
+        ready after timeout_s; they may yet come up, and what they miss is counted as lost."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            waiting = [kind for kind, w in self.writers.items()
+                       if not self._header[READY_SLOT[kind]] and w.process.poll() is None]
+            if not waiting or time.monotonic() > deadline:
+                return waiting
+            time.sleep(POLL_S)
+
     def post_event(self, text: str, level: str = "INFO", *, cycle: int, t_s: float) -> None:
         """To the telemetry's text log (a write to its child's stdin pipe)."""
         writer = self.writers.get("telemetry")
@@ -380,6 +394,7 @@ def telemetry_main(args) -> dict:
     local = SampleRing(channels, args.rows)
     telemetry = Telemetry(local, args.rrd, recording_id=args.recording_id, spawn=args.spawn,
                           connect=args.connect)
+    header[TELEMETRY_READY] = 1
     done = int(header[ROWS_CONSUMED])
 
     def drain() -> bool:
@@ -411,6 +426,7 @@ def can_log_main(args) -> dict:
 
     _, layout, buffer, header, rows = _open_shared(args)
     canlog = CanLog(args.can_log, channel=args.can_channel)
+    header[CAN_LOG_READY] = 1
     done = int(header[FRAMES_CONSUMED])
 
     def drain() -> bool:

@@ -177,6 +177,11 @@ class Service:
             self.recorder = _open_recorder(c, self.paths)
             self.log("recorders: " + ", ".join(f"{WRITER_NAMES[kind]} pid {w.process.pid} -> {w.file}"
                                                for kind, w in self.recorder.writers.items()))
+            start = time.monotonic()
+            late = self.recorder.wait_ready(RECORDER_READY_S)
+            self.log(f"recorders ready in {time.monotonic() - start:.1f} s" if not late else
+                     f"recorders not ready after {RECORDER_READY_S:g} s: {', '.join(late)}; what "
+                     f"they miss is counted as lost")
         drive = ElsCanDrive(self.bus, recorder=self.recorder.canlog.record
                             if self.recorder and self.recorder.canlog else None,
                             spin=c.realtime.answer_wait == "spin")
@@ -514,6 +519,8 @@ class BusUnavailable(RuntimeError):
     pass
 
 
+RECORDER_READY_S = 120.0   # the loop starts once the recorders have their files open (or died):
+                           # seconds on the host, up to a minute to import rerun in the TCG guest
 RING_S = 2.0               # the shared rings hold this long of rows and frames (the recorder
                            # drains them every 10 ms)
 MIN_FRAME_BITS = 50        # shortest classic frame: 47 bits with no data and no stuffing, + 3 IFS
