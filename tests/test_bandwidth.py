@@ -8,11 +8,11 @@ import pytest
 
 from elsd.control import ControlOptions
 from elsd.experiments import (
-    SPEED_HEADROOM, bandwidth, dual_ten_bandwidth, extra_torque, frequency_point,
+    SPEED_HEADROOM, bandwidth, closed_extra_scenario, dual_ten_bandwidth, extra_torque, frequency_point,
 )
 from elsd.metrics import sine_fit, whole_periods
 from elsd.sim.engine import SimSetup
-from elsd.sim.scenario import RATED_C, rated_sine, speed_limited_amplitude
+from elsd.sim.scenario import RATED_C, get_scenario, rated_sine, speed_limited_amplitude
 from plant_emulator.params import ConfigError, load_params
 
 P = load_params()
@@ -108,6 +108,17 @@ def test_closed_loop_extra_torque_reports_suppression_against_the_open_loop(tmp_
     data = np.loadtxt(tmp_path / "extra_torque_closed_5hz.csv", delimiter=",", skiprows=1)
     assert np.max(np.abs(data[:, 1])) == pytest.approx(closed_peak(res, "5", "stsmc_gwo"), rel=1e-6)
     assert "Closed loop, T_ref = 0" in (tmp_path / "results.md").read_text()
+
+
+@pytest.mark.parametrize("scenario_set", ["rated", "thesis"])
+def test_the_closed_loop_extra_torque_scenario_says_what_it_runs_once(scenario_set):
+    base = get_scenario(f"{scenario_set}-extra-10hz")
+    closed = closed_extra_scenario(base, scenario_set)
+    assert closed.loading_enabled and closed.limits == (scenario_set == "rated")
+    assert closed.name == f"{scenario_set}-extra-closed-10hz"
+    # the plot title: "closed loop, T_ref = 0, actuator follows ...", T_ref named once
+    assert closed.description.startswith("closed loop, T_ref = 0, actuator follows")
+    assert closed.description.count("T_ref") == 1 and "U_d" not in closed.description
 
 
 def closed_peak(res, f, label):

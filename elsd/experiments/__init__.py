@@ -78,6 +78,14 @@ def tracking(run: Run, dt: float) -> dict:
     return tripped(run) or {"iae": iae(run.error, dt), "max_abs_error": max_abs(run.error)}
 
 
+def closed_extra_scenario(base, scenario_set: str):
+    """The open-loop extra-torque scenario `base` with the loading loop on and T_ref = 0 (limits
+    and protections as the set has them)."""
+    return base.with_(loading_enabled=True, torque=Step(0.0), limits=scenario_set == "rated",
+                      name=base.name.replace("-extra-", "-extra-closed-"),
+                      description=base.description.replace("open loop, U_d = 0", "closed loop"))
+
+
 def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 1e-3,
                  controllers: Controllers | None = None,
                  plants: dict[str, PlantParams] | None = None) -> dict:
@@ -107,9 +115,7 @@ def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 
         peaks = {k: max_abs(v) for k, v in parts.items()}
         results[str(f)] = {f"{k}_peak_nm": v for k, v in peaks.items()}
         rows.append([f"{f} Hz", peaks["motion"], peaks["friction"], peaks["disturbance"], peaks["total"]])
-        closed = base.with_(loading_enabled=True, torque=Step(0.0), limits=scenario_set == "rated",
-                            name=f"{scenario_set}-extra-closed-{f}hz",
-                            description=f"closed loop, T_ref = 0, {base.description.split(', ', 2)[-1]}")
+        closed = closed_extra_scenario(base, scenario_set)
         closed_series = {}
         results[str(f)]["closed_loop"] = {}
         open_peaks = {name: peaks["total"] if plant is params else max_abs(torque(plant))
