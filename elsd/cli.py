@@ -103,7 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="scenario set: within ratings (default) or the thesis' idealized one")
     exp.add_argument("--gains-dir", type=Path, default=None,
                      help="folder with stsmc_gwo.yaml, pid_gwo.yaml, pid_zn.yaml "
-                          "(default: the shipped files for --set rated; tuned now for --set thesis)")
+                          "(default: the shipped files for --set rated; tuned now for --set thesis, "
+                          "except extra-torque's closed loop, which runs the shipped files)")
     exp.add_argument("--seed", type=int, default=1, help="GWO seed when tuning for --set thesis")
     exp.add_argument("--params", type=Path, default=None)
     exp.add_argument("--out", type=Path, required=True)
@@ -208,7 +209,7 @@ def _progress_bar(iterations: int):
 
 
 def cmd_experiment(args) -> int:
-    from elsd.experiments import EXPERIMENTS, check_set
+    from elsd.experiments import EXPERIMENTS, check_set, compensation_both_ways
     from elsd.output_paths import check_output_dir
     from plant_emulator.params import load_params
 
@@ -217,8 +218,10 @@ def cmd_experiment(args) -> int:
     check_output_dir(args.out, "--out")
     fn = EXPERIMENTS[args.name]
     if args.name == "extra-torque":
+        # the closed loop runs the --gains-dir files (default: the shipped ones), compensation off and on
+        controllers = None if args.gains_dir is None else compensation_both_ways(_load_gain_files(args.gains_dir))
         args.out.mkdir(parents=True, exist_ok=True)
-        fn(params, args.scenario_set, args.out)
+        fn(params, args.scenario_set, args.out, controllers=controllers)
     elif args.gains_dir is None and args.scenario_set == "thesis":
         args.out.mkdir(parents=True, exist_ok=True)
         fn(params, _tune_for_thesis_set(params, args.seed, args.out), args.scenario_set, args.out)

@@ -2,13 +2,15 @@
 small runs of the experiments (the full ones run from the CLI only)."""
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from elsd.control import ControlOptions
 from elsd.experiments import (
-    SPEED_HEADROOM, bandwidth, closed_extra_scenario, dual_ten_bandwidth, extra_torque, frequency_point,
+    SPEED_HEADROOM, bandwidth, closed_extra_scenario, compensation_both_ways, dual_ten_bandwidth,
+    extra_torque, frequency_point,
 )
 from elsd.metrics import sine_fit, whole_periods
 from elsd.sim.engine import SimSetup
@@ -132,3 +134,34 @@ def test_the_cli_refuses_bandwidth_on_the_thesis_set_with_one_line(tmp_path, cap
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "only the rated set" in err[0]
     assert not (tmp_path / "o").exists()                # refused before any work
+
+
+def test_compensation_both_ways_keeps_each_files_switches_and_adds_the_other_compensation():
+    both = compensation_both_ways({"stsmc_gwo": STSMC, "pid_gwo": (*PID, ControlOptions("motion", "eso"))})
+    assert list(both) == ["stsmc_gwo", "stsmc_gwo+motion", "pid_gwo", "pid_gwo+none"]
+    assert both["stsmc_gwo"][2] == ControlOptions() and both["stsmc_gwo+motion"][2] == ControlOptions("motion")
+    assert both["pid_gwo+none"][2] == ControlOptions("none", "eso")
+    assert both["pid_gwo+none"][:2] == PID
+
+
+def test_the_cli_runs_extra_torques_closed_loop_on_the_gains_dir_files(tmp_path, monkeypatch, capsys):
+    """`--gains-dir` was ignored by extra-torque (its closed loop always ran the shipped files)."""
+    from elsd import experiments
+    from elsd.cli import main
+    from elsd.gains import load_gain_file
+
+    seen = {}
+
+    def fake_extra_torque(params, scenario_set, out, controllers=None):
+        seen["controllers"] = controllers
+        (out / "results.md").write_text("stub\n")
+    monkeypatch.setitem(experiments.EXPERIMENTS, "extra-torque", fake_extra_torque)
+    gains_dir = Path(experiments.__file__).parent.parent / "data" / "gains" / "nominal"
+    assert main(["experiment", "extra-torque", "--gains-dir", str(gains_dir), "--out", str(tmp_path / "o")]) == 0
+    nominal_stsmc = load_gain_file(gains_dir / "stsmc_gwo.yaml")
+    assert seen["controllers"]["stsmc_gwo"][1] == nominal_stsmc.gains
+    assert seen["controllers"]["stsmc_gwo+motion"][2].compensation == "motion"
+    assert set(seen["controllers"]) == {"stsmc_gwo", "stsmc_gwo+motion", "pid_gwo", "pid_gwo+motion",
+                                        "pid_zn", "pid_zn+motion"}
+    assert main(["experiment", "extra-torque", "--out", str(tmp_path / "p")]) == 0
+    assert seen["controllers"] is None                   # the default: the shipped files

@@ -43,18 +43,26 @@ def configured(setup: SimSetup, entry: tuple) -> tuple[SimSetup, str, dict]:
     return (replace(setup, options=options[0]) if options else setup), kind, gains
 
 
-def shipped_controllers() -> Controllers:
-    """The shipped gain files with their own switches, and each also with motion compensation
-    switched the other way (the compensation off/on comparison)."""
-    from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
+def compensation_both_ways(controllers: Controllers) -> Controllers:
+    """Each controller with its own switches, and also with motion compensation switched the
+    other way (the compensation off/on comparison): {"pid_gwo": ..., "pid_gwo+none": ...}."""
+    from elsd.control import ControlOptions
 
     out: Controllers = {}
-    for name in DEFAULT_GAIN_FILES:
-        gf = load_gain_file(default_gain_path(name))
-        other = "none" if gf.options.compensation != "none" else "motion"
-        out[name] = (gf.controller, gf.gains, gf.options)
-        out[f"{name}+{other}"] = (gf.controller, gf.gains, replace(gf.options, compensation=other))
+    for name, (kind, gains, *options) in controllers.items():
+        own = options[0] if options else ControlOptions()
+        other = "none" if own.compensation != "none" else "motion"
+        out[name] = (kind, gains, own)
+        out[f"{name}+{other}"] = (kind, gains, replace(own, compensation=other))
     return out
+
+
+def shipped_controllers() -> Controllers:
+    """The shipped gain files with their own switches, each also with compensation switched."""
+    from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
+
+    files = {name: load_gain_file(default_gain_path(name)) for name in DEFAULT_GAIN_FILES}
+    return compensation_both_ways({name: (gf.controller, gf.gains, gf.options) for name, gf in files.items()})
 
 
 def tripped(run: Run) -> dict | None:
