@@ -147,7 +147,7 @@ def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 
         write_csv(out / f"extra_torque_{f}hz.csv", {"t_s": t, **{f"{k}_nm": v for k, v in parts.items()}})
         write_csv(out / f"extra_torque_closed_{f}hz.csv",
                   {"t_s": t, **{f"torque_{k}_nm": padded(r.torque, n) for k, r in closed_series.items()}})
-        plot(out / f"extra_torque_{f}hz.png", t, parts, f"Extra torque, U_d = 0, {base.description}",
+        plot(out / f"extra_torque_{f}hz.png", t, parts, f"Extra torque, {base.description}",
              "shaft torque [N.m]", t_max=3.0)
         plot(out / f"extra_torque_closed_{f}hz.png", t,
              {"open loop": total, **{display(k): padded(r.torque, n) for k, r in closed_series.items()}},
