@@ -43,18 +43,26 @@ def configured(setup: SimSetup, entry: tuple) -> tuple[SimSetup, str, dict]:
     return (replace(setup, options=options[0]) if options else setup), kind, gains
 
 
-def shipped_controllers() -> Controllers:
-    """The shipped gain files with their own switches, and each also with motion compensation
-    switched the other way (the compensation off/on comparison)."""
-    from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
+def compensation_both_ways(controllers: Controllers) -> Controllers:
+    """Each controller with its own switches, and also with motion compensation switched the
+    other way (the compensation off/on comparison): {"pid_gwo": ..., "pid_gwo+none": ...}."""
+    from elsd.control import ControlOptions
 
     out: Controllers = {}
-    for name in DEFAULT_GAIN_FILES:
-        gf = load_gain_file(default_gain_path(name))
-        other = "none" if gf.options.compensation != "none" else "motion"
-        out[name] = (gf.controller, gf.gains, gf.options)
-        out[f"{name}+{other}"] = (gf.controller, gf.gains, replace(gf.options, compensation=other))
+    for name, (kind, gains, *options) in controllers.items():
+        own = options[0] if options else ControlOptions()
+        other = "none" if own.compensation != "none" else "motion"
+        out[name] = (kind, gains, own)
+        out[f"{name}+{other}"] = (kind, gains, replace(own, compensation=other))
     return out
+
+
+def shipped_controllers() -> Controllers:
+    """The shipped gain files with their own switches, each also with compensation switched."""
+    from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
+
+    files = {name: load_gain_file(default_gain_path(name)) for name in DEFAULT_GAIN_FILES}
+    return compensation_both_ways({name: (gf.controller, gf.gains, gf.options) for name, gf in files.items()})
 
 
 def tripped(run: Run) -> dict | None:
@@ -76,6 +84,14 @@ def padded(y: np.ndarray, n: int) -> np.ndarray:
 def tracking(run: Run, dt: float) -> dict:
     """IAE and max |e| of a run, or its trip."""
     return tripped(run) or {"iae": iae(run.error, dt), "max_abs_error": max_abs(run.error)}
+
+
+def closed_extra_scenario(base, scenario_set: str):
+    """The open-loop extra-torque scenario `base` with the loading loop on and T_ref = 0 (limits
+    and protections as the set has them)."""
+    return base.with_(loading_enabled=True, torque=Step(0.0), limits=scenario_set == "rated",
+                      name=base.name.replace("-extra-", "-extra-closed-"),
+                      description=base.description.replace("open loop, U_d = 0", "closed loop"))
 
 
 def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 1e-3,
@@ -107,9 +123,7 @@ def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 
         peaks = {k: max_abs(v) for k, v in parts.items()}
         results[str(f)] = {f"{k}_peak_nm": v for k, v in peaks.items()}
         rows.append([f"{f} Hz", peaks["motion"], peaks["friction"], peaks["disturbance"], peaks["total"]])
-        closed = base.with_(loading_enabled=True, torque=Step(0.0), limits=scenario_set == "rated",
-                            name=f"{scenario_set}-extra-closed-{f}hz",
-                            description=f"closed loop, T_ref = 0, {base.description.split(', ', 2)[-1]}")
+        closed = closed_extra_scenario(base, scenario_set)
         closed_series = {}
         results[str(f)]["closed_loop"] = {}
         open_peaks = {name: peaks["total"] if plant is params else max_abs(torque(plant))
@@ -133,7 +147,7 @@ def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 
         write_csv(out / f"extra_torque_{f}hz.csv", {"t_s": t, **{f"{k}_nm": v for k, v in parts.items()}})
         write_csv(out / f"extra_torque_closed_{f}hz.csv",
                   {"t_s": t, **{f"torque_{k}_nm": padded(r.torque, n) for k, r in closed_series.items()}})
-        plot(out / f"extra_torque_{f}hz.png", t, parts, f"Extra torque, U_d = 0, {base.description}",
+        plot(out / f"extra_torque_{f}hz.png", t, parts, f"Extra torque, {base.description}",
              "shaft torque [N.m]", t_max=3.0)
         plot(out / f"extra_torque_closed_{f}hz.png", t,
              {"open loop": total, **{display(k): padded(r.torque, n) for k, r in closed_series.items()}},
