@@ -259,6 +259,22 @@ def test_torque_beyond_the_limit_faults():
     assert_safe_stop(loop, drive, Fault.OVERTORQUE, k=k)
 
 
+@pytest.mark.parametrize("fault", [Fault.OVERTORQUE, Fault.DRIVE_FAULT], ids=lambda f: f.name)
+def test_faults_against_the_command_cut_it_at_once_and_hold_the_actuator(fault):
+    # no ramp from the command that pushed |T| over its limit (issue 10): the next SYNC carries
+    # U_d = 0 with enable = 0, and its ACT_CMD tells the actuator to hold where it is
+    drive = BenchDrive()
+    loop, k = running(drive)
+    if fault is Fault.OVERTORQUE:
+        drive.torque_override = 151.0
+    else:
+        drive.drive_fault = True
+    after = assert_safe_stop(loop, drive, fault, k=k)
+    fault_cycle = loop.transitions[-1].cycle
+    assert after[-1][0] == fault_cycle + 1 and after[-1][1:3] == (0.0, False)
+    assert drive.act[fault_cycle + 1][2] is False, "the actuator holds"
+
+
 def test_nan_torque_faults():
     drive = BenchDrive()
     loop, k = running(drive)

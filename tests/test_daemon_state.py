@@ -6,7 +6,8 @@ import math
 import pytest
 
 from elsd.daemon.state import (
-    DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULTED, Event, Fault, Limits, State, ramp_command,
+    DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULTED, Command, DriveOutput, Event, Fault, Limits, Response,
+    State, drive_output, ramp_command,
     supervise, transition,
 )
 
@@ -117,9 +118,39 @@ def test_measurements_are_not_checked_while_no_sync_is_due(state):
     assert check(state, torque_age=10_000, drive_state=DRIVE_FAULTED) is None
 
 
-def test_estops_and_exceptions_disable_at_once_every_other_fault_ramps():
+# This replaces test_estops_and_exceptions_disable_at_once_every_other_fault_ramps, whose set
+# {ESTOP_RECEIVED, ESTOP_OPERATOR, INTERNAL} was the old one-ramp-for-all behaviour (issue 10:
+# the ramp from the command that caused an over-torque drove |T| to the sensor's clamp). Its
+# e-stops and exception still disable at once; the faults against the command now do too.
+def test_each_fault_declares_its_response_estops_exceptions_and_faults_against_the_command_cut():
     at_once = {f for f in Fault if not f.ramp}
-    assert at_once == {Fault.ESTOP_RECEIVED, Fault.ESTOP_OPERATOR, Fault.INTERNAL}
+    assert {Fault.ESTOP_RECEIVED, Fault.ESTOP_OPERATOR, Fault.INTERNAL} <= at_once
+    assert at_once == {Fault.ESTOP_RECEIVED, Fault.ESTOP_OPERATOR, Fault.INTERNAL, Fault.OVERTORQUE,
+                       Fault.COMMAND_LIMIT, Fault.NOT_FINITE, Fault.DRIVE_FAULT}
+    assert all(f.ramp == (f.response is Response.RAMP) for f in Fault)
+
+
+@pytest.mark.parametrize("ramp_done", [False, True])
+@pytest.mark.parametrize("fault", [None, *Fault], ids=lambda f: getattr(f, "name", str(f)))
+@pytest.mark.parametrize("state", list(State), ids=lambda s: s.name)
+def test_drive_output_over_every_state_and_fault(state, fault, ramp_done):
+    out = drive_output(state, fault, ramp_done)
+    if state is State.IDLE:
+        assert out == DriveOutput(Command.NONE, False, False)
+    elif state is State.ARMED:              # the drive stays disabled until RUNNING
+        assert out == DriveOutput(Command.ZERO, False, True)
+    elif state is State.RUNNING:
+        assert out == DriveOutput(Command.CONTROL, True, True)
+    elif state is State.FAULT and fault is not None and not fault.ramp:
+        # cut: no ramp from the last command, the drive off and the actuator held at once
+        assert out == DriveOutput(Command.NONE, False, False)
+    elif ramp_done:
+        assert out == DriveOutput(Command.NONE, False, False)
+    else:                                   # STOPPING, or a ramping fault: ramp, then disable
+        assert out == DriveOutput(Command.RAMP, True, True)
+    assert out.enable <= (out.command is not Command.NONE), "never enabled without a SYNC"
+    if state is State.FAULT:
+        assert out.command in (Command.RAMP, Command.NONE), "a fault never lets the controller act"
 
 
 def test_estop_reason_codes_exist_in_the_dbc():

@@ -44,8 +44,8 @@ from elsd.control import Controller
 from elsd.daemon import reload as gain_reload
 from elsd.daemon.drive import Drive, Measurement
 from elsd.daemon.state import (
-    ARM_STEADY_CYCLES, ARM_TIMEOUT_S, DRIVE_DISABLED, DRIVE_FAULTED, Event, Fault, Limits, State, Transition,
-    ramp_command, supervise, transition,
+    ARM_STEADY_CYCLES, ARM_TIMEOUT_S, DRIVE_DISABLED, DRIVE_FAULTED, Command, Event, Fault, Limits, State,
+    Transition, drive_output, ramp_command, supervise, transition,
 )
 from elsd.rt import LoopStats
 from elsd.sim.scenario import SIG_DDT_REF, SIG_DT_REF, SIG_OMEGA_REF, SIG_T_REF, SIG_THETA_REF
@@ -393,7 +393,10 @@ class ControlLoop:
         if not self._transition(cycle, Event.FAULT, fault.text, detail):
             return
         self.fault = fault
-        if fault.ramp and self.sync_active and not self.disabling:
+        # the fault's declared response (state.Response): ramp, or cut at once with the
+        # actuator held (_disable_now: the next ACT_CMD carries ACT_ENABLE = 0)
+        ramps = drive_output(State.FAULT, fault, ramp_done=False).command is Command.RAMP
+        if ramps and self.sync_active and not self.disabling:
             if not math.isfinite(self.u_cmd) or abs(self.u_cmd) > self.limits.command_max_v:
                 self.u_cmd = 0.0
             self._start_ramp(cycle)

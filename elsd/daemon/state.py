@@ -14,9 +14,10 @@ What each state means for the drive (the loop does it, `drive_output` says it):
 - RUNNING: the controller's command, the profile's references. The drive enables on the first
   SYNC of RUNNING: els.dbc allows a drive to enable only while the HEARTBEAT says RUNNING, and
   the HEARTBEAT goes out at once on the change of state, ahead of that SYNC.
-- STOPPING and FAULT: the command ramps linearly from its last value to zero over
-  supervisor.ramp_down_s, then one SYNC with enable = 0 and the SYNC stops; a fault whose
-  `ramp` is False (an e-stop, an exception in the loop) disables at once.
+- STOPPING: the command ramps linearly from its last value to zero over supervisor.ramp_down_s,
+  then one SYNC with enable = 0 and the SYNC stops.
+- FAULT: the fault's declared `Response` (RAMP as STOPPING, or CUT: U_d = 0 and enable = 0 in
+  the next SYNC, the actuator held, then the SYNC stops); docs/reliability.md tables them.
 """
 from __future__ import annotations
 
@@ -104,27 +105,87 @@ def format_detail(detail: object) -> str:
     return str(detail)
 
 
+class Response(enum.Enum):
+    """What a fault does to the loading drive's command and enable, and to the actuator.
+
+    RAMP: the command ramps linearly from its last value to zero over supervisor.ramp_down_s,
+    then one SYNC disables the drive; the actuator keeps its last reference meanwhile. For a
+    fault that says nothing against the last command (the torque went missing, the bus failed
+    once): the command was holding the shaft twist, and ramping it off releases the twist more
+    gently than a step.
+    CUT: the next SYNC carries U_d = 0 and enable = 0, and the actuator is told to hold where it
+    is (ACT_ENABLE = 0). For a fault that says the last command is wrong or cannot act: the
+    torque beyond its limit (that command pushed it there; ramping from it kept pushing for the
+    whole ramp), a command beyond its limit or not finite, the drive faulted (its own overspeed,
+    watchdog: it has zeroed its output already), an e-stop, an exception. Keeping the drive
+    enabled at U_d = 0 would buy nothing: in the model (plant_emulator/model.py) the drive's
+    torque is K_d U_d, zero either way, and the motor coasts on the shaft spring in both cases;
+    holding the actuator stops it twisting the shaft further. docs/reliability.md has the table.
+    """
+    RAMP = "ramp"
+    CUT = "cut"
+
+
 class Fault(enum.Enum):
-    """Why the supervisor (or the loop) faulted. ramp: ramp the command down before disabling.
+    """Why the supervisor (or the loop) faulted, and the response it declares.
 
     ESTOP_REASON is the REASON code an ESTOP_ELSD frame carries for it (els.dbc VAL_ table)."""
 
-    TORQUE_TIMEOUT = ("no valid TORQUE frame", True, 2)
-    OVERTORQUE = ("|T| beyond the torque limit", True, 4)
-    SENSOR_FAULT = ("torque sensor reports a fault", True, 6)
-    COMMAND_LIMIT = ("|U_d| beyond the command limit", True, 9)
-    NOT_FINITE = ("NaN or infinite value in the loop", True, 9)
-    DRIVE_FAULT = ("loading drive reports a fault", True, 5)
-    DRIVE_NOT_READY = ("loading drive did not enable", True, 2)
-    ESTOP_RECEIVED = ("ESTOP frame received", False, 1)
-    ESTOP_OPERATOR = ("operator e-stop", False, 1)
-    BUS_ERROR = ("CAN send failed", True, 7)
-    INTERNAL = ("exception in the control loop", False, 9)
+    TORQUE_TIMEOUT = ("no valid TORQUE frame", Response.RAMP, 2)
+    OVERTORQUE = ("|T| beyond the torque limit", Response.CUT, 4)
+    SENSOR_FAULT = ("torque sensor reports a fault", Response.RAMP, 6)
+    COMMAND_LIMIT = ("|U_d| beyond the command limit", Response.CUT, 9)
+    NOT_FINITE = ("NaN or infinite value in the loop", Response.CUT, 9)
+    DRIVE_FAULT = ("loading drive reports a fault", Response.CUT, 5)
+    DRIVE_NOT_READY = ("loading drive did not enable", Response.RAMP, 2)
+    ESTOP_RECEIVED = ("ESTOP frame received", Response.CUT, 1)
+    ESTOP_OPERATOR = ("operator e-stop", Response.CUT, 1)
+    BUS_ERROR = ("CAN send failed", Response.RAMP, 7)
+    INTERNAL = ("exception in the control loop", Response.CUT, 9)
 
-    def __init__(self, text: str, ramp: bool, estop_reason: int):
+    def __init__(self, text: str, response: Response, estop_reason: int):
         self.text = text
-        self.ramp = ramp
+        self.response = response
         self.estop_reason = estop_reason
+
+    @property
+    def ramp(self) -> bool:
+        return self.response is Response.RAMP
+
+
+class Command(enum.Enum):
+    """Where the SYNC's U_d comes from."""
+    NONE = "no SYNC"                # IDLE, and FAULT/STOPPING once the drive is disabled
+    ZERO = "zero"
+    CONTROL = "the controller"
+    RAMP = "the ramp to zero"
+
+
+@dataclass(frozen=True)
+class DriveOutput:
+    """What the drive and the actuator are commanded in one period."""
+    command: Command
+    enable: bool            # SYNC.DRIVE_ENABLE
+    actuator_follows: bool  # ACT_CMD.ACT_ENABLE: the actuator follows the references (else holds)
+
+
+def drive_output(state: State, fault: Fault | None, ramp_done: bool) -> DriveOutput:
+    """The drive's and the actuator's command in `state` (FAULT: after `fault`).
+
+    ramp_done: STOPPING or a ramping fault has brought the command to zero and sent the
+    disabling SYNC. ARMED commands zero with the drive disabled while the actuator moves to the
+    profile's start; the loop holds the actuator until its position is known."""
+    if state is State.IDLE:
+        return DriveOutput(Command.NONE, False, False)
+    if state is State.ARMED:
+        return DriveOutput(Command.ZERO, False, True)
+    if state is State.RUNNING:
+        return DriveOutput(Command.CONTROL, True, True)
+    if state is State.FAULT and fault is not None and fault.response is Response.CUT:
+        return DriveOutput(Command.NONE, False, False)
+    if ramp_done:
+        return DriveOutput(Command.NONE, False, False)
+    return DriveOutput(Command.RAMP, True, True)
 
 
 @dataclass(frozen=True)
