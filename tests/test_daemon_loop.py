@@ -109,7 +109,7 @@ def make_loop(drive, controller="stsmc", gains=GAINS.gains, u_max=PARAMS.U_d_max
               options=ControlOptions()):
     ctrl = Controller(controller, gains, PARAMS.loading_model(), u_max, DT, options=options,
                       actuator=actuator_model(PARAMS))
-    return ControlLoop(drive, ctrl, LIMITS, DT, RAMP_S, 0.5, "gains.yaml")
+    return ControlLoop(drive, ctrl, LIMITS, DT, RAMP_S, 0.5, "gains.yaml", PARAMS.N)
 
 
 def profile(name="rated-sine-1hz", duration_s=0.5):
@@ -259,20 +259,33 @@ def test_torque_beyond_the_limit_faults():
     assert_safe_stop(loop, drive, Fault.OVERTORQUE, k=k)
 
 
-@pytest.mark.parametrize("fault", [Fault.OVERTORQUE, Fault.DRIVE_FAULT], ids=lambda f: f.name)
-def test_faults_against_the_command_cut_it_at_once_and_hold_the_actuator(fault):
-    # no ramp from the command that pushed |T| over its limit (issue 10): the next SYNC carries
-    # U_d = 0 with enable = 0, and its ACT_CMD tells the actuator to hold where it is
+def test_a_drive_fault_disables_at_once_and_the_actuator_follows_the_coasting_motor():
+    # the drive has zeroed its own output (overspeed, watchdog): no ramp, every SYNC from the
+    # next one on carries U_d = 0 with enable = 0; the actuator's speed reference is the motor's
+    # over N until the motor is at rest, then the last ACT_CMD tells it to hold
     drive = BenchDrive()
     loop, k = running(drive)
-    if fault is Fault.OVERTORQUE:
-        drive.torque_override = 151.0
-    else:
-        drive.drive_fault = True
-    after = assert_safe_stop(loop, drive, fault, k=k)
+    drive.drive_fault = True
+    after = assert_safe_stop(loop, drive, Fault.DRIVE_FAULT, k=k)
     fault_cycle = loop.transitions[-1].cycle
-    assert after[-1][0] == fault_cycle + 1 and after[-1][1:3] == (0.0, False)
-    assert drive.act[fault_cycle + 1][2] is False, "the actuator holds"
+    follow = [s for s in after if s[0] > fault_cycle]
+    assert all(s[1:3] == (0.0, False) for s in follow)
+    acts = [drive.act[c] for c, *_ in follow]
+    assert acts[-1][2] is False and all(a[2] for a in acts[:-1]), "follows, then holds"
+
+
+def test_an_overtorque_unloads_under_control_the_actuator_held_then_disables():
+    # not the last command ramped (issue 10): the controller on a torque reference ramped from
+    # the measured torque to zero over ramp_down_s, then the disabling SYNC
+    drive = BenchDrive()
+    loop, k = running(drive)
+    drive.torque_override = 151.0
+    after = assert_safe_stop(loop, drive, Fault.OVERTORQUE, k=k)
+    fault_cycle = loop.transitions[-1].cycle
+    unload = [s for s in after if s[0] > fault_cycle]
+    n = round(RAMP_S / DT)
+    assert len(unload) == n + 1 and all(s[2] for s in unload[:n]), "enabled through the unload"
+    assert all(drive.act[c][2] is False for c, *_ in unload), "the actuator holds"
 
 
 def test_nan_torque_faults():

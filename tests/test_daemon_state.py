@@ -7,8 +7,7 @@ import pytest
 
 from elsd.daemon.state import (
     DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULTED, Command, DriveOutput, Event, Fault, Limits, Response,
-    State, drive_output, ramp_command,
-    supervise, transition,
+    State, drive_output, ramp_command, supervise, transition,
 )
 
 LIMITS = Limits(torque_max_nm=150.0, command_max_v=150.0, torque_timeout_periods=3)
@@ -125,32 +124,42 @@ def test_measurements_are_not_checked_while_no_sync_is_due(state):
 def test_each_fault_declares_its_response_estops_exceptions_and_faults_against_the_command_cut():
     at_once = {f for f in Fault if not f.ramp}
     assert {Fault.ESTOP_RECEIVED, Fault.ESTOP_OPERATOR, Fault.INTERNAL} <= at_once
-    assert at_once == {Fault.ESTOP_RECEIVED, Fault.ESTOP_OPERATOR, Fault.INTERNAL, Fault.OVERTORQUE,
+    assert at_once == {Fault.ESTOP_RECEIVED, Fault.ESTOP_OPERATOR, Fault.INTERNAL,
                        Fault.COMMAND_LIMIT, Fault.NOT_FINITE, Fault.DRIVE_FAULT}
-    assert all(f.ramp == (f.response is Response.RAMP) for f in Fault)
+    assert {f for f in Fault if f.response is Response.UNLOAD} == {Fault.OVERTORQUE}
+    assert {f for f in Fault if f.response is Response.FOLLOW} == {Fault.DRIVE_FAULT}
+    assert all(f.ramp == (f.response in (Response.RAMP, Response.UNLOAD)) for f in Fault)
 
 
+@pytest.mark.parametrize("controlling", [False, True])
 @pytest.mark.parametrize("ramp_done", [False, True])
 @pytest.mark.parametrize("fault", [None, *Fault], ids=lambda f: getattr(f, "name", str(f)))
 @pytest.mark.parametrize("state", list(State), ids=lambda s: s.name)
-def test_drive_output_over_every_state_and_fault(state, fault, ramp_done):
-    out = drive_output(state, fault, ramp_done)
+def test_drive_output_over_every_state_and_fault(state, fault, ramp_done, controlling):
+    out = drive_output(state, fault, ramp_done, controlling)
+    response = fault.response if state is State.FAULT and fault is not None else Response.RAMP
     if state is State.IDLE:
         assert out == DriveOutput(Command.NONE, False, False)
     elif state is State.ARMED:              # the drive stays disabled until RUNNING
         assert out == DriveOutput(Command.ZERO, False, True)
     elif state is State.RUNNING:
         assert out == DriveOutput(Command.CONTROL, True, True)
-    elif state is State.FAULT and fault is not None and not fault.ramp:
+    elif response is Response.CUT or ramp_done:
         # cut: no ramp from the last command, the drive off and the actuator held at once
         assert out == DriveOutput(Command.NONE, False, False)
-    elif ramp_done:
-        assert out == DriveOutput(Command.NONE, False, False)
-    else:                                   # STOPPING, or a ramping fault: ramp, then disable
+    elif response is Response.UNLOAD and controlling:
+        # the torque loop stays closed on a reference ramped to zero, the actuator held
+        assert out == DriveOutput(Command.UNLOAD, True, False)
+    elif response is Response.FOLLOW:
+        # the faulted drive off at once, the SYNC goes on, the actuator follows the motor
+        assert out == DriveOutput(Command.ZERO, False, True)
+    else:                                   # STOPPING, a ramping fault, an over-torque outside RUNNING
         assert out == DriveOutput(Command.RAMP, True, True)
     assert out.enable <= (out.command is not Command.NONE), "never enabled without a SYNC"
     if state is State.FAULT:
-        assert out.command in (Command.RAMP, Command.NONE), "a fault never lets the controller act"
+        assert out.command is not Command.CONTROL, "a fault never lets the profile's control act"
+        if fault is not None and not fault.ramp:
+            assert not out.enable, "a fault against the command or the drive disables at once"
 
 
 def test_estop_reason_codes_exist_in_the_dbc():

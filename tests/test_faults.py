@@ -427,3 +427,90 @@ def test_a_start_after_a_stop_at_the_crest_of_the_profile_runs_without_overtorqu
         time.sleep(1.0)
         status = rig.ctl("status")
     assert status["state"] == "RUNNING", status
+
+
+# --- the torque after an over-torque or an overspeed fault ------------------------------------
+#
+# The response to a fault detected on the sample of SYNC(k) rides on SYNC(k + 1): the samples at
+# SYNC(k + 1) and SYNC(k + 2) still carry the motion the commands sent before the fault gave the
+# shaft (IN_FLIGHT). They may rise past the torque at detection by what its rate before the
+# fault carries over those two periods, and 10 % for a change of that rate in between (the
+# emulator's drive trips on its own between two samples); every later sample stays at or below it.
+
+PROBE_S = 0.6          # > one period of the motor-on-shaft ring (2.43 Hz: 0.41 s), drive disabled
+IN_FLIGHT = 2
+
+
+def params_file(path: Path, **values) -> Path:
+    """The shipped els-params/1 file with `values` (name: value) changed."""
+    import yaml
+    from plant_emulator.params import DEFAULT_PATH
+    doc = yaml.safe_load(DEFAULT_PATH.read_text())
+    for group in doc.values():
+        if isinstance(group, dict):
+            for name in values.keys() & group.keys():
+                group[name]["value"] = values[name]
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def torque_around_the_fault(rig: Rig, probe_s: float) -> tuple[list[float], list[float], dict]:
+    """|T| on the bus up to the sample the daemon faulted on, and every |T| after it: the
+    daemon's own SYNCs up to the disable, then probe SYNCs (DRIVE_ENABLE = 0) from this process
+    for probe_s, so the torque sensor keeps answering while the shaft settles."""
+    tx = Transmitter()
+    deadline = time.monotonic() + probe_s
+    cycle = 60000
+    while time.monotonic() < deadline:
+        rig.send(tx.encode("SYNC", {"CYCLE": cycle, "DRIVE_MODE": 0, "DRIVE_ENABLE": 0, "U_D": 0.0}))
+        cycle += 1
+        time.sleep(rig.period_s)
+    time.sleep(0.1)
+    stop_process(rig.daemon)
+    summary = rig.summary()
+    fault_cycle = fault_transition(summary)["cycle"]
+    # bus order: the torque the daemon decided on is the last one before SYNC(fault_cycle + 1)
+    before, after, seen = [], [], False
+    for r in rig.sniffer.records():
+        if r.name == "SYNC" and r.signals["CYCLE"] == fault_cycle + 1:
+            seen = True
+        elif r.name == "TORQUE":
+            (after if seen else before).append(abs(r.signals["T_S"]))
+    assert seen and len(before) >= 2 and len(after) > probe_s / rig.period_s / 2
+    return before, after, summary
+
+
+def assert_bounded_by_the_torque_at_detection(name: str, before: list[float], after: list[float]) -> None:
+    at_detection, rate = before[-1], max(0.0, before[-1] - before[-2])
+    report(name, {"at_detection_nm": at_detection, "rise_per_period_nm": rate,
+                  "in_flight_nm": after[:IN_FLIGHT], "max_after_in_flight_nm": max(after[IN_FLIGHT:]),
+                  "samples_after": len(after)})
+    assert max(after[:IN_FLIGHT]) <= 1.1 * at_detection + IN_FLIGHT * rate, (at_detection, rate, after[:IN_FLIGHT])
+    assert max(after[IN_FLIGHT:]) <= at_detection, (at_detection, after)
+
+
+def test_after_an_overtorque_fault_the_torque_never_exceeds_its_value_at_detection(tmp_path, bus):
+    # the daemon's torque limit at 60 N.m (T_rated 40 N.m x 1.5), the rated sine asks for 100
+    daemon_params = params_file(tmp_path / "daemon_params.yaml", T_rated=40.0)
+    with Rig(tmp_path, bus) as rig:
+        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", "30",
+                         config={"plant_params": str(daemon_params)})
+        rig.wait_state("FAULT", 15.0)
+        before, after, summary = torque_around_the_fault(rig, PROBE_S)
+    assert summary["fault"]["kind"] == "OVERTORQUE", summary["fault"]
+    assert fault_transition(summary)["from"] == "RUNNING" and before[-1] > 60.0
+    assert_bounded_by_the_torque_at_detection("over-torque, |T| after", before, after)
+
+
+def test_after_an_overspeed_fault_the_torque_never_exceeds_its_value_at_detection(tmp_path, bus):
+    # the emulator's drive trips at 1.2 x 50 = 60 rad/s; the rated sine needs ~110 at the motor
+    emulator_params = params_file(tmp_path / "emulator_params.yaml", speed_max=50.0)
+    with Rig(tmp_path, bus, emulator={"plant": {"params": str(emulator_params)}}) as rig:
+        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", "30")
+        rig.wait_state("FAULT", 15.0)
+        before, after, summary = torque_around_the_fault(rig, PROBE_S)
+        stop_process(rig.bench.emulator)
+        emu = json.loads(rig.bench.emulator_summary.read_text())
+    assert summary["fault"]["kind"] == "DRIVE_FAULT", summary["fault"]
+    assert emu["drive"]["trips"]["fault_overspeed"] == 1
+    assert_bounded_by_the_torque_at_detection("overspeed, |T| after", before, after)

@@ -288,7 +288,7 @@ script_rows = st.tuples(wild, st.sampled_from((True,) * 4 + (False,)), st.sample
 def test_no_measurement_or_reference_puts_an_unsafe_command_on_the_bus(controller, refs, script):
     ctrl = Controller(controller, GAINS[controller], PARAMS.loading_model(), U_MAX, DT)
     drive = ScriptedDrive(script)
-    loop = ControlLoop(drive, ctrl, LIMITS, DT, RAMP_S, 0.5, "gains.yaml")
+    loop = ControlLoop(drive, ctrl, LIMITS, DT, RAMP_S, 0.5, "gains.yaml", PARAMS.N)
     t_ref, dt_ref, ddt_ref, theta = (list(c) for c in zip(*refs))
     theta[0] = 0.0      # the profile starts where the (scripted) actuator is: ARMED takes its steady periods
     profile = Profile("scripted", theta, [0.0] * len(refs), t_ref, dt_ref, ddt_ref)
@@ -311,7 +311,7 @@ def test_no_measurement_or_reference_puts_an_unsafe_command_on_the_bus(controlle
 def test_a_non_finite_start_position_faults_the_arming():
     ctrl = Controller("pid", GAINS["pid"], PARAMS.loading_model(), U_MAX, DT)
     drive = ScriptedDrive([])
-    loop = ControlLoop(drive, ctrl, LIMITS, DT, RAMP_S, 0.5, "gains.yaml")
+    loop = ControlLoop(drive, ctrl, LIMITS, DT, RAMP_S, 0.5, "gains.yaml", PARAMS.N)
     profile = Profile("scripted", [math.nan, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0])
     loop.commands.append(Request("start", RunRecord(profile, LoopStats(DT), LoopStats(DT), [])))
     for k in range(1, 10):

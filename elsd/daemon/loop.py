@@ -56,6 +56,12 @@ ARM_POSITION_TOL_RAD = 0.05    # ... and how close it must be before the drive e
 ARM_MAX_WAY_RAD = 10.0         # ... and the longest way it is given time for
 NEVER_ENABLED = 1 << 62
 ESTOP_REPEAT_S = 0.1
+# FAULT, Response.UNLOAD: the drive disables once the torque reference is at zero and the motor
+# is at rest: a motor coasting at w_m twists the shaft by up to (w_m/N) sqrt(K_s N^2 J_d)
+# = w_m x 1.87 N.m.s/rad (K_s = 1000 N.m/rad, N = 35, N^2 J_d = 4.29 kg.m^2), ~4 N.m at 2 rad/s;
+# and after UNLOAD_MAX_S whatever the speed (a drive that does not answer its speed).
+UNLOAD_REST_RAD_S = 2.0
+UNLOAD_MAX_S = 0.5
 # A run's steady metrics leave out its first STEADY_FROM_S: a run that follows another one in
 # the same daemon starts with the shaft twist the ARMED approach left (the disabled motor's
 # friction, ~100 N.m of error at sample 0), which the controller takes up in ~0.1 s, and an
@@ -131,8 +137,9 @@ class ControlLoop:
 
     def __init__(self, drive: Drive, controller: Controller, limits: Limits, period_s: float,
                  ramp_down_s: float, answer_wait_fraction: float, gain_file_path,
-                 ring=None, t0_ns: int | None = None, time_scale: float = 1.0):
+                 reducer_ratio: float, ring=None, t0_ns: int | None = None, time_scale: float = 1.0):
         self.drive = drive
+        self.reducer_ratio = reducer_ratio        # N: motor speed / actuator speed
         self.controller = controller
         self.limits = limits
         self.period_s = period_s
@@ -173,10 +180,13 @@ class ControlLoop:
         self.arm_tracking = False                 # ARMED: actuator position known, moving to target
         self.arm_deadline = 0                     # ARMED: fault if not RUNNING by this cycle
         self.estop_latched = False
-        # ramp (STOPPING, FAULT)
+        # ramp (STOPPING, FAULT) and unload (FAULT: the torque reference ramped to zero)
         self.ramping = False
         self.ramp_u0 = 0.0
         self.ramp_cycle0 = 0
+        self.unloading = False
+        self.unload_t0 = 0.0
+        self.following = False                    # FAULT, Response.FOLLOW: actuator follows the motor
         # last controller sample, for bumpless reload
         self.last_error = 0.0
         self.last_dt_ref = 0.0
@@ -229,6 +239,10 @@ class ControlLoop:
         if state is State.RUNNING:
             if cycle >= self.run.start_cycle:
                 self._control(cycle)
+        elif self.unloading:
+            self._unload(cycle)
+        elif self.following:
+            self._follow(cycle)
         elif self.ramping:
             elapsed = (cycle - self.ramp_cycle0) * self.period_s
             self.u_cmd = ramp_command(self.ramp_u0, elapsed, self.ramp_down_s)
@@ -333,6 +347,43 @@ class ControlLoop:
         else:
             self._profile_end(cycle)
 
+    def _unload(self, cycle: int) -> None:
+        """FAULT, Response.UNLOAD: the controller on a torque reference ramped from the torque at
+        the fault to zero over ramp_down_s, then held at zero, the actuator held; the disabling
+        SYNC once the motor is at rest (UNLOAD_REST_RAD_S) or after UNLOAD_MAX_S. It cuts at
+        once if the torque goes stale or is not finite, or the command leaves its limit."""
+        m = self.m
+        elapsed = (cycle - self.ramp_cycle0) * self.period_s
+        t_ref = ramp_command(self.unload_t0, elapsed, self.ramp_down_s)
+        at_rest = t_ref == 0.0 and m.drive_cycle >= cycle - 1 and abs(m.omega_m_rad_s) <= UNLOAD_REST_RAD_S
+        if (at_rest or elapsed >= UNLOAD_MAX_S
+                or cycle - m.torque_cycle > self.limits.torque_timeout_periods):
+            self._disable_now()
+            return
+        th = self.theta_ref
+        dt_ref = 0.0 if t_ref == 0.0 else -self.unload_t0 / self.ramp_down_s
+        u = self.controller.step(m.torque_nm, t_ref, dt_ref, 0.0,
+                                 m.theta_a_rad, m.omega_a_rad_s, th, 0.0, th, 0.0, th, 0.0)
+        if not (math.isfinite(u) and math.isfinite(m.torque_nm) and abs(u) <= self.limits.command_max_v):
+            self._disable_now()
+            return
+        self.t_ref = t_ref
+        self.error = t_ref - m.torque_nm
+        self.u_cmd = u
+
+    def _follow(self, cycle: int) -> None:
+        """FAULT, Response.FOLLOW: the drive disabled, the actuator's references follow the
+        coasting motor (w_m / N), until the motor is at rest or UNLOAD_MAX_S; then the SYNC
+        stops (the last one, enable = 0, tells the actuator to hold)."""
+        m = self.m
+        fresh = m.drive_cycle >= cycle - 1 and m.act_cycle >= cycle - 1
+        if (not fresh or abs(m.omega_m_rad_s) <= UNLOAD_REST_RAD_S or not math.isfinite(m.omega_m_rad_s)
+                or (cycle - self.ramp_cycle0) * self.period_s >= UNLOAD_MAX_S):
+            self._disable_now()
+            return
+        self.omega_ref = m.omega_m_rad_s / self.reducer_ratio
+        self.theta_ref = m.theta_a_rad + self.omega_ref * self.period_s
+
     def _profile_end(self, cycle: int) -> None:
         self.omega_ref = 0.0                      # the actuator holds the last position
         self.run.outcome = "completed"
@@ -342,7 +393,8 @@ class ControlLoop:
     def _write(self, cycle: int) -> None:
         drive, state = self.drive, self.state
         if self.sync_active:
-            actuator_on = not self.disabling and (self.state is not State.ARMED or self.arm_tracking)
+            actuator_on = (not self.disabling and not self.unloading
+                           and (self.state is not State.ARMED or self.arm_tracking))
             drive.actuator_command(cycle + 1, self.theta_ref, self.omega_ref, actuator_on)
             drive.prepare_sync(cycle + 1, self.u_cmd, self.enable, self.reset)
         if self._state_changed or cycle % self.heartbeat_cycles == 0:
@@ -390,18 +442,32 @@ class ControlLoop:
         return True
 
     def _fault(self, cycle: int, fault: Fault, detail=None) -> None:
+        controlling = (self.state is State.RUNNING and self.run is not None
+                       and cycle >= self.run.start_cycle)
         if not self._transition(cycle, Event.FAULT, fault.text, detail):
             return
         self.fault = fault
-        # the fault's declared response (state.Response): ramp, or cut at once with the
-        # actuator held (_disable_now: the next ACT_CMD carries ACT_ENABLE = 0)
-        ramps = drive_output(State.FAULT, fault, ramp_done=False).command is Command.RAMP
-        if ramps and self.sync_active and not self.disabling:
+        # the fault's declared response (state.Response): unload, ramp, or cut at once with
+        # the actuator held (_disable_now: the next ACT_CMD carries ACT_ENABLE = 0)
+        command = drive_output(State.FAULT, fault, False, controlling).command
+        if command is Command.NONE or not self.sync_active or self.disabling:
+            self._disable_now()
+        elif command is Command.ZERO:
+            self.following = True
+            self.u_cmd = 0.0
+            self.enable = False
+            self.reset = False
+            self.ramp_cycle0 = cycle
+        elif command is Command.UNLOAD:
+            self.unloading = True
+            self.unload_t0 = self.m.torque_nm
+            self.ramp_cycle0 = cycle
+            self.theta_ref = self.m.theta_a_rad        # where the actuator holds
+            self.omega_ref = 0.0
+        else:
             if not math.isfinite(self.u_cmd) or abs(self.u_cmd) > self.limits.command_max_v:
                 self.u_cmd = 0.0
             self._start_ramp(cycle)
-        else:
-            self._disable_now()
         if fault is Fault.ESTOP_OPERATOR:
             self.estop_latched = True
             self.drive.estop(fault.estop_reason)
@@ -414,6 +480,8 @@ class ControlLoop:
 
     def _disable_now(self) -> None:
         self.ramping = False
+        self.unloading = False
+        self.following = False
         self.u_cmd = 0.0
         self.enable = False
         self.reset = False

@@ -189,7 +189,7 @@ class Service:
         limits = Limits(c.limits.torque_max_nm, c.limits.command_max_v,
                         c.supervisor.torque_timeout_periods)
         self.loop = ControlLoop(drive, controller, limits, c.period_s, c.supervisor.ramp_down_s,
-                                c.realtime.answer_wait_fraction, c.gain_file_path,
+                                c.realtime.answer_wait_fraction, c.gain_file_path, c.params.N,
                                 ring=self.recorder.ring if self.recorder else None, t0_ns=self.t0_ns,
                                 time_scale=c.realtime.time_scale)
         self.server = ControlServer(self.socket_path, self.handle)

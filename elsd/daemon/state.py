@@ -108,20 +108,34 @@ def format_detail(detail: object) -> str:
 class Response(enum.Enum):
     """What a fault does to the loading drive's command and enable, and to the actuator.
 
-    RAMP: the command ramps linearly from its last value to zero over supervisor.ramp_down_s,
-    then one SYNC disables the drive; the actuator keeps its last reference meanwhile. For a
-    fault that says nothing against the last command (the torque went missing, the bus failed
-    once): the command was holding the shaft twist, and ramping it off releases the twist more
-    gently than a step.
-    CUT: the next SYNC carries U_d = 0 and enable = 0, and the actuator is told to hold where it
-    is (ACT_ENABLE = 0). For a fault that says the last command is wrong or cannot act: the
-    torque beyond its limit (that command pushed it there; ramping from it kept pushing for the
-    whole ramp), a command beyond its limit or not finite, the drive faulted (its own overspeed,
-    watchdog: it has zeroed its output already), an e-stop, an exception. Keeping the drive
-    enabled at U_d = 0 would buy nothing: in the model (plant_emulator/model.py) the drive's
-    torque is K_d U_d, zero either way, and the motor coasts on the shaft spring in both cases;
-    holding the actuator stops it twisting the shaft further. docs/reliability.md has the table.
+    Why (docs/reliability.md, "Fault responses", has the measurements): in the model the drive's
+    torque is K_d U_d, zero at U_d = 0 whether it is enabled or not (plant_emulator/model.py; a
+    disabled drive outputs U_d = 0), and the loading motor's reflected inertia N^2 J_d = 4.29
+    kg.m^2 then moves with the actuator only through the shaft spring: a step of the command to
+    zero while the actuator moves lets the shaft twist (2.43 Hz), and |T| grows past its value at
+    the fault. What bounds |T| is the torque loop itself, kept closed while the torque comes off.
+
+    UNLOAD: the controller keeps stepping, on a torque reference ramped from the measured torque
+    to zero over supervisor.ramp_down_s (not the last command ramped: that command is what
+    pushed |T| over its limit), while the actuator holds its position at the fault; then one
+    SYNC disables the drive. For the over-torque, when the controller was stepping (RUNNING);
+    a command beyond its limit or not finite during it cuts.
+    RAMP: the command ramps linearly from its last value to zero over ramp_down_s, then one
+    SYNC disables; the actuator keeps its last reference meanwhile. For faults that leave no
+    torque to close the loop on (the torque missing or flagged bad, the bus failing), the
+    over-torque outside RUNNING, and DRIVE_NOT_READY (ARMED: the command is zero already).
+    FOLLOW: the drive has faulted (its own overspeed or watchdog: it has zeroed its output and
+    ignores commands until a reset), so the next SYNC disables it and the motor coasts; the
+    SYNC goes on and the actuator follows the coasting motor (speed reference w_m / N from
+    DRIVE_STATUS), so the shaft's twist stays what it was instead of the actuator dragging the
+    motor's inertia and friction (N F_c ~ 95 N.m), until the motor is at rest; then the SYNC
+    stops and the actuator holds.
+    CUT: the next SYNC carries U_d = 0 and enable = 0, the actuator is told to hold (ACT_ENABLE
+    = 0). For faults that say the command cannot be trusted: the command beyond its limit or
+    not finite, an e-stop, an exception.
     """
+    UNLOAD = "unload"
+    FOLLOW = "follow"
     RAMP = "ramp"
     CUT = "cut"
 
@@ -132,11 +146,11 @@ class Fault(enum.Enum):
     ESTOP_REASON is the REASON code an ESTOP_ELSD frame carries for it (els.dbc VAL_ table)."""
 
     TORQUE_TIMEOUT = ("no valid TORQUE frame", Response.RAMP, 2)
-    OVERTORQUE = ("|T| beyond the torque limit", Response.CUT, 4)
+    OVERTORQUE = ("|T| beyond the torque limit", Response.UNLOAD, 4)
     SENSOR_FAULT = ("torque sensor reports a fault", Response.RAMP, 6)
     COMMAND_LIMIT = ("|U_d| beyond the command limit", Response.CUT, 9)
     NOT_FINITE = ("NaN or infinite value in the loop", Response.CUT, 9)
-    DRIVE_FAULT = ("loading drive reports a fault", Response.CUT, 5)
+    DRIVE_FAULT = ("loading drive reports a fault", Response.FOLLOW, 5)
     DRIVE_NOT_READY = ("loading drive did not enable", Response.RAMP, 2)
     ESTOP_RECEIVED = ("ESTOP frame received", Response.CUT, 1)
     ESTOP_OPERATOR = ("operator e-stop", Response.CUT, 1)
@@ -150,7 +164,8 @@ class Fault(enum.Enum):
 
     @property
     def ramp(self) -> bool:
-        return self.response is Response.RAMP
+        """The command comes off gradually (RAMP or UNLOAD), not in one step."""
+        return self.response in (Response.RAMP, Response.UNLOAD)
 
 
 class Command(enum.Enum):
@@ -158,6 +173,7 @@ class Command(enum.Enum):
     NONE = "no SYNC"                # IDLE, and FAULT/STOPPING once the drive is disabled
     ZERO = "zero"
     CONTROL = "the controller"
+    UNLOAD = "the controller, its torque reference ramped to zero"
     RAMP = "the ramp to zero"
 
 
@@ -169,11 +185,13 @@ class DriveOutput:
     actuator_follows: bool  # ACT_CMD.ACT_ENABLE: the actuator follows the references (else holds)
 
 
-def drive_output(state: State, fault: Fault | None, ramp_done: bool) -> DriveOutput:
+def drive_output(state: State, fault: Fault | None, ramp_done: bool,
+                 controlling: bool = False) -> DriveOutput:
     """The drive's and the actuator's command in `state` (FAULT: after `fault`).
 
-    ramp_done: STOPPING or a ramping fault has brought the command to zero and sent the
-    disabling SYNC. ARMED commands zero with the drive disabled while the actuator moves to the
+    ramp_done: STOPPING or a fault's ramp or unload has brought the command to zero and sent the
+    disabling SYNC. controlling: the controller was stepping when the fault came (RUNNING, from
+    sample 0 on). ARMED commands zero with the drive disabled while the actuator moves to the
     profile's start; the loop holds the actuator until its position is known."""
     if state is State.IDLE:
         return DriveOutput(Command.NONE, False, False)
@@ -181,10 +199,13 @@ def drive_output(state: State, fault: Fault | None, ramp_done: bool) -> DriveOut
         return DriveOutput(Command.ZERO, False, True)
     if state is State.RUNNING:
         return DriveOutput(Command.CONTROL, True, True)
-    if state is State.FAULT and fault is not None and fault.response is Response.CUT:
+    response = fault.response if state is State.FAULT and fault is not None else Response.RAMP
+    if response is Response.CUT or ramp_done:
         return DriveOutput(Command.NONE, False, False)
-    if ramp_done:
-        return DriveOutput(Command.NONE, False, False)
+    if response is Response.UNLOAD and controlling:
+        return DriveOutput(Command.UNLOAD, True, False)
+    if response is Response.FOLLOW:
+        return DriveOutput(Command.ZERO, False, True)
     return DriveOutput(Command.RAMP, True, True)
 
 
