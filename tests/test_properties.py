@@ -12,9 +12,9 @@ from hypothesis import strategies as st
 
 from elsd.control import Controller
 from elsd.daemon.drive import MAX_FRAMES_PER_READ, ElsCanDrive, Measurement
-from elsd.daemon.loop import ControlLoop, Profile, Request, RunRecord
+from elsd.daemon.loop import UNLOAD_MAX_S, ControlLoop, Profile, Request, RunRecord
 from elsd.daemon.state import (
-    ARM_STEADY_CYCLES, DRIVE_DISABLED, DRIVE_ENABLED, Fault, Limits, State, ramp_command, supervise,
+    ARM_STEADY_CYCLES, DRIVE_DISABLED, DRIVE_ENABLED, Fault, Limits, Response, State, ramp_command, supervise,
 )
 from elsd.gains import default_gain_path, load_gain_file
 from elsd.protocol import Receiver, Transmitter, default_protocol
@@ -305,7 +305,12 @@ def test_no_measurement_or_reference_puts_an_unsafe_command_on_the_bus(controlle
     if loop.state is State.FAULT:
         fault_cycle = next(t.cycle for t in loop.transitions if t.target is State.FAULT)
         after = [s for s in drive.syncs if s[0] > fault_cycle]
-        assert len(after) <= RAMP_PERIODS + 1, "zero and disabled within the ramp"
+        if loop.fault.response in (Response.RAMP, Response.CUT):
+            assert len(after) <= RAMP_PERIODS + 1, "zero and disabled within the ramp"
+        else:   # UNLOAD and FOLLOW end once the motor is at rest, at the latest after UNLOAD_MAX_S
+            assert len(after) <= round(UNLOAD_MAX_S / DT) + 1, "zero and disabled within UNLOAD_MAX_S"
+            if loop.fault.response is Response.FOLLOW:
+                assert all(s[1:3] == (0.0, False) for s in after), "FOLLOW: disabled at once"
 
 
 def test_a_non_finite_start_position_faults_the_arming():
