@@ -157,7 +157,7 @@ def load_gain_file(path: str | os.PathLike, expect_controller: str | None = None
         raise ValueError(f"expect_controller must be one of {', '.join(CONTROLLER_GAINS)} or None, "
                          f"got {expect_controller!r}")
     where = str(path)
-    doc = read_yaml(Path(path), where, "gain file", _GainFileLoader)
+    doc = read_yaml(Path(path), where, "gain file")
     return _parse(doc, where, expect_controller)
 
 
@@ -189,27 +189,6 @@ def write_gain_file(path: str | os.PathLike, gain_file: GainFile) -> None:
         os.fsync(dir_fd)
     finally:
         os.close(dir_fd)
-
-
-class _GainFileLoader(yaml.SafeLoader):
-    """SafeLoader that refuses duplicate keys (a second `Kp:` would silently win) and keeps
-    timestamps as the text written, so created_utc is checked as a string either way."""
-
-    def construct_mapping(self, node, deep=False):
-        keys = [self.construct_object(key_node) for key_node, _ in node.value
-                if isinstance(key_node, yaml.ScalarNode) and key_node.tag != "tag:yaml.org,2002:merge"]
-        duplicates = sorted({str(key) for key in keys if keys.count(key) > 1})
-        if duplicates:
-            raise yaml.constructor.ConstructorError(
-                "while constructing a mapping", node.start_mark,
-                f"found duplicate key(s) {', '.join(duplicates)}", node.start_mark)
-        return super().construct_mapping(node, deep=deep)
-
-
-_GainFileLoader.yaml_implicit_resolvers = {
-    first: [(tag, regexp) for tag, regexp in resolvers if tag != "tag:yaml.org,2002:timestamp"]
-    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
-}
 
 
 def _document(gain_file: GainFile) -> dict:

@@ -28,9 +28,36 @@ class ConfigError(ValueError):
     """A configuration, parameter or gain file is wrong; the message names file and field."""
 
 
-def read_yaml(file, where: str, what: str, loader=yaml.SafeLoader):
-    """Read and parse a YAML file (a Path or an importlib resource); every failure is one
-    ConfigError line naming the file: unreadable, not UTF-8, or the YAML error's position."""
+class StrictLoader(yaml.SafeLoader):
+    """The one YAML loader for every file we read (parameter, gain, daemon and emulator
+    configuration files): SafeLoader that refuses a duplicate key at any depth (a second
+    `supervisor:` or `Kp:` would silently win, a second `reducer:` group replace the first) and
+    keeps timestamps as the text written (created_utc is checked as a string either way)."""
+
+    def construct_mapping(self, node, deep=False):
+        first_line: dict = {}
+        for key_node, _ in node.value:
+            if not isinstance(key_node, yaml.ScalarNode) or key_node.tag == "tag:yaml.org,2002:merge":
+                continue
+            key = self.construct_object(key_node)
+            if key in first_line:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key(s) {key} (first at line {first_line[key]})",
+                    key_node.start_mark)
+            first_line[key] = key_node.start_mark.line + 1
+        return super().construct_mapping(node, deep=deep)
+
+
+StrictLoader.yaml_implicit_resolvers = {
+    first: [(tag, regexp) for tag, regexp in resolvers if tag != "tag:yaml.org,2002:timestamp"]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+
+
+def read_yaml(file, where: str, what: str):
+    """Read and parse a YAML file (a Path or an importlib resource) with StrictLoader; every
+    failure is one ConfigError line naming the file: unreadable, not UTF-8, or the YAML error's
+    position (a duplicate key: the line of its second occurrence, and the key)."""
     try:
         text = file.read_bytes().decode("utf-8")
     except OSError as exc:
@@ -38,7 +65,7 @@ def read_yaml(file, where: str, what: str, loader=yaml.SafeLoader):
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{where}: {what} is not UTF-8 text: {exc.reason} at byte {exc.start}") from None
     try:
-        return yaml.load(text, Loader=loader)
+        return yaml.load(text, Loader=StrictLoader)
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark
         at = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
@@ -79,33 +106,34 @@ def typed_value(where: str, path: str, kind: str, value):
     return value
 
 
-# (group, name, lower bound, upper bound): bounds are physical plausibility, not tuning.
-_SCHEMA: tuple[tuple[str, str, float, float], ...] = (
-    ("loading_motor", "J_d", 1e-6, 10.0),
-    ("loading_motor", "B_d", 0.0, 10.0),
-    ("loading_motor", "K_d", 1e-3, 1e3),
-    ("loading_motor", "U_d_max", 1.0, 1e3),
-    ("loading_motor", "speed_max", 1.0, 1e5),
-    ("reducer", "N", 1.0, 1e3),
-    ("torque_sensor", "K_s", 1.0, 1e7),
-    ("torque_sensor", "T_rated", 1.0, 1e5),
-    ("actuator", "J_a", 1e-6, 100.0),
-    ("actuator", "B_a", 0.0, 100.0),
-    ("actuator", "K_a", 1e-3, 1e3),
-    ("actuator", "U_a_max", 1.0, 1e3),
-    ("actuator", "Kp", 0.0, 1e5),
-    ("actuator", "Ki", 0.0, 1e6),
-    ("actuator", "Kd", 0.0, 1e3),
-    ("friction", "sigma0", 1e-3, 1e7),
-    ("friction", "sigma1", 0.0, 1e4),
-    ("friction", "sigma2", 0.0, 1e2),
-    ("friction", "F_c", 0.0, 1e3),
-    ("friction", "F_s", 0.0, 1e3),
-    ("friction", "V_s", 1e-6, 1e3),
-    ("disturbance", "rms", 0.0, 1e3),
-    ("disturbance", "f_low", 0.0, 1e3),
-    ("disturbance", "f_high", 1e-3, 1e3),
-    ("disturbance", "seed", 0.0, 2**31),
+# (group, name, unit, lower bound, upper bound): the unit is the one the model computes in (SI;
+# "1": dimensionless), a file must write exactly it; bounds are physical plausibility, not tuning.
+_SCHEMA: tuple[tuple[str, str, str, float, float], ...] = (
+    ("loading_motor", "J_d", "kg*m^2", 1e-6, 10.0),
+    ("loading_motor", "B_d", "N*m*s/rad", 0.0, 10.0),
+    ("loading_motor", "K_d", "N*m/V", 1e-3, 1e3),
+    ("loading_motor", "U_d_max", "V", 1.0, 1e3),
+    ("loading_motor", "speed_max", "rad/s", 1.0, 1e5),
+    ("reducer", "N", "1", 1.0, 1e3),
+    ("torque_sensor", "K_s", "N*m/rad", 1.0, 1e7),
+    ("torque_sensor", "T_rated", "N*m", 1.0, 1e5),
+    ("actuator", "J_a", "kg*m^2", 1e-6, 100.0),
+    ("actuator", "B_a", "N*m*s/rad", 0.0, 100.0),
+    ("actuator", "K_a", "N*m/V", 1e-3, 1e3),
+    ("actuator", "U_a_max", "V", 1.0, 1e3),
+    ("actuator", "Kp", "V/rad", 0.0, 1e5),
+    ("actuator", "Ki", "V/(rad*s)", 0.0, 1e6),
+    ("actuator", "Kd", "V*s/rad", 0.0, 1e3),
+    ("friction", "sigma0", "N*m/rad", 1e-3, 1e7),
+    ("friction", "sigma1", "N*m*s/rad", 0.0, 1e4),
+    ("friction", "sigma2", "N*m*s/rad", 0.0, 1e2),
+    ("friction", "F_c", "N*m", 0.0, 1e3),
+    ("friction", "F_s", "N*m", 0.0, 1e3),
+    ("friction", "V_s", "rad/s", 1e-6, 1e3),
+    ("disturbance", "rms", "N*m", 0.0, 1e3),
+    ("disturbance", "f_low", "Hz", 0.0, 1e3),
+    ("disturbance", "f_high", "Hz", 1e-3, 1e3),
+    ("disturbance", "seed", "1", 0.0, 2**31),
 )
 
 
@@ -188,7 +216,7 @@ def load_params(path: str | Path | None = None) -> PlantParams:
         for key in block:
             if key not in names:
                 raise ConfigError(f"{where}: unknown field '{group}.{key}' (allowed: {', '.join(names)})")
-    for group, name, lo, hi in _SCHEMA:
+    for group, name, unit, lo, hi in _SCHEMA:
         field = f"{group}.{name}"
         entry = doc[group].get(name)
         if entry is None:
@@ -198,6 +226,9 @@ def load_params(path: str | Path | None = None) -> PlantParams:
         unknown = set(entry) - {"value", "unit", "source"}
         if unknown:
             raise ConfigError(f"{where}: field '{field}' has unknown key(s) {sorted(unknown)}")
+        if entry.get("unit") != unit:
+            raise ConfigError(f"{where}: field '{field}.unit' is {entry.get('unit')!r}, must be {unit!r}"
+                              " (values are SI, in the unit the model computes in)")
         value = entry["value"]
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where}: field '{field}.value' must be a number, got {value!r}")

@@ -330,3 +330,88 @@ def test_plant_emulator_as_a_process_refuses_and_sends_nothing(tmp_path, watched
                          tmp_path, sniffer)
     assert_one_line_naming(result.stderr, config, field)
     assert summary.read_text() == '{"earlier": true}\n', "the earlier summary is not overwritten"
+
+
+# --- duplicate keys (any file, any depth) and parameter units ----------------------------------
+# yaml.safe_dump cannot write a duplicate key: these files are text. Each duplicate is named with
+# the line of its second occurrence; the first must not silently lose to it.
+
+def line_of(text: str, needle: str, occurrence: int = 2) -> int:
+    lines = text.splitlines()
+    hits = [i + 1 for i, line in enumerate(lines) if line.lstrip().startswith(needle)]
+    return hits[occurrence - 1]
+
+
+DAEMON_DUPLICATE = "supervisor:\n  torque_timeout_periods: 15\nperiod_s: 0.001\nsupervisor:\n  ramp_down_s: 0.05\n"
+EMULATOR_DUPLICATE = "drive:\n  max_cycle_gap: 15\ndrive:\n  watchdog_timeout_s: 0.05\n"
+
+
+def params_text_with(extra: str) -> str:
+    return PARAMS_PATH.read_text() + extra
+
+
+PARAMS_DUPLICATE_GROUP = '''reducer:\n  N:     {value: 20.0, unit: "1", source: "a second group"}\n'''
+
+
+def test_elsd_run_refuses_a_duplicate_key_in_its_configuration(tmp_path, capsys):
+    config = tmp_path / "elsd.yaml"
+    config.write_text(DAEMON_DUPLICATE)
+    assert_one_line_naming(elsd_run(capsys, config, tmp_path / "run"), config,
+                           f"line {line_of(DAEMON_DUPLICATE, 'supervisor:')}", "duplicate key", "supervisor")
+
+
+def test_plant_emulator_refuses_a_duplicate_key_in_its_configuration(tmp_path, capsys):
+    config = tmp_path / "emulator.yaml"
+    config.write_text(EMULATOR_DUPLICATE)
+    assert_one_line_naming(emulator_run(capsys, config, tmp_path / "summary.json"), config,
+                           f"line {line_of(EMULATOR_DUPLICATE, 'drive:')}", "duplicate key", "drive")
+
+
+@pytest.mark.parametrize("command", ["elsd run", "plant-emulator", "elsd tune"])
+def test_a_second_group_in_a_parameter_file_is_refused(tmp_path, capsys, command):
+    text = params_text_with(PARAMS_DUPLICATE_GROUP)
+    params = tmp_path / "params.yaml"
+    params.write_text(text)
+    names = (params, f"line {line_of(text, 'reducer:')}", "duplicate key", "reducer")
+    if command == "elsd run":
+        config = write_yaml(tmp_path / "elsd.yaml", {"plant_params": "params.yaml"})
+        assert_one_line_naming(elsd_run(capsys, config, tmp_path / "run"), config, *names)
+    elif command == "plant-emulator":
+        config = write_yaml(tmp_path / "emulator.yaml", {"plant": {"params": "params.yaml"}})
+        assert_one_line_naming(emulator_run(capsys, config, tmp_path / "summary.json"), config, *names)
+    else:
+        assert_one_line_naming(elsd_tune(capsys, params, tmp_path / "gains.yaml"), *names)
+
+
+def test_a_duplicate_key_deep_in_a_gain_file_is_refused(tmp_path, capsys):
+    text = yaml.safe_dump(gains_doc(), sort_keys=False)
+    value_line = next(line for line in text.splitlines() if line.strip().startswith("value:"))
+    text = text.replace(value_line, value_line + "\n" + value_line, 1)     # a gain's value twice
+    gains = tmp_path / "gains.yaml"
+    gains.write_text(text)
+    config = write_yaml(tmp_path / "elsd.yaml", {"controller": {"type": "stsmc", "gain_file": "gains.yaml"}})
+    assert_one_line_naming(elsd_run(capsys, config, tmp_path / "run"), config, gains,
+                           f"line {line_of(text, 'value:')}", "duplicate key", "value")
+
+
+@pytest.mark.parametrize("command", ["elsd run", "plant-emulator", "elsd tune"])
+def test_a_parameter_in_another_unit_is_refused_naming_the_given_and_the_required_unit(tmp_path, capsys, command):
+    # g*m^2 used to be read as kg*m^2: J_d a thousand times too large
+    params = write_yaml(tmp_path / "params.yaml", edited(params_doc(), "loading_motor.J_d.unit", "g*m^2"))
+    names = (params, "loading_motor.J_d.unit", "'g*m^2'", "'kg*m^2'")
+    if command == "elsd run":
+        config = write_yaml(tmp_path / "elsd.yaml", {"plant_params": "params.yaml"})
+        assert_one_line_naming(elsd_run(capsys, config, tmp_path / "run"), config, *names)
+    elif command == "plant-emulator":
+        config = write_yaml(tmp_path / "emulator.yaml", {"plant": {"params": "params.yaml"}})
+        assert_one_line_naming(emulator_run(capsys, config, tmp_path / "summary.json"), config, *names)
+    else:
+        assert_one_line_naming(elsd_tune(capsys, params, tmp_path / "gains.yaml"), *names)
+
+
+def test_a_parameter_without_its_unit_is_refused_and_the_shipped_file_has_them_all(tmp_path):
+    from plant_emulator.params import ConfigError, load_params
+    assert load_params().N == 35.0
+    params = write_yaml(tmp_path / "params.yaml", edited(params_doc(), "reducer.N", {"value": 35.0, "source": "x"}))
+    with pytest.raises(ConfigError, match=r"reducer\.N\.unit' is None, must be '1'"):
+        load_params(params)
