@@ -177,3 +177,28 @@ def test_ramp_falls_linearly_to_zero_and_stays_there():
 
 def test_zero_ramp_time_zeroes_at_once():
     assert ramp_command(10.0, 0.0, 0.0) == 0.0
+
+
+def test_every_protocol_constant_the_daemon_uses_is_the_dbcs():
+    # read els.dbc with cantools directly, not through elsd.protocol, which the daemon uses
+    import cantools
+    from importlib import resources
+
+    from elsd.daemon import drive
+    db = cantools.database.load_string((resources.files("elsd") / "data" / "els.dbc").read_text(encoding="ascii"))
+
+    def choices(message, signal):
+        return {str(name): int(value) for value, name in
+                db.get_message_by_name(message).get_signal_by_name(signal).choices.items()}
+    assert choices("DRIVE_STATUS", "STATE") == {"DISABLED": DRIVE_DISABLED, "ENABLED": DRIVE_ENABLED,
+                                                 "FAULT": DRIVE_FAULTED}
+    assert choices("SYNC", "DRIVE_MODE") == {"VOLTAGE": drive.DRIVE_MODE_VOLTAGE,
+                                              "FAULT_RESET": drive.DRIVE_MODE_FAULT_RESET}
+    assert choices("HEARTBEAT", "STATE") == {s.name: int(s) for s in State}
+    reasons = choices("ESTOP_ELSD", "REASON")
+    assert all(reasons[f.estop_reason_name] == f.estop_reason for f in Fault)
+    # the codes the daemon sent before they came from the DBC (a DBC edit must not move them unseen)
+    assert {f.name: f.estop_reason for f in Fault} == {
+        "TORQUE_TIMEOUT": 2, "OVERTORQUE": 4, "SENSOR_FAULT": 6, "COMMAND_LIMIT": 9, "NOT_FINITE": 9,
+        "DRIVE_FAULT": 5, "DRIVE_NOT_READY": 2, "ESTOP_RECEIVED": 1, "ESTOP_OPERATOR": 1, "BUS_ERROR": 7,
+        "INTERNAL": 9}

@@ -22,7 +22,8 @@ import can
 from elsd.protocol import Receiver, Transmitter, default_protocol
 
 NEVER = -(1 << 62)          # cycle number of a value never received
-DRIVE_MODE_VOLTAGE, DRIVE_MODE_FAULT_RESET = 0, 1
+_DRIVE_MODE = default_protocol().enum("SYNC", "DRIVE_MODE")      # els.dbc's VAL_ table
+DRIVE_MODE_VOLTAGE, DRIVE_MODE_FAULT_RESET = int(_DRIVE_MODE.VOLTAGE), int(_DRIVE_MODE.FAULT_RESET)
 DRIVE_FAULT_FLAGS = ("FAULT_WATCHDOG", "FAULT_ESTOP", "FAULT_OVERCURRENT", "FAULT_OVERSPEED",
                      "FAULT_BAD_CMD")
 ESTOP_FRAMES = ("ESTOP_LOAD_DRIVE", "ESTOP_TORQUE_SENSOR", "ESTOP_ACTUATOR")

@@ -25,6 +25,8 @@ import enum
 import math
 from dataclasses import dataclass
 
+from elsd.protocol import default_protocol
+
 ARM_TIMEOUT_S = 2.0     # the nodes must answer steadily and the drive be ready this long after `start`
 ARM_STEADY_CYCLES = 20  # periods in a row with every answer in time before the drive enables
 
@@ -143,24 +145,26 @@ class Response(enum.Enum):
 class Fault(enum.Enum):
     """Why the supervisor (or the loop) faulted, and the response it declares.
 
-    ESTOP_REASON is the REASON code an ESTOP_ELSD frame carries for it (els.dbc VAL_ table)."""
+    estop_reason is the REASON code an ESTOP_ELSD frame carries for it, looked up by name in
+    els.dbc's VAL_ table (a name the DBC lacks fails at import)."""
 
-    TORQUE_TIMEOUT = ("no valid TORQUE frame", Response.RAMP, 2)
-    OVERTORQUE = ("|T| beyond the torque limit", Response.UNLOAD, 4)
-    SENSOR_FAULT = ("torque sensor reports a fault", Response.RAMP, 6)
-    COMMAND_LIMIT = ("|U_d| beyond the command limit", Response.CUT, 9)
-    NOT_FINITE = ("NaN or infinite value in the loop", Response.CUT, 9)
-    DRIVE_FAULT = ("loading drive reports a fault", Response.FOLLOW, 5)
-    DRIVE_NOT_READY = ("loading drive did not enable", Response.RAMP, 2)
-    ESTOP_RECEIVED = ("ESTOP frame received", Response.CUT, 1)
-    ESTOP_OPERATOR = ("operator e-stop", Response.CUT, 1)
-    BUS_ERROR = ("CAN send failed", Response.RAMP, 7)
-    INTERNAL = ("exception in the control loop", Response.CUT, 9)
+    TORQUE_TIMEOUT = ("no valid TORQUE frame", Response.RAMP, "WATCHDOG")
+    OVERTORQUE = ("|T| beyond the torque limit", Response.UNLOAD, "OVERTORQUE")
+    SENSOR_FAULT = ("torque sensor reports a fault", Response.RAMP, "SENSOR_FAULT")
+    COMMAND_LIMIT = ("|U_d| beyond the command limit", Response.CUT, "INTERNAL")
+    NOT_FINITE = ("NaN or infinite value in the loop", Response.CUT, "INTERNAL")
+    DRIVE_FAULT = ("loading drive reports a fault", Response.FOLLOW, "OVERCURRENT")
+    DRIVE_NOT_READY = ("loading drive did not enable", Response.RAMP, "WATCHDOG")
+    ESTOP_RECEIVED = ("ESTOP frame received", Response.CUT, "OPERATOR")
+    ESTOP_OPERATOR = ("operator e-stop", Response.CUT, "OPERATOR")
+    BUS_ERROR = ("CAN send failed", Response.RAMP, "PROTOCOL")
+    INTERNAL = ("exception in the control loop", Response.CUT, "INTERNAL")
 
-    def __init__(self, text: str, response: Response, estop_reason: int):
+    def __init__(self, text: str, response: Response, estop_reason_name: str):
         self.text = text
         self.response = response
-        self.estop_reason = estop_reason
+        self.estop_reason_name = estop_reason_name
+        self.estop_reason = int(default_protocol().enum("ESTOP_ELSD", "REASON")[estop_reason_name])
 
     @property
     def ramp(self) -> bool:
@@ -216,8 +220,11 @@ class Limits:
     torque_timeout_periods: int
 
 
-# DRIVE_STATUS.STATE values (els.dbc VAL_ 49 STATE)
-DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULTED = 0, 1, 2
+# DRIVE_STATUS.STATE values, from els.dbc's VAL_ table (plain ints: the loop compares them
+# every period)
+_DRIVE_STATE = default_protocol().enum("DRIVE_STATUS", "STATE")
+DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULTED = (int(_DRIVE_STATE.DISABLED), int(_DRIVE_STATE.ENABLED),
+                                                int(_DRIVE_STATE.FAULT))
 
 
 def supervise(state: State, torque_nm: float, torque_age: int, sensor_fault: bool,
