@@ -454,10 +454,11 @@ def params_file(path: Path, **values) -> Path:
     return path
 
 
-def torque_around_the_fault(rig: Rig, probe_s: float) -> tuple[list[float], list[float], dict]:
+def torque_around_the_fault(rig: Rig, probe_s: float, kind: str) -> tuple[list[float], list[float], dict]:
     """|T| on the bus up to the sample the daemon faulted on, and every |T| after it: the
     daemon's own SYNCs up to the disable, then probe SYNCs (DRIVE_ENABLE = 0) from this process
-    for probe_s, so the torque sensor keeps answering while the shaft settles."""
+    for probe_s, so the torque sensor keeps answering while the shaft settles.
+    StalledBeforeTheFault if a host stall (the drive's CYCLE-gap watchdog) faulted the run first."""
     tx = Transmitter()
     deadline = time.monotonic() + probe_s
     cycle = 60000
@@ -468,6 +469,9 @@ def torque_around_the_fault(rig: Rig, probe_s: float) -> tuple[list[float], list
     time.sleep(0.1)
     stop_process(rig.daemon)
     summary = rig.summary()
+    if "FAULT_WATCHDOG" in summary["fault"]["reason"]:
+        raise StalledBeforeTheFault(summary["fault"])
+    assert summary["fault"]["kind"] == kind, summary["fault"]
     fault_cycle = fault_transition(summary)["cycle"]
     # bus order: the torque the daemon decided on is the last one before SYNC(fault_cycle + 1)
     before, after, seen = [], [], False
@@ -476,7 +480,7 @@ def torque_around_the_fault(rig: Rig, probe_s: float) -> tuple[list[float], list
             seen = True
         elif r.name == "TORQUE":
             (after if seen else before).append(abs(r.signals["T_S"]))
-    assert seen and len(before) >= 2 and len(after) > probe_s / rig.period_s / 2
+    assert seen and len(before) >= 2 and len(after) > 20, (seen, len(before), len(after))
     return before, after, summary
 
 
@@ -490,27 +494,36 @@ def assert_bounded_by_the_torque_at_detection(name: str, before: list[float], af
 
 
 def test_after_an_overtorque_fault_the_torque_never_exceeds_its_value_at_detection(tmp_path, bus):
+    with_retries(_after_an_overtorque_fault_the_torque_never_exceeds_its_value_at_detection, tmp_path, bus)
+
+
+def _after_an_overtorque_fault_the_torque_never_exceeds_its_value_at_detection(tmp_path, bus):
     # the daemon's torque limit at 60 N.m (T_rated 40 N.m x 1.5), the rated sine asks for 100
+    tmp_path.mkdir()
     daemon_params = params_file(tmp_path / "daemon_params.yaml", T_rated=40.0)
     with Rig(tmp_path, bus) as rig:
         rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", "30",
                          config={"plant_params": str(daemon_params)})
         rig.wait_state("FAULT", 15.0)
-        before, after, summary = torque_around_the_fault(rig, PROBE_S)
-    assert summary["fault"]["kind"] == "OVERTORQUE", summary["fault"]
+        before, after, summary = torque_around_the_fault(rig, PROBE_S, "OVERTORQUE")
     assert fault_transition(summary)["from"] == "RUNNING" and before[-1] > 60.0
     assert_bounded_by_the_torque_at_detection("over-torque, |T| after", before, after)
 
 
 def test_after_an_overspeed_fault_the_torque_never_exceeds_its_value_at_detection(tmp_path, bus):
+    with_retries(_after_an_overspeed_fault_the_torque_never_exceeds_its_value_at_detection, tmp_path, bus)
+
+
+def _after_an_overspeed_fault_the_torque_never_exceeds_its_value_at_detection(tmp_path, bus):
     # the emulator's drive trips at 1.2 x 50 = 60 rad/s; the rated sine needs ~110 at the motor
+    tmp_path.mkdir()
     emulator_params = params_file(tmp_path / "emulator_params.yaml", speed_max=50.0)
     with Rig(tmp_path, bus, emulator={"plant": {"params": str(emulator_params)}}) as rig:
         rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", "30")
         rig.wait_state("FAULT", 15.0)
-        before, after, summary = torque_around_the_fault(rig, PROBE_S)
+        before, after, summary = torque_around_the_fault(rig, PROBE_S, "DRIVE_FAULT")
         stop_process(rig.bench.emulator)
         emu = json.loads(rig.bench.emulator_summary.read_text())
-    assert summary["fault"]["kind"] == "DRIVE_FAULT", summary["fault"]
+    assert "FAULT_OVERSPEED" in summary["fault"]["reason"], summary["fault"]
     assert emu["drive"]["trips"]["fault_overspeed"] == 1
     assert_bounded_by_the_torque_at_detection("overspeed, |T| after", before, after)
