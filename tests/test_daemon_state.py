@@ -6,8 +6,8 @@ import math
 import pytest
 
 from elsd.daemon.state import (
-    DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULTED, Event, Fault, Limits, State, ramp_command,
-    supervise, transition,
+    DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULTED, Command, DriveOutput, Event, Fault, Limits, Response,
+    State, drive_output, ramp_command, supervise, transition,
 )
 
 LIMITS = Limits(torque_max_nm=150.0, command_max_v=150.0, torque_timeout_periods=3)
@@ -117,9 +117,49 @@ def test_measurements_are_not_checked_while_no_sync_is_due(state):
     assert check(state, torque_age=10_000, drive_state=DRIVE_FAULTED) is None
 
 
-def test_estops_and_exceptions_disable_at_once_every_other_fault_ramps():
+# This replaces test_estops_and_exceptions_disable_at_once_every_other_fault_ramps, whose set
+# {ESTOP_RECEIVED, ESTOP_OPERATOR, INTERNAL} was the old one-ramp-for-all behaviour (issue 10:
+# the ramp from the command that caused an over-torque drove |T| to the sensor's clamp). Its
+# e-stops and exception still disable at once; the faults against the command now do too.
+def test_each_fault_declares_its_response_estops_exceptions_and_faults_against_the_command_cut():
     at_once = {f for f in Fault if not f.ramp}
-    assert at_once == {Fault.ESTOP_RECEIVED, Fault.ESTOP_OPERATOR, Fault.INTERNAL}
+    assert {Fault.ESTOP_RECEIVED, Fault.ESTOP_OPERATOR, Fault.INTERNAL} <= at_once
+    assert at_once == {Fault.ESTOP_RECEIVED, Fault.ESTOP_OPERATOR, Fault.INTERNAL,
+                       Fault.COMMAND_LIMIT, Fault.NOT_FINITE, Fault.DRIVE_FAULT}
+    assert {f for f in Fault if f.response is Response.UNLOAD} == {Fault.OVERTORQUE}
+    assert {f for f in Fault if f.response is Response.FOLLOW} == {Fault.DRIVE_FAULT}
+    assert all(f.ramp == (f.response in (Response.RAMP, Response.UNLOAD)) for f in Fault)
+
+
+@pytest.mark.parametrize("controlling", [False, True])
+@pytest.mark.parametrize("ramp_done", [False, True])
+@pytest.mark.parametrize("fault", [None, *Fault], ids=lambda f: getattr(f, "name", str(f)))
+@pytest.mark.parametrize("state", list(State), ids=lambda s: s.name)
+def test_drive_output_over_every_state_and_fault(state, fault, ramp_done, controlling):
+    out = drive_output(state, fault, ramp_done, controlling)
+    response = fault.response if state is State.FAULT and fault is not None else Response.RAMP
+    if state is State.IDLE:
+        assert out == DriveOutput(Command.NONE, False, False)
+    elif state is State.ARMED:              # the drive stays disabled until RUNNING
+        assert out == DriveOutput(Command.ZERO, False, True)
+    elif state is State.RUNNING:
+        assert out == DriveOutput(Command.CONTROL, True, True)
+    elif response is Response.CUT or ramp_done:
+        # cut: no ramp from the last command, the drive off and the actuator held at once
+        assert out == DriveOutput(Command.NONE, False, False)
+    elif response is Response.UNLOAD and controlling:
+        # the torque loop stays closed on a reference ramped to zero, the actuator held
+        assert out == DriveOutput(Command.UNLOAD, True, False)
+    elif response is Response.FOLLOW:
+        # the faulted drive off at once, the SYNC goes on, the actuator follows the motor
+        assert out == DriveOutput(Command.ZERO, False, True)
+    else:                                   # STOPPING, a ramping fault, an over-torque outside RUNNING
+        assert out == DriveOutput(Command.RAMP, True, True)
+    assert out.enable <= (out.command is not Command.NONE), "never enabled without a SYNC"
+    if state is State.FAULT:
+        assert out.command is not Command.CONTROL, "a fault never lets the profile's control act"
+        if fault is not None and not fault.ramp:
+            assert not out.enable, "a fault against the command or the drive disables at once"
 
 
 def test_estop_reason_codes_exist_in_the_dbc():
@@ -137,3 +177,28 @@ def test_ramp_falls_linearly_to_zero_and_stays_there():
 
 def test_zero_ramp_time_zeroes_at_once():
     assert ramp_command(10.0, 0.0, 0.0) == 0.0
+
+
+def test_every_protocol_constant_the_daemon_uses_is_the_dbcs():
+    # read els.dbc with cantools directly, not through elsd.protocol, which the daemon uses
+    import cantools
+    from importlib import resources
+
+    from elsd.daemon import drive
+    db = cantools.database.load_string((resources.files("elsd") / "data" / "els.dbc").read_text(encoding="ascii"))
+
+    def choices(message, signal):
+        return {str(name): int(value) for value, name in
+                db.get_message_by_name(message).get_signal_by_name(signal).choices.items()}
+    assert choices("DRIVE_STATUS", "STATE") == {"DISABLED": DRIVE_DISABLED, "ENABLED": DRIVE_ENABLED,
+                                                 "FAULT": DRIVE_FAULTED}
+    assert choices("SYNC", "DRIVE_MODE") == {"VOLTAGE": drive.DRIVE_MODE_VOLTAGE,
+                                              "FAULT_RESET": drive.DRIVE_MODE_FAULT_RESET}
+    assert choices("HEARTBEAT", "STATE") == {s.name: int(s) for s in State}
+    reasons = choices("ESTOP_ELSD", "REASON")
+    assert all(reasons[f.estop_reason_name] == f.estop_reason for f in Fault)
+    # the codes the daemon sent before they came from the DBC (a DBC edit must not move them unseen)
+    assert {f.name: f.estop_reason for f in Fault} == {
+        "TORQUE_TIMEOUT": 2, "OVERTORQUE": 4, "SENSOR_FAULT": 6, "COMMAND_LIMIT": 9, "NOT_FINITE": 9,
+        "DRIVE_FAULT": 5, "DRIVE_NOT_READY": 2, "ESTOP_RECEIVED": 1, "ESTOP_OPERATOR": 1, "BUS_ERROR": 7,
+        "INTERNAL": 9}

@@ -14,15 +14,18 @@ What each state means for the drive (the loop does it, `drive_output` says it):
 - RUNNING: the controller's command, the profile's references. The drive enables on the first
   SYNC of RUNNING: els.dbc allows a drive to enable only while the HEARTBEAT says RUNNING, and
   the HEARTBEAT goes out at once on the change of state, ahead of that SYNC.
-- STOPPING and FAULT: the command ramps linearly from its last value to zero over
-  supervisor.ramp_down_s, then one SYNC with enable = 0 and the SYNC stops; a fault whose
-  `ramp` is False (an e-stop, an exception in the loop) disables at once.
+- STOPPING: the command ramps linearly from its last value to zero over supervisor.ramp_down_s,
+  then one SYNC with enable = 0 and the SYNC stops.
+- FAULT: the fault's declared `Response` (RAMP as STOPPING, or CUT: U_d = 0 and enable = 0 in
+  the next SYNC, the actuator held, then the SYNC stops); docs/reliability.md tables them.
 """
 from __future__ import annotations
 
 import enum
 import math
 from dataclasses import dataclass
+
+from elsd.protocol import default_protocol
 
 ARM_TIMEOUT_S = 2.0     # the nodes must answer steadily and the drive be ready this long after `start`
 ARM_STEADY_CYCLES = 20  # periods in a row with every answer in time before the drive enables
@@ -104,27 +107,110 @@ def format_detail(detail: object) -> str:
     return str(detail)
 
 
+class Response(enum.Enum):
+    """What a fault does to the loading drive's command and enable, and to the actuator.
+
+    Why (docs/reliability.md, "Fault responses", has the measurements): in the model the drive's
+    torque is K_d U_d, zero at U_d = 0 whether it is enabled or not (plant_emulator/model.py; a
+    disabled drive outputs U_d = 0), and the loading motor's reflected inertia N^2 J_d = 4.29
+    kg.m^2 then moves with the actuator only through the shaft spring: a step of the command to
+    zero while the actuator moves lets the shaft twist (2.43 Hz), and |T| grows past its value at
+    the fault. What bounds |T| is the torque loop itself, kept closed while the torque comes off.
+
+    UNLOAD: the controller keeps stepping, on a torque reference ramped from the measured torque
+    to zero over supervisor.ramp_down_s (not the last command ramped: that command is what
+    pushed |T| over its limit), while the actuator holds its position at the fault; then one
+    SYNC disables the drive. For the over-torque, when the controller was stepping (RUNNING);
+    a command beyond its limit or not finite during it cuts.
+    RAMP: the command ramps linearly from its last value to zero over ramp_down_s, then one
+    SYNC disables; the actuator keeps its last reference meanwhile. For faults that leave no
+    torque to close the loop on (the torque missing or flagged bad, the bus failing), the
+    over-torque outside RUNNING, and DRIVE_NOT_READY (ARMED: the command is zero already).
+    FOLLOW: the drive has faulted (its own overspeed or watchdog: it has zeroed its output and
+    ignores commands until a reset), so the next SYNC disables it and the motor coasts; the
+    SYNC goes on and the actuator follows the coasting motor (speed reference w_m / N from
+    DRIVE_STATUS), so the shaft's twist stays what it was instead of the actuator dragging the
+    motor's inertia and friction (N F_c ~ 95 N.m), until the motor is at rest; then the SYNC
+    stops and the actuator holds.
+    CUT: the next SYNC carries U_d = 0 and enable = 0, the actuator is told to hold (ACT_ENABLE
+    = 0). For faults that say the command cannot be trusted: the command beyond its limit or
+    not finite, an e-stop, an exception.
+    """
+    UNLOAD = "unload"
+    FOLLOW = "follow"
+    RAMP = "ramp"
+    CUT = "cut"
+
+
 class Fault(enum.Enum):
-    """Why the supervisor (or the loop) faulted. ramp: ramp the command down before disabling.
+    """Why the supervisor (or the loop) faulted, and the response it declares.
 
-    ESTOP_REASON is the REASON code an ESTOP_ELSD frame carries for it (els.dbc VAL_ table)."""
+    estop_reason is the REASON code an ESTOP_ELSD frame carries for it, looked up by name in
+    els.dbc's VAL_ table (a name the DBC lacks fails at import)."""
 
-    TORQUE_TIMEOUT = ("no valid TORQUE frame", True, 2)
-    OVERTORQUE = ("|T| beyond the torque limit", True, 4)
-    SENSOR_FAULT = ("torque sensor reports a fault", True, 6)
-    COMMAND_LIMIT = ("|U_d| beyond the command limit", True, 9)
-    NOT_FINITE = ("NaN or infinite value in the loop", True, 9)
-    DRIVE_FAULT = ("loading drive reports a fault", True, 5)
-    DRIVE_NOT_READY = ("loading drive did not enable", True, 2)
-    ESTOP_RECEIVED = ("ESTOP frame received", False, 1)
-    ESTOP_OPERATOR = ("operator e-stop", False, 1)
-    BUS_ERROR = ("CAN send failed", True, 7)
-    INTERNAL = ("exception in the control loop", False, 9)
+    TORQUE_TIMEOUT = ("no valid TORQUE frame", Response.RAMP, "WATCHDOG")
+    OVERTORQUE = ("|T| beyond the torque limit", Response.UNLOAD, "OVERTORQUE")
+    SENSOR_FAULT = ("torque sensor reports a fault", Response.RAMP, "SENSOR_FAULT")
+    COMMAND_LIMIT = ("|U_d| beyond the command limit", Response.CUT, "INTERNAL")
+    NOT_FINITE = ("NaN or infinite value in the loop", Response.CUT, "INTERNAL")
+    DRIVE_FAULT = ("loading drive reports a fault", Response.FOLLOW, "OVERCURRENT")
+    DRIVE_NOT_READY = ("loading drive did not enable", Response.RAMP, "WATCHDOG")
+    ESTOP_RECEIVED = ("ESTOP frame received", Response.CUT, "OPERATOR")
+    ESTOP_OPERATOR = ("operator e-stop", Response.CUT, "OPERATOR")
+    BUS_ERROR = ("CAN send failed", Response.RAMP, "PROTOCOL")
+    INTERNAL = ("exception in the control loop", Response.CUT, "INTERNAL")
 
-    def __init__(self, text: str, ramp: bool, estop_reason: int):
+    def __init__(self, text: str, response: Response, estop_reason_name: str):
         self.text = text
-        self.ramp = ramp
-        self.estop_reason = estop_reason
+        self.response = response
+        self.estop_reason_name = estop_reason_name
+        self.estop_reason = int(default_protocol().enum("ESTOP_ELSD", "REASON")[estop_reason_name])
+
+    @property
+    def ramp(self) -> bool:
+        """The command comes off gradually (RAMP or UNLOAD), not in one step."""
+        return self.response in (Response.RAMP, Response.UNLOAD)
+
+
+class Command(enum.Enum):
+    """Where the SYNC's U_d comes from."""
+    NONE = "no SYNC"                # IDLE, and FAULT/STOPPING once the drive is disabled
+    ZERO = "zero"
+    CONTROL = "the controller"
+    UNLOAD = "the controller, its torque reference ramped to zero"
+    RAMP = "the ramp to zero"
+
+
+@dataclass(frozen=True)
+class DriveOutput:
+    """What the drive and the actuator are commanded in one period."""
+    command: Command
+    enable: bool            # SYNC.DRIVE_ENABLE
+    actuator_follows: bool  # ACT_CMD.ACT_ENABLE: the actuator follows the references (else holds)
+
+
+def drive_output(state: State, fault: Fault | None, ramp_done: bool,
+                 controlling: bool = False) -> DriveOutput:
+    """The drive's and the actuator's command in `state` (FAULT: after `fault`).
+
+    ramp_done: STOPPING or a fault's ramp or unload has brought the command to zero and sent the
+    disabling SYNC. controlling: the controller was stepping when the fault came (RUNNING, from
+    sample 0 on). ARMED commands zero with the drive disabled while the actuator moves to the
+    profile's start; the loop holds the actuator until its position is known."""
+    if state is State.IDLE:
+        return DriveOutput(Command.NONE, False, False)
+    if state is State.ARMED:
+        return DriveOutput(Command.ZERO, False, True)
+    if state is State.RUNNING:
+        return DriveOutput(Command.CONTROL, True, True)
+    response = fault.response if state is State.FAULT and fault is not None else Response.RAMP
+    if response is Response.CUT or ramp_done:
+        return DriveOutput(Command.NONE, False, False)
+    if response is Response.UNLOAD and controlling:
+        return DriveOutput(Command.UNLOAD, True, False)
+    if response is Response.FOLLOW:
+        return DriveOutput(Command.ZERO, False, True)
+    return DriveOutput(Command.RAMP, True, True)
 
 
 @dataclass(frozen=True)
@@ -134,8 +220,11 @@ class Limits:
     torque_timeout_periods: int
 
 
-# DRIVE_STATUS.STATE values (els.dbc VAL_ 49 STATE)
-DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULTED = 0, 1, 2
+# DRIVE_STATUS.STATE values, from els.dbc's VAL_ table (plain ints: the loop compares them
+# every period)
+_DRIVE_STATE = default_protocol().enum("DRIVE_STATUS", "STATE")
+DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULTED = (int(_DRIVE_STATE.DISABLED), int(_DRIVE_STATE.ENABLED),
+                                                int(_DRIVE_STATE.FAULT))
 
 
 def supervise(state: State, torque_nm: float, torque_age: int, sensor_fault: bool,
