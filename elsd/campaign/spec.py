@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from elsd.control import ControlOptions
-from elsd.gains import DEFAULT_GAIN_FILES, _GainFileLoader, default_gain_path, load_gain_file
+from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
 from elsd.sim.corners import corners
 from elsd.sim.scenario import SCENARIOS
 from plant_emulator.params import _SCHEMA as PARAM_SCHEMA
@@ -33,7 +33,7 @@ MAX_RUNS = 10**8
 # the disturbance group describes an input of the scenarios (its signals are sampled once per
 # scenario), not the plant: it is not a campaign's uncertainty
 NOT_UNCERTAIN = ("rms", "f_low", "f_high", "seed")
-PARAM_BOUNDS = {name: (lo, hi) for group, name, lo, hi in PARAM_SCHEMA if name not in NOT_UNCERTAIN}
+PARAM_BOUNDS = {name: (lo, hi) for _, name, _, lo, hi in PARAM_SCHEMA if name not in NOT_UNCERTAIN}
 _TOP = ("schema", "params", "period_s", "duration_s", "controllers", "scenarios", "delay_periods",
         "plant", "batch_runs")
 
@@ -124,7 +124,7 @@ def load_spec(path: str | Path) -> CampaignSpec:
     """Read and validate a campaign spec; ConfigError naming the file, the field and the reason."""
     path = Path(path)
     where = str(path)
-    doc = read_yaml(path, where, "campaign spec", _GainFileLoader)
+    doc = read_yaml(path, where, "campaign spec")
     if not isinstance(doc, dict):
         raise ConfigError(f"{where}: top level must be a mapping, got {type(doc).__name__}")
 
