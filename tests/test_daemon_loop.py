@@ -448,7 +448,8 @@ def play(loop, k, prof):
 
 def test_a_second_run_starts_with_the_approach_drag_and_its_steady_metrics_leave_it_out():
     """The ARMED approach drags the disabled motor through its friction: a second run starts
-    with ~100 N.m of error. The whole-run IAE counts it; the steady IAE (from STEADY_FROM_S)
+    with tens of N.m of error (34.5 N.m here since a profile's end unloads under control and the
+    actuator holds where it is; ~100 N.m when the stop held the profile's last position). The whole-run IAE counts it; the steady IAE (from STEADY_FROM_S)
     does not, so the two runs compare."""
     from elsd.daemon.loop import STEADY_FROM_S
     drive = BenchDrive()
@@ -456,8 +457,8 @@ def test_a_second_run_starts_with_the_approach_drag_and_its_steady_metrics_leave
     k, first_e = play(loop, 1, profile(duration_s=1.5))
     k, second_e = play(loop, k, profile(duration_s=1.5))
     first, second = loop.runs
-    assert first.initial_abs_error < 5.0 and second.initial_abs_error > 50.0
-    assert second.iae > 3 * first.iae, "the whole-run IAE counts the drag"
+    assert first.initial_abs_error < 5.0 and second.initial_abs_error > 20.0
+    assert second.iae > 1.3 * first.iae, "the whole-run IAE counts the drag"   # 1.52 vs 0.91
     n = round(STEADY_FROM_S / DT)
     for run, e in ((first, first_e), (second, second_e)):
         assert len(e) == run.samples == 1500

@@ -385,10 +385,23 @@ class ControlLoop:
         self.theta_ref = m.theta_a_rad + self.omega_ref * self.period_s
 
     def _profile_end(self, cycle: int) -> None:
-        self.omega_ref = 0.0                      # the actuator holds the last position
+        """A profile may end with the actuator at full speed (a sine after whole periods: 3.1
+        rad/s at 1 Hz). Released by a voltage ramp, the loading motor (N^2 J_d = 4.3 kg*m^2
+        reflected, 110 rad/s) then twists the shaft as the actuator stops: 76-152 N*m at the
+        end of 1 s demos, past the 150 N*m limit in one of them. So the stop unloads under
+        control, as an over-torque fault does: the torque reference ramped to zero, the actuator
+        held, the drive disabled once the motor is at rest."""
         self.run.outcome = "completed"
         self._transition(cycle, Event.PROFILE_END, "profile complete")
-        self._start_ramp(cycle)
+        self._start_unload(cycle)
+
+    def _start_unload(self, cycle: int) -> None:
+        self.ramping = False
+        self.unloading = True
+        self.unload_t0 = self.m.torque_nm
+        self.ramp_cycle0 = cycle
+        self.theta_ref = self.m.theta_a_rad        # where the actuator holds
+        self.omega_ref = 0.0
 
     def _write(self, cycle: int) -> None:
         drive, state = self.drive, self.state
@@ -450,6 +463,7 @@ class ControlLoop:
         # the fault's declared response (state.Response): unload, ramp, or cut at once with
         # the actuator held (_disable_now: the next ACT_CMD carries ACT_ENABLE = 0)
         command = drive_output(State.FAULT, fault, False, controlling).command
+        self.unloading = self.ramping = self.following = False   # a stop's unload is replaced
         if command is Command.NONE or not self.sync_active or self.disabling:
             self._disable_now()
         elif command is Command.ZERO:
@@ -459,11 +473,7 @@ class ControlLoop:
             self.reset = False
             self.ramp_cycle0 = cycle
         elif command is Command.UNLOAD:
-            self.unloading = True
-            self.unload_t0 = self.m.torque_nm
-            self.ramp_cycle0 = cycle
-            self.theta_ref = self.m.theta_a_rad        # where the actuator holds
-            self.omega_ref = 0.0
+            self._start_unload(cycle)
         else:
             if not math.isfinite(self.u_cmd) or abs(self.u_cmd) > self.limits.command_max_v:
                 self.u_cmd = 0.0
@@ -474,6 +484,7 @@ class ControlLoop:
         self._end_run_if_idle(cycle)
 
     def _start_ramp(self, cycle: int) -> None:
+        self.unloading = False
         self.ramping = True
         self.ramp_u0 = self.u_cmd
         self.ramp_cycle0 = cycle
