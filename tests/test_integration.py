@@ -191,7 +191,8 @@ def closed_loop_run(tmp_path: Path, bus: BusUnderTest, period: float, duration: 
     have their own tests): torque timeout 20 periods, the drive's CYCLE-gap limit 15. A run that
     a longer stall ended on a timeout is run again, up to HOST_STALL_ATTEMPTS times (stalls of
     the daemon of 20, 76 and 151 ms were seen in repeated runs here, with and without the CPU
-    latency request).
+    latency request). In real time, a completed run that stepped on stale samples is run again
+    too: it is not the closed loop the offline engine computes.
     """
     for attempt in range(HOST_STALL_ATTEMPTS):
         folder = tmp_path / f"attempt{attempt}"
@@ -205,12 +206,23 @@ def closed_loop_run(tmp_path: Path, bus: BusUnderTest, period: float, duration: 
             status = rig.wait_exit(duration * bus.time_scale + 60)
             summary = rig.summary()
             syncs = rig.sniffer.records("SYNC")
-        if status == 0 or not ended_by_a_timeout(summary):
+        if status != 0 and ended_by_a_timeout(summary):
+            print(f"\nattempt {attempt}: the run ended on a timeout ({summary['fault']['reason']}), "
+                  f"a stall of the host here; again")
+        elif status == 0 and mode == "real-time" and stale_periods(summary):
+            print(f"\nattempt {attempt}: {stale_periods(summary)} periods stepped on stale samples "
+                  f"(answers late: a stall of the host), which moves the IAE; again")
+        else:
             break
-        print(f"\nattempt {attempt}: the run ended on a timeout ({summary['fault']['reason']}), "
-              f"a stall of the host here; again")
     assert status == 0, summary["fault"]
     return summary, syncs
+
+
+def stale_periods(summary: dict) -> int:
+    """RUNNING periods whose answers were not all in within the window: the controller stepped
+    on the previous sample. The offline engine has none, so its IAE is comparable only
+    without them (docs/performance.md: the host's stalls, not the daemon's work, cause them)."""
+    return sum(run["loop"]["answers_missing"] for run in summary["runs"])
 
 
 def fresh_bus(bus: BusUnderTest, attempt: int) -> BusUnderTest:
@@ -326,13 +338,19 @@ def test_killing_the_daemon_trips_the_emulators_watchdog(tmp_path, bus_under_tes
         rig.daemon.wait()
         time.sleep(4 * EMULATOR_WATCHDOG_S * bus_under_test.time_scale)   # 4x its watchdog
         tx, rx = Transmitter(), Receiver()
-        rig.send(tx.encode("SYNC", {"CYCLE": 0, "DRIVE_MODE": 0, "DRIVE_ENABLE": 0, "U_D": 0.0}))
-        deadline = time.monotonic() + 5.0
+        # The next CYCLE after the daemon's last: a SYNC repeating the last one's E2E counter
+        # (CYCLE & 0xF) is dropped as a repeat, as it should be. The answer is the DRIVE_STATUS
+        # with that counter received after the SYNC was sent (receive stamps are on
+        # time.time()), however late this process gets to look, as it may in the TCG guest.
+        cycle = rig.sniffer.records("SYNC")[-1].signals["CYCLE"] + 1
+        sent_s = time.time()
+        rig.send(tx.encode("SYNC", {"CYCLE": cycle, "DRIVE_MODE": 0, "DRIVE_ENABLE": 0, "U_D": 0.0}))
+        deadline = time.monotonic() + 5.0 * bus_under_test.time_scale
         status = None
         while status is None and time.monotonic() < deadline:
-            for record in rig.sniffer.records("DRIVE_STATUS")[-1:]:
-                if record.timestamp > time.time() - 1.0 and record.counter == 0:
-                    status = record.signals
+            answers = [r for r in rig.sniffer.records("DRIVE_STATUS")
+                       if r.timestamp >= sent_s and r.counter == cycle & 0x0F]
+            status = answers[0].signals if answers else None
             time.sleep(0.02)
         stop_process(rig.bench.emulator)
         emulator = json.loads(rig.bench.emulator_summary.read_text())
