@@ -5,7 +5,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from plant_emulator.params import ConfigError
+from elsd.schema import ConfigError
 
 EXIT_USAGE = 2
 

@@ -5,8 +5,7 @@ import json
 import sys
 from pathlib import Path
 
-from plant_emulator.cli import positive_seconds as _seconds
-from plant_emulator.params import ConfigError
+from elsd.schema import ConfigError, positive_seconds as _seconds
 
 
 def add_commands(sub) -> None:

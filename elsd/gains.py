@@ -21,7 +21,7 @@ from pathlib import Path
 import yaml
 
 from elsd.control import COMPENSATIONS, OBSERVERS, ControlOptions, DEFAULT_OBSERVER_BANDWIDTH_HZ
-from plant_emulator.params import ConfigError, read_yaml
+from elsd.schema import ConfigError, quantity, read_yaml
 
 SCHEMA = "els-gains/1"
 
@@ -246,11 +246,7 @@ def _parse(doc: object, where: str, expect_controller: str | None) -> GainFile:
     gains = {}
     for spec in specs:
         field = f"gains.{spec.name}"
-        entry = _mapping(where, field, block[spec.name])
-        _check_keys(where, entry, f"{field}.", ("value", "unit"))
-        if entry["unit"] != spec.unit:
-            raise ConfigError(f"{where}: field '{field}.unit' must be '{spec.unit}', got {entry['unit']!r}")
-        value = _real(where, f"{field}.value", entry["value"])
+        value = quantity(where, field, block[spec.name], spec.unit)
         lower, upper = spec.admissible
         if not lower <= value <= upper:
             raise ConfigError(f"{where}: field '{field}.value' = {value:g} outside the admissible range "

@@ -11,7 +11,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from plant_emulator.params import ConfigError
+from elsd.schema import ConfigError
 
 
 def check_output_file(path: Path, option: str) -> None:

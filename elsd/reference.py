@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plant_emulator.params import ConfigError
+from elsd.schema import ConfigError
 
 Triple = tuple[np.ndarray, np.ndarray, np.ndarray]
 

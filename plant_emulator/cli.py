@@ -22,22 +22,11 @@ from elsd.bus import INTERFACES, open_bus
 from elsd.output_paths import check_output_file
 from elsd.protocol import default_protocol
 from elsd.rt import gc_suspended, prepare_realtime
+from elsd.schema import ConfigError, positive_seconds
 from plant_emulator.config import DEFAULT_PATH, MODES, load_config
 from plant_emulator.node import Bench, acceptance_filters, serve
-from plant_emulator.params import ConfigError
 
 PROG = "plant-emulator"
-
-
-def positive_seconds(text: str) -> float:
-    """argparse type: a finite number of seconds > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
-    if not 0.0 < value < float("inf"):
-        raise argparse.ArgumentTypeError(f"must be > 0 s, got {text}")
-    return value
 
 
 class _Parser(argparse.ArgumentParser):

@@ -17,7 +17,8 @@ from pathlib import Path
 
 
 from elsd.bus import INTERFACES
-from plant_emulator.params import ConfigError, PlantParams, load_params, read_yaml, typed_value
+from elsd.schema import ConfigError, Field, between, checked_fields, non_empty, one_of, read_mapping
+from plant_emulator.params import PlantParams, load_params
 
 SCHEMA = "plant-emulator/1"
 DEFAULT_PATH = Path(resources.files("plant_emulator").joinpath("data", "emulator.yaml"))
@@ -65,107 +66,52 @@ class EmulatorConfig:
         return round(self.period_s / self.substep_s)
 
 
-def _between(lo, hi, unit="", open_low=False):
-    def check(v):
-        ok = (lo < v if open_low else lo <= v) and v <= hi
-        bracket = "(" if open_low else "["
-        return None if ok else f"must be in {bracket}{lo:g}, {hi:g}]{unit}, got {v:g}"
-    return check
-
-
-def _one_of(*choices):
-    def check(v):
-        return None if v in choices else f"must be one of {', '.join(choices)}, got {v!r}"
-    return check
-
-
-def _non_empty(v):
-    return None if v else "must not be empty"
-
-
-# (dotted path, kind, check); kind "int" | "float" | "bool" | "str", a trailing "?" allows null.
-# The defaults are in the shipped emulator.yaml, not here.
-_FIELDS: tuple[tuple[str, str, object], ...] = (
-    ("schema", "str", _one_of(SCHEMA)),
-    ("bus.interface", "str", _one_of(*INTERFACES)),
-    ("bus.channel", "str", _non_empty),
-    ("mode", "str", _one_of(*MODES)),
-    ("period_s", "float", _between(MIN_PERIOD_S, MAX_PERIOD_S, " s")),
-    ("substep_s", "float", _between(1e-6, MAX_PERIOD_S, " s")),
-    ("plant.params", "str?", _non_empty),
-    ("plant.limits", "bool", None),
-    ("plant.friction", "bool", None),
-    ("plant.disturbance", "bool", None),
-    ("drive.watchdog_timeout_s", "float", _between(0.0, 10.0, " s", open_low=True)),
-    ("drive.max_cycle_gap", "int", _between(1, 15)),
-    ("drive.heartbeat_timeout_s", "float?", _between(0.0, 60.0, " s", open_low=True)),
-    ("torque_sensor.noise_std_nm", "float", _between(0.0, 100.0, " N.m")),
-    ("torque_sensor.noise_seed", "int", _between(0, 2**32 - 1)),
-    ("torque_sensor.resolution_nm", "float", _between(0.0, 10.0, " N.m")),
-    ("actuator.source", "str", _one_of(*ACTUATOR_SOURCES)),
-    ("actuator.profile.type", "str", _one_of(*PROFILE_TYPES)),
-    ("actuator.profile.amplitude_rad", "float", _between(0.0, 60.0, " rad")),
-    ("actuator.profile.frequency_hz", "float", _between(0.0, 100.0, " Hz", open_low=True)),
-    ("realtime.priority", "int?", _between(1, 99)),
-    ("realtime.cpu", "int?", _between(0, 4095)),
-    ("realtime.time_scale", "float", _between(1.0, MAX_TIME_SCALE)),
-    ("summary", "str?", _non_empty),
-    ("duration_s", "float?", _between(0.0, 1e7, " s", open_low=True)),
+# The schema (elsd/schema.py); the defaults are in the shipped emulator.yaml, not here.
+_FIELDS: tuple[Field, ...] = (
+    Field("schema", "str", one_of(SCHEMA)),
+    Field("bus.interface", "str", one_of(*INTERFACES)),
+    Field("bus.channel", "str", non_empty),
+    Field("mode", "str", one_of(*MODES)),
+    Field("period_s", "float", between(MIN_PERIOD_S, MAX_PERIOD_S, " s")),
+    Field("substep_s", "float", between(1e-6, MAX_PERIOD_S, " s")),
+    Field("plant.params", "str?", non_empty),
+    Field("plant.limits", "bool"),
+    Field("plant.friction", "bool"),
+    Field("plant.disturbance", "bool"),
+    Field("drive.watchdog_timeout_s", "float", between(0.0, 10.0, " s", open_low=True)),
+    Field("drive.max_cycle_gap", "int", between(1, 15)),
+    Field("drive.heartbeat_timeout_s", "float?", between(0.0, 60.0, " s", open_low=True)),
+    Field("torque_sensor.noise_std_nm", "float", between(0.0, 100.0, " N.m")),
+    Field("torque_sensor.noise_seed", "int", between(0, 2**32 - 1)),
+    Field("torque_sensor.resolution_nm", "float", between(0.0, 10.0, " N.m")),
+    Field("actuator.source", "str", one_of(*ACTUATOR_SOURCES)),
+    Field("actuator.profile.type", "str", one_of(*PROFILE_TYPES)),
+    Field("actuator.profile.amplitude_rad", "float", between(0.0, 60.0, " rad")),
+    Field("actuator.profile.frequency_hz", "float", between(0.0, 100.0, " Hz", open_low=True)),
+    Field("realtime.priority", "int?", between(1, 99)),
+    Field("realtime.cpu", "int?", between(0, 4095)),
+    Field("realtime.time_scale", "float", between(1.0, MAX_TIME_SCALE)),
+    Field("summary", "str?", non_empty),
+    Field("duration_s", "float?", between(0.0, 1e7, " s", open_low=True)),
 )
-_KINDS = {path: kind for path, kind, _ in _FIELDS}
-_CHECKS = {path: check for path, _, check in _FIELDS}
 
 
 def load_config(path: str | Path | None = None) -> EmulatorConfig:
     """The shipped configuration with the file at `path` (if any) laid over it, validated."""
-    base = _values(_read(DEFAULT_PATH), str(DEFAULT_PATH))
-    missing = sorted(set(_KINDS) - set(base))
+    base = _values(DEFAULT_PATH)
+    missing = sorted({f.path for f in _FIELDS} - set(base))
     if missing:
         raise ConfigError(f"{DEFAULT_PATH}: shipped file lacks field(s) {', '.join(missing)}")
     if path is None:
         return _resolve(base, str(DEFAULT_PATH), DEFAULT_PATH.parent)
     file = Path(path)
-    return _resolve(base | _values(_read(file), str(file)), str(file), file.parent)
+    return _resolve(base | _values(file), str(file), file.parent)
 
 
-def _read(file: Path) -> dict:
+def _values(file: Path) -> dict[str, object]:
+    """The file's fields as {dotted path: checked value}; every key must be in the schema."""
     where = str(file)
-    doc = read_yaml(file, where, "configuration file")
-    if doc is None:
-        return {}
-    if not isinstance(doc, dict):
-        raise ConfigError(f"{where}: top level must be a mapping, got {type(doc).__name__}")
-    return doc
-
-
-def _values(doc: dict, where: str, prefix: str = "") -> dict[str, object]:
-    """The document flattened to {dotted path: checked value}; every key must be in the schema."""
-    out: dict[str, object] = {}
-    for key, value in doc.items():
-        path = f"{prefix}{key}"
-        if path in _KINDS:
-            out[path] = _checked(where, path, value)
-            continue
-        children = sorted(p[len(path) + 1:] for p in _KINDS if p.startswith(path + "."))
-        if not children:
-            allowed = sorted({p[len(prefix):].split(".")[0] for p in _KINDS if p.startswith(prefix)})
-            raise ConfigError(f"{where}: field {path}: unknown key (allowed here: {', '.join(allowed)})")
-        if not isinstance(value, dict):
-            raise ConfigError(f"{where}: field {path}: must be a mapping of "
-                              f"{', '.join(sorted({c.split('.')[0] for c in children}))}, got {value!r}")
-        out |= _values(value, where, path + ".")
-    return out
-
-
-def _checked(where: str, path: str, value):
-    value = typed_value(where, path, _KINDS[path], value)
-    if value is None:
-        return None
-    check = _CHECKS[path]
-    problem = check(value) if check is not None else None
-    if problem:
-        raise ConfigError(f"{where}: field {path}: {problem}")
-    return value
+    return checked_fields(read_mapping(file, where, "configuration file"), where, _FIELDS)
 
 
 def _resolve(v: dict, where: str, base: Path) -> EmulatorConfig:

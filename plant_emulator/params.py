@@ -6,14 +6,14 @@ dataclass); `PlantParams.vector()` packs it in the order of the `P_*` indices be
 from __future__ import annotations
 
 import hashlib
-import math
-import numbers
 from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 import yaml
+
+from elsd.schema import ConfigError, quantity, read_yaml
 
 SCHEMA = "els-params/1"
 
@@ -22,88 +22,6 @@ SCHEMA = "els-params/1"
 OVERSPEED_TRIP = 1.2    # the loading drive trips at 120 % of the rated motor speed
 TORQUE_MARGIN = 1.5     # the daemon faults at |T| > T_rated x margin (limits.torque_margin default)
 DEFAULT_PATH = resources.files("plant_emulator") / "data" / "els_params.yaml"
-
-
-class ConfigError(ValueError):
-    """A configuration, parameter or gain file is wrong; the message names file and field."""
-
-
-class StrictLoader(yaml.SafeLoader):
-    """The one YAML loader for every file we read (parameter, gain, daemon and emulator
-    configuration files): SafeLoader that refuses a duplicate key at any depth (a second
-    `supervisor:` or `Kp:` would silently win, a second `reducer:` group replace the first) and
-    keeps timestamps as the text written (created_utc is checked as a string either way)."""
-
-    def construct_mapping(self, node, deep=False):
-        first_line: dict = {}
-        for key_node, _ in node.value:
-            if not isinstance(key_node, yaml.ScalarNode) or key_node.tag == "tag:yaml.org,2002:merge":
-                continue
-            key = self.construct_object(key_node)
-            if key in first_line:
-                raise yaml.constructor.ConstructorError(
-                    None, None, f"duplicate key(s) {key} (first at line {first_line[key]})",
-                    key_node.start_mark)
-            first_line[key] = key_node.start_mark.line + 1
-        return super().construct_mapping(node, deep=deep)
-
-
-StrictLoader.yaml_implicit_resolvers = {
-    first: [(tag, regexp) for tag, regexp in resolvers if tag != "tag:yaml.org,2002:timestamp"]
-    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
-}
-
-
-def read_yaml(file, where: str, what: str):
-    """Read and parse a YAML file (a Path or an importlib resource) with StrictLoader; every
-    failure is one ConfigError line naming the file: unreadable, not UTF-8, or the YAML error's
-    position (a duplicate key: the line of its second occurrence, and the key)."""
-    try:
-        text = file.read_bytes().decode("utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{where}: cannot read {what}: {exc.strerror}") from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{where}: {what} is not UTF-8 text: {exc.reason} at byte {exc.start}") from None
-    try:
-        return yaml.load(text, Loader=StrictLoader)
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark
-        at = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
-        problem = " ".join(str(exc.problem or exc.context or "syntax error").split())
-        raise ConfigError(f"{where}: not valid YAML: {at}{problem}") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{where}: not valid YAML: {' '.join(str(exc).split())}") from None
-
-
-_KIND_NAMES = {"bool": "true or false", "int": "a whole number", "float": "a number", "str": "a string"}
-
-
-def typed_value(where: str, path: str, kind: str, value):
-    """Check one configuration value against its kind ("bool", "int", "float", "str"; a
-    trailing "?" allows null) and return it normalized (float/int); ConfigError otherwise.
-    YAML's booleans are not numbers, and a float must be finite."""
-    nullable = kind.endswith("?")
-    kind = kind.rstrip("?")
-    if value is None:
-        if nullable:
-            return None
-        raise ConfigError(f"{where}: field {path}: must not be null")
-    ok = {
-        "bool": isinstance(value, bool),
-        "int": isinstance(value, numbers.Integral) and not isinstance(value, bool),
-        "float": isinstance(value, numbers.Real) and not isinstance(value, bool),
-        "str": isinstance(value, str),
-    }[kind]
-    if not ok:
-        raise ConfigError(f"{where}: field {path}: must be {_KIND_NAMES[kind]}"
-                          f"{' or null' if nullable else ''}, got {value!r}")
-    if kind == "float":
-        value = float(value)
-        if not math.isfinite(value):
-            raise ConfigError(f"{where}: field {path}: must be finite, got {value}")
-    elif kind == "int":
-        value = int(value)
-    return value
 
 
 # (group, name, unit, lower bound, upper bound): the unit is the one the model computes in (SI;
@@ -221,19 +139,8 @@ def load_params(path: str | Path | None = None) -> PlantParams:
         entry = doc[group].get(name)
         if entry is None:
             raise ConfigError(f"{where}: missing field '{field}'")
-        if not isinstance(entry, dict) or "value" not in entry:
-            raise ConfigError(f"{where}: field '{field}' must be a mapping with 'value', 'unit', 'source'")
-        unknown = set(entry) - {"value", "unit", "source"}
-        if unknown:
-            raise ConfigError(f"{where}: field '{field}' has unknown key(s) {sorted(unknown)}")
-        if entry.get("unit") != unit:
-            raise ConfigError(f"{where}: field '{field}.unit' is {entry.get('unit')!r}, must be {unit!r}"
-                              " (values are SI, in the unit the model computes in)")
-        value = entry["value"]
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}: field '{field}.value' must be a number, got {value!r}")
-        value = float(value)
-        if not math.isfinite(value) or not lo <= value <= hi:
+        value = quantity(where, field, entry, unit, extra_keys=("source",))
+        if not lo <= value <= hi:
             raise ConfigError(f"{where}: field '{field}.value' = {value} outside [{lo:g}, {hi:g}]")
         values[name] = value
     if values["F_s"] < values["F_c"]:

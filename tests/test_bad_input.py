@@ -410,7 +410,8 @@ def test_a_parameter_in_another_unit_is_refused_naming_the_given_and_the_require
 
 
 def test_a_parameter_without_its_unit_is_refused_and_the_shipped_file_has_them_all(tmp_path):
-    from plant_emulator.params import ConfigError, load_params
+    from elsd.schema import ConfigError
+    from plant_emulator.params import load_params
     assert load_params().N == 35.0
     params = write_yaml(tmp_path / "params.yaml", edited(params_doc(), "reducer.N", {"value": 35.0, "source": "x"}))
     with pytest.raises(ConfigError, match=r"reducer\.N\.unit' is None, must be '1'"):

@@ -15,7 +15,8 @@ from elsd.experiments import (
 from elsd.metrics import sine_fit, whole_periods
 from elsd.sim.engine import SimSetup
 from elsd.sim.scenario import RATED_C, get_scenario, rated_sine, speed_limited_amplitude
-from plant_emulator.params import ConfigError, load_params
+from elsd.schema import ConfigError
+from plant_emulator.params import load_params
 
 P = load_params()
 STSMC = ("stsmc", {"q": 337.83778193196184, "Y1": 0.007010132798962406, "Y2": 18.11344994884187})

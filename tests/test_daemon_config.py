@@ -11,7 +11,7 @@ import yaml
 from elsd.control import DEFAULT_OBSERVER_BANDWIDTH_HZ, ControlOptions
 from elsd.daemon.config import DEFAULT_PATH, control_options, load_config
 from elsd.gains import default_gain_path
-from plant_emulator.params import ConfigError
+from elsd.schema import ConfigError
 
 
 def write(tmp_path: Path, doc) -> Path:

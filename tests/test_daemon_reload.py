@@ -9,7 +9,8 @@ from elsd.control import Controller, coefficients
 from elsd.control import pid, stsmc
 from elsd.daemon.reload import prepare, swap
 from elsd.gains import default_gain_path
-from plant_emulator.params import ConfigError, load_params
+from elsd.schema import ConfigError
+from plant_emulator.params import load_params
 
 PARAMS = load_params()
 MODEL = PARAMS.loading_model()

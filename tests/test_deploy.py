@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from plant_emulator.params import ConfigError
+from elsd.schema import ConfigError
 
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
 UNITS = DEPLOY / "systemd"

@@ -34,7 +34,8 @@ from elsd.sim.scenario import (
 from plant_emulator.config import DEFAULT_PATH, load_config
 from plant_emulator.model import ALL_EFFECTS, X_OMEGA_A, X_THETA_A, Plant
 from plant_emulator.node import Bench, Disturbance
-from plant_emulator.params import ConfigError, load_params
+from elsd.schema import ConfigError
+from plant_emulator.params import load_params
 
 PROTOCOL = default_protocol()
 RUNNING = PROTOCOL.enum("HEARTBEAT", "STATE").RUNNING

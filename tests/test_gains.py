@@ -14,7 +14,7 @@ import yaml
 from elsd import gains
 from elsd.gains import CONTROLLER_GAINS, GainFile, default_gain_path, load_gain_file, write_gain_file
 from elsd.control import DEFAULT_OBSERVER_BANDWIDTH_HZ, ControlOptions
-from plant_emulator.params import ConfigError
+from elsd.schema import ConfigError
 
 # A Ziegler-Nichols PID: the thesis' Kp = 35.1 exceeds Table 4.4's 25 yet is admissible (Ki, Kd made up).
 PID_DOCUMENT = {

@@ -12,7 +12,8 @@ from elsd.metrics import iae, step_info
 from elsd.reference import BandLimitedRandom, Chirp, CsvProfile, Sine
 from elsd.sim.engine import SimSetup, simulate_batch, simulate_fast
 from elsd.sim.scenario import SCENARIOS, get_scenario
-from plant_emulator.params import ConfigError, load_params
+from elsd.schema import ConfigError
+from plant_emulator.params import load_params
 
 P = load_params()
 STSMC = {"q": 200.0, "Y1": 0.04, "Y2": 0.003}

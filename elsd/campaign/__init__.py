@@ -22,7 +22,7 @@ import numpy as np
 from elsd.campaign.runs import batch_runs, batches, frequency_hz, make_task, run_inputs, run_task, scenario_of
 from elsd.campaign.spec import CampaignSpec
 from elsd.sim.engine import TRIP_NAMES
-from plant_emulator.params import ConfigError
+from elsd.schema import ConfigError
 
 MANIFEST = "campaign.json"
 PARTS = "parts"

@@ -15,7 +15,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Iterable, Iterator
 
-from plant_emulator.params import ConfigError
+from elsd.schema import ConfigError
 
 LOOPBACK = "127.0.0.1"
 IN_FLIGHT_PER_WORKER = 3        # a worker always has its next batch queued, memory stays bounded

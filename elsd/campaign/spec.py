@@ -23,7 +23,8 @@ from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
 from elsd.sim.corners import corners
 from elsd.sim.scenario import SCENARIOS
 from plant_emulator.params import _SCHEMA as PARAM_SCHEMA
-from plant_emulator.params import ConfigError, PlantParams, load_params, read_yaml, typed_value
+from elsd.schema import ConfigError, read_yaml, typed_value
+from plant_emulator.params import PlantParams, load_params
 
 SCHEMA = "els-campaign/1"
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"), "log-normal": ("median", "sigma")}

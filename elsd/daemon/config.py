@@ -19,9 +19,8 @@ from pathlib import Path
 
 from elsd.control import COMPENSATIONS, OBSERVERS, ControlOptions
 from elsd.gains import GainFile, OBSERVER_BANDWIDTH_MAX_PERIODS, OBSERVER_BANDWIDTH_MIN_HZ, default_gain_path, load_gain_file
-from plant_emulator.params import (
-    TORQUE_MARGIN, ConfigError, PlantParams, load_params, read_yaml, typed_value,
-)
+from elsd.schema import ConfigError, Field, between, checked_fields, one_of, read_mapping
+from plant_emulator.params import TORQUE_MARGIN, PlantParams, load_params
 
 SCHEMA = "elsd-config/1"
 DEFAULT_PATH = Path(resources.files("elsd").joinpath("data", "elsd.yaml"))
@@ -129,63 +128,45 @@ def emulated_bus(interface: str, channel: str) -> bool:
     return interface in ("unix", "virtual") or (interface == "socketcan" and channel.startswith("vcan"))
 
 
-# The schema: (key path, kind, default, check). kind: "int", "float", "bool", "str";
-# a trailing "?" allows null. check(value) returns None or what is wrong.
-def _between(lo, hi, unit=""):
-    def check(v):
-        return None if lo <= v <= hi else f"must be in [{lo:g}, {hi:g}]{unit}, got {v:g}"
-    return check
-
-
-def _one_of(*choices):
-    def check(v):
-        return None if v in choices else f"must be one of {', '.join(choices)}, got {v!r}"
-    return check
-
-
-_FIELDS: tuple[tuple[str, str, object, object], ...] = (
-    ("schema", "str", SCHEMA, _one_of(SCHEMA)),
-    ("bus.interface", "str", "unix", _one_of(*BUS_INTERFACES)),
-    ("bus.channel", "str", "@els", None),
-    ("bus.bitrate", "int", 1_000_000, _between(10_000, 1_000_000, " bit/s")),
-    ("period_s", "float", 1e-3, _between(MIN_PERIOD_S, MAX_PERIOD_S, " s")),
-    ("realtime.priority", "int?", 50, _between(1, 99)),
-    ("realtime.cpu", "int?", None, _between(0, 4095)),
-    ("realtime.lock_memory", "bool", True, None),
-    ("realtime.spin_s", "float", 150e-6, _between(0.0, MAX_PERIOD_S, " s")),
-    ("realtime.answer_wait_fraction", "float", 0.5, _between(0.05, 0.9)),
-    ("realtime.answer_wait", "str", "block", _one_of("block", "spin")),
-    ("realtime.time_scale", "float", 1.0, _between(1.0, MAX_TIME_SCALE)),
-    ("realtime.cpu_latency_us", "int?", 0, _between(0, 1_000_000, " us")),
-    ("controller.type", "str", "stsmc", _one_of(*CONTROLLERS)),
-    ("controller.gain_file", "str?", None, None),
-    ("controller.compensation", "str?", None, _one_of(*COMPENSATIONS)),
-    ("controller.observer", "str?", None, _one_of(*OBSERVERS)),
-    ("controller.observer_bandwidth_hz", "float?", None, None),
-    ("plant_params", "str?", None, None),
-    ("limits.torque_margin", "float", TORQUE_MARGIN, _between(1.0, 10.0)),
-    ("supervisor.torque_timeout_periods", "int", 3, _between(1, 1000)),
-    ("supervisor.ramp_down_s", "float", 0.05, _between(0.0, 10.0, " s")),
-    ("telemetry.rrd", "bool", True, None),
-    ("telemetry.spawn", "bool", False, None),
-    ("telemetry.connect", "str?", None, None),
-    ("telemetry.optional", "bool", False, None),
-    ("output_dir", "str", "runs", None),
-    ("control_socket", "str?", None, None),
-    ("can_log", "bool", True, None),
+# The schema (elsd/schema.py): every field with its default.
+_FIELDS: tuple[Field, ...] = (
+    Field("schema", "str", one_of(SCHEMA), SCHEMA),
+    Field("bus.interface", "str", one_of(*BUS_INTERFACES), "unix"),
+    Field("bus.channel", "str", None, "@els"),
+    Field("bus.bitrate", "int", between(10_000, 1_000_000, " bit/s"), 1_000_000),
+    Field("period_s", "float", between(MIN_PERIOD_S, MAX_PERIOD_S, " s"), 1e-3),
+    Field("realtime.priority", "int?", between(1, 99), 50),
+    Field("realtime.cpu", "int?", between(0, 4095)),
+    Field("realtime.lock_memory", "bool", None, True),
+    Field("realtime.spin_s", "float", between(0.0, MAX_PERIOD_S, " s"), 150e-6),
+    Field("realtime.answer_wait_fraction", "float", between(0.05, 0.9), 0.5),
+    Field("realtime.answer_wait", "str", one_of("block", "spin"), "block"),
+    Field("realtime.time_scale", "float", between(1.0, MAX_TIME_SCALE), 1.0),
+    Field("realtime.cpu_latency_us", "int?", between(0, 1_000_000, " us"), 0),
+    Field("controller.type", "str", one_of(*CONTROLLERS), "stsmc"),
+    Field("controller.gain_file", "str?"),
+    Field("controller.compensation", "str?", one_of(*COMPENSATIONS)),
+    Field("controller.observer", "str?", one_of(*OBSERVERS)),
+    Field("controller.observer_bandwidth_hz", "float?"),
+    Field("plant_params", "str?"),
+    Field("limits.torque_margin", "float", between(1.0, 10.0), TORQUE_MARGIN),
+    Field("supervisor.torque_timeout_periods", "int", between(1, 1000), 3),
+    Field("supervisor.ramp_down_s", "float", between(0.0, 10.0, " s"), 0.05),
+    Field("telemetry.rrd", "bool", None, True),
+    Field("telemetry.spawn", "bool", None, False),
+    Field("telemetry.connect", "str?"),
+    Field("telemetry.optional", "bool", None, False),
+    Field("output_dir", "str", None, "runs"),
+    Field("control_socket", "str?"),
+    Field("can_log", "bool", None, True),
 )
-_GROUPS = {path.split(".")[0] for path, *_ in _FIELDS if "." in path}
 
 
 def load_config(path: str | Path | None = None) -> DaemonConfig:
     """Read, validate and resolve a configuration file (None: the shipped elsd.yaml)."""
     file = Path(path) if path is not None else DEFAULT_PATH
     where = str(file)
-    doc = read_yaml(file, where, "configuration file")
-    if doc is None:
-        doc = {}
-    if not isinstance(doc, dict):
-        raise ConfigError(f"{where}: top level must be a mapping, got {type(doc).__name__}")
+    doc = read_mapping(file, where, "configuration file")
     return resolve(doc, where, file.parent)
 
 
@@ -266,29 +247,5 @@ def _input_path(base: Path, text: str) -> Path:
 
 def _values(doc: dict, where: str) -> dict[str, object]:
     """Every schema field's value (the document's or the default), type- and range-checked."""
-    known_top = {path for path, *_ in _FIELDS if "." not in path} | _GROUPS
-    for key in doc:
-        if key not in known_top:
-            raise ConfigError(f"{where}: unknown key '{key}' (allowed: {', '.join(sorted(known_top))})")
-    for group in _GROUPS:
-        block = doc.get(group, {})
-        if not isinstance(block, dict):
-            raise ConfigError(f"{where}: field {group}: must be a mapping, got {block!r}")
-        names = [path.split(".", 1)[1] for path, *_ in _FIELDS if path.startswith(group + ".")]
-        for key in block:
-            if key not in names:
-                raise ConfigError(f"{where}: unknown key '{group}.{key}' (allowed: {', '.join(names)})")
-    out = {}
-    for path, kind, default, check in _FIELDS:
-        group, _, name = path.rpartition(".")
-        block = doc.get(group, {}) if group else doc
-        if name not in block:
-            out[path] = default
-            continue
-        value = typed_value(where, path, kind, block[name])
-        if value is not None and check is not None:
-            problem = check(value)
-            if problem:
-                raise ConfigError(f"{where}: field {path}: {problem}")
-        out[path] = value
-    return out
+    given = checked_fields(doc, where, _FIELDS)
+    return {f.path: given.get(f.path, f.default) for f in _FIELDS}

@@ -25,7 +25,7 @@ from pathlib import Path
 import yaml
 
 from elsd.daemon.state import utc_text
-from plant_emulator.params import ConfigError
+from elsd.schema import ConfigError
 
 READY_TIMEOUT_S = 180.0    # a cold machine (or a TCG guest) compiles the numba kernels first
 # The hub and the emulator answer the daemon's SYNC within its period only if a busy machine

@@ -33,7 +33,7 @@ import numpy as np
 from elsd.control import Controller, coefficients
 from elsd.control import pid
 from elsd.gains import GainFile, load_gain_file
-from plant_emulator.params import ConfigError
+from elsd.schema import ConfigError
 
 # The differentiator holds (x1, x2 = dT/dt estimate, previous input) from S_DIFF on; x2 is the
 # estimate the last step used.

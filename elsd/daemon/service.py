@@ -46,7 +46,7 @@ from elsd.daemon.state import Fault, Limits, State, format_detail, utc_text
 from elsd.output_paths import first_missing
 from elsd.rt import CpuLatencyRequest, LoopStats, PeriodicClock, gc_suspended, prepare_realtime
 from elsd.sim.scenario import SCENARIOS, get_scenario
-from plant_emulator.params import ConfigError
+from elsd.schema import ConfigError
 
 SUMMARY_SCHEMA = "elsd-summary/1"
 MAIN_TICK_S = 0.1

@@ -22,7 +22,8 @@ from elsd.sim.margin import gain_margin
 from elsd.sim.scenario import (
     RATED_AMPLITUDE_RAD, RATED_C, RATED_RAMP_S, get_scenario, rated_sine, speed_limited_amplitude,
 )
-from plant_emulator.params import ConfigError, PlantParams
+from elsd.schema import ConfigError
+from plant_emulator.params import PlantParams
 
 FREQUENCIES = (1, 5, 10)
 LABELS = {"stsmc_gwo": "GWO-STSMC", "pid_gwo": "GWO-PID", "pid_zn": "ZN-PID"}

@@ -274,7 +274,8 @@ def main(argv: list[str] | None = None) -> int:
     import sys
 
     from elsd.gains import load_gain_file
-    from plant_emulator.params import ConfigError, load_params
+    from elsd.schema import ConfigError
+    from plant_emulator.params import load_params
 
     ap = argparse.ArgumentParser(prog="python -m elsd.tune.robust", description=main.__doc__)
     ap.add_argument("gain_files", nargs="+", type=str)

@@ -19,7 +19,8 @@ from elsd.sim.scenario import get_scenario
 from elsd.tune import gwo
 from elsd.tune.robust import DEFAULT_RISK, DEFAULT_SET, RobustCost
 from elsd.tune.zn import UltimateCycle, ultimate_cycle, zn_pid_gains
-from plant_emulator.params import ConfigError, PlantParams
+from elsd.schema import ConfigError
+from plant_emulator.params import PlantParams
 
 ZN_SCENARIO = "thesis-step"     # the ultimate-cycle test is a linear-loop test: no input limits
 
