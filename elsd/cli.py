@@ -60,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     import elsd
     from elsd.control import COMPENSATIONS, OBSERVERS
     from elsd.gains import RISK_MEASURES
-    from elsd.sim.scenario import DEFAULT_TUNING_SCENARIO, SCENARIOS
+    from elsd.scenario import DEFAULT_TUNING_SCENARIO, SCENARIOS
     from elsd.tune.robust import DEFAULT_RISK, DEFAULT_SET, SCENARIO_SETS
 
     parser = argparse.ArgumentParser(prog="elsd", description=__doc__)
@@ -198,7 +198,7 @@ def cmd_tune(args) -> int:
     from elsd.control import ControlOptions
     from elsd.gains import RISK_MEASURES
     from elsd.sim.engine import SimSetup
-    from elsd.sim.scenario import DEFAULT_TUNING_SCENARIO, get_scenario
+    from elsd.scenario import DEFAULT_TUNING_SCENARIO, get_scenario
     from elsd.gains import CONTROLLER_GAINS
     from elsd.output_paths import check_output_file
     from elsd.tune.robust import DEFAULT_RISK, SCENARIO_SETS
@@ -336,7 +336,7 @@ def _load_gain_files(gains_dir: Path | None) -> dict:
 def _tune_for_thesis_set(params, seed, out: Path):
     """The thesis tuned on its own 1 Hz scenario: do the same (GWO 20x20 and ZN), record the files."""
     from elsd.sim.engine import SimSetup
-    from elsd.sim.scenario import get_scenario
+    from elsd.scenario import get_scenario
     from elsd.tune.tuner import tune_gwo, tune_zn, write_outputs
 
     setup = SimSetup(get_scenario("thesis-sine-1hz"), params)

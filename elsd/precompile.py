@@ -23,7 +23,7 @@ def compile_all() -> float:
     from elsd.control import GAIN_NAMES, Controller
     from elsd.gains import default_gain_path, load_gain_file
     from elsd.sim.engine import SimSetup, simulate_batch, simulate_fast
-    from elsd.sim.scenario import DEFAULT_TUNING_SCENARIO, get_scenario
+    from elsd.scenario import DEFAULT_TUNING_SCENARIO, get_scenario
     from plant_emulator.model import Plant
     from plant_emulator.params import load_params
 

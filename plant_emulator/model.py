@@ -20,6 +20,8 @@ import math
 import numpy as np
 from numba import njit
 
+# the plant switches (LIMITS, FRICTION: one bit mask) are defined with the scenarios that set them
+from elsd.scenario import ALL_EFFECTS, FRICTION, LIMITS
 from plant_emulator.params import (
     P_B_A, P_B_D, P_F_C, P_F_S, P_J_A, P_J_D, P_K_A, P_K_D, P_K_S, P_KD_A, P_KI_A, P_KP_A, P_N,
     P_SIGMA0, P_SIGMA1, P_SIGMA2, P_U_A_MAX, P_U_D_MAX, P_V_S, PlantParams,
@@ -28,11 +30,6 @@ from plant_emulator.params import (
 # State vector layout.
 X_THETA_M, X_OMEGA_M, X_THETA_A, X_OMEGA_A, X_Z, X_INT_A = range(6)
 N_STATE = 6
-
-# Plant switches, as a bit mask so the numba kernels take one integer.
-LIMITS = 1      # clip U_d and U_a to their nominal voltages
-FRICTION = 2    # LuGre friction on the motor shaft
-ALL_EFFECTS = LIMITS | FRICTION
 
 
 @njit(cache=True)

@@ -43,7 +43,7 @@ import can
 import numpy as np
 
 from elsd.protocol import Protocol, Receiver, Record, Transmitter, default_protocol
-from elsd.reference import BandLimitedRandom
+from elsd.scenario import plant_disturbance
 from plant_emulator.config import EmulatorConfig
 from plant_emulator.model import (
     FRICTION, LIMITS, X_OMEGA_A, X_OMEGA_M, X_THETA_A, Plant,
@@ -257,13 +257,13 @@ class Actuator:
 
 
 class Disturbance:
-    """The unknown disturbance torque at one instant: `BandLimitedRandom` of the parameter set,
-    as elsd/sim/scenario.py builds it. Its sample() loops over ~400 tones in Python (2 ms per
+    """The unknown disturbance torque at one instant: `plant_disturbance` of the parameter set,
+    as the offline engine samples it. Its sample() loops over ~400 tones in Python (2 ms per
     call, measured); summing the same tones in one vector operation costs ~11 us and agrees to
     rounding (tests/test_emulator.py)."""
 
     def __init__(self, params):
-        source = BandLimitedRandom(params.rms, params.f_low, params.f_high, int(params.seed))
+        source = plant_disturbance(params)
         self.w, self.phase, self.amplitude = source.tones()
 
     def __call__(self, t: float) -> float:

@@ -23,7 +23,7 @@ from elsd.gains import default_gain_path, load_gain_file
 from elsd.reference import Hold
 from elsd.sim.corners import corners
 from elsd.sim.engine import SimSetup, simulate_fast
-from elsd.sim.scenario import SIG_T_REF, get_scenario
+from elsd.scenario import SIG_T_REF, get_scenario
 from plant_emulator.params import load_params
 
 FREQUENCIES_HZ = (1, 5, 10)

@@ -22,7 +22,7 @@ from elsd.experiments import configured, display, frequency_point
 from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
 from elsd.sim.corners import corners
 from elsd.sim.engine import SimSetup
-from elsd.sim.scenario import RATED_AMPLITUDE_RAD, RATED_RAMP_S, rated_sine, speed_limited_amplitude
+from elsd.scenario import RATED_AMPLITUDE_RAD, RATED_RAMP_S, rated_sine, speed_limited_amplitude
 from plant_emulator.params import load_params
 
 SETTLE_S, MEASURE_S = 1.5, 2.0          # as elsd experiment bandwidth

@@ -23,7 +23,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from elsd.sim.engine import SimSetup, simulate_batch, simulate_reference
-    from elsd.sim.scenario import get_scenario
+    from elsd.scenario import get_scenario
     from plant_emulator.params import load_params
 
     walls = []

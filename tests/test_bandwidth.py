@@ -14,7 +14,7 @@ from elsd.experiments import (
 )
 from elsd.metrics import sine_fit, whole_periods
 from elsd.sim.engine import SimSetup
-from elsd.sim.scenario import RATED_C, get_scenario, rated_sine, speed_limited_amplitude
+from elsd.scenario import RATED_C, get_scenario, rated_sine, speed_limited_amplitude
 from elsd.schema import ConfigError
 from plant_emulator.params import load_params
 

@@ -24,7 +24,7 @@ from elsd.campaign.spec import load_spec
 from elsd.cli import main
 from elsd.gains import load_gain_file, write_gain_file
 from elsd.sim.engine import SimSetup, simulate_fast, simulate_reference
-from elsd.sim.scenario import get_scenario
+from elsd.scenario import get_scenario
 from elsd.tune.robust import ScenarioSet
 from elsd.tune.tuner import tune_robust
 from plant_emulator.params import load_params

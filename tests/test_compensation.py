@@ -14,7 +14,7 @@ from elsd.control.pid import pid_step
 from elsd.control.stsmc import stsmc_step
 from elsd.reference import Hold
 from elsd.sim.engine import SimSetup, simulate_fast
-from elsd.sim.scenario import get_scenario
+from elsd.scenario import get_scenario
 from plant_emulator.model import X_OMEGA_A, X_THETA_A, Plant, _derivatives
 from plant_emulator.params import load_params
 

@@ -18,7 +18,7 @@ from elsd.daemon.state import (
 from elsd.gains import default_gain_path, load_gain_file
 from elsd.rt import LoopStats
 from elsd.sim.engine import SimSetup, simulate_fast
-from elsd.sim.scenario import get_scenario
+from elsd.scenario import get_scenario
 from plant_emulator.model import Plant
 from plant_emulator.params import load_params
 

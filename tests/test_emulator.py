@@ -28,7 +28,7 @@ from elsd.protocol import Receiver, Transmitter, default_protocol
 from elsd.protocol.codec import CRC8_TABLE
 from elsd.reference import BandLimitedRandom
 from elsd.sim.engine import SimSetup, simulate_reference
-from elsd.sim.scenario import (
+from elsd.scenario import (
     SIG_DDT_REF, SIG_DT_REF, SIG_OMEGA_REF, SIG_T_DIST, SIG_T_REF, SIG_THETA_REF, get_scenario,
 )
 from plant_emulator.config import DEFAULT_PATH, load_config

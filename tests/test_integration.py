@@ -31,7 +31,7 @@ from elsd.protocol import Receiver, Transmitter
 from elsd.protocol.codec import crc8_register
 from elsd.rt import CPU_LATENCY_PATH
 from elsd.sim.engine import SimSetup, simulate_fast
-from elsd.sim.scenario import get_scenario
+from elsd.scenario import get_scenario
 from plant_emulator.params import load_params
 from tests.conftest import BusUnderTest
 

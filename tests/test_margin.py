@@ -6,7 +6,7 @@ import pytest
 
 from elsd.sim.engine import SimSetup
 from elsd.sim.margin import OSC_HZ, gain_margin, high_passed_rms, instability
-from elsd.sim.scenario import get_scenario
+from elsd.scenario import get_scenario
 from elsd.tune.zn import ultimate_cycle
 from plant_emulator.params import load_params
 

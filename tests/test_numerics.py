@@ -11,7 +11,7 @@ from elsd.gains import default_gain_path, load_gain_file
 from elsd.metrics import sine_fit, whole_periods
 from elsd.reference import Sine
 from elsd.sim.engine import SimSetup, simulate_fast
-from elsd.sim.scenario import RATED_AMPLITUDE_RAD, get_scenario
+from elsd.scenario import RATED_AMPLITUDE_RAD, get_scenario
 from plant_emulator.model import _derivatives
 from plant_emulator.params import load_params
 

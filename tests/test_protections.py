@@ -15,7 +15,7 @@ from elsd.sim.engine import (
     TRIP_NAMES, TRIP_NONE, TRIP_OVERSPEED, TRIP_OVERTORQUE, SimSetup, simulate_batch,
     simulate_fast, simulate_grid, simulate_reference,
 )
-from elsd.sim.scenario import (
+from elsd.scenario import (
     SCENARIOS, SIG_DDT_REF, SIG_DT_REF, SIG_OMEGA_REF, SIG_T_REF, SIG_THETA_REF, get_scenario,
 )
 from plant_emulator.config import load_config

@@ -8,7 +8,7 @@ import pytest
 from elsd.cli import main
 from elsd.gains import RISK_MEASURES, default_gain_path, load_gain_file
 from elsd.sim.engine import SimSetup, simulate_fast
-from elsd.sim.scenario import get_scenario
+from elsd.scenario import get_scenario
 from elsd.tune import robust
 from elsd.sim.corners import corners
 from elsd.sim.margin import instability

@@ -11,7 +11,7 @@ from elsd.control import ControlOptions
 from elsd.metrics import iae, step_info
 from elsd.reference import BandLimitedRandom, Chirp, CsvProfile, Sine
 from elsd.sim.engine import SimSetup, simulate_batch, simulate_fast
-from elsd.sim.scenario import SCENARIOS, get_scenario
+from elsd.scenario import SCENARIOS, get_scenario
 from elsd.schema import ConfigError
 from plant_emulator.params import load_params
 
@@ -24,7 +24,7 @@ import json, sys
 import numpy as np
 from elsd.control import ControlOptions
 from elsd.sim.engine import SimSetup, simulate_reference
-from elsd.sim.scenario import get_scenario
+from elsd.scenario import get_scenario
 from plant_emulator.params import load_params
 name, ctrl, gains, out = sys.argv[1], sys.argv[2], json.loads(sys.argv[3]), sys.argv[4]
 options = ControlOptions(*json.loads(sys.argv[5]))

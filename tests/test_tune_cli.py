@@ -20,7 +20,7 @@ from elsd.experiments import EXPERIMENTS, LABELS
 from elsd.experiments.output import CONTROLLER_COLOURS, REFERENCE, colour, plot_convergence
 from elsd.gains import default_gain_path, load_gain_file
 from elsd.sim.engine import SimSetup, simulate_fast
-from elsd.sim.scenario import get_scenario
+from elsd.scenario import get_scenario
 from elsd.tune import tuner
 from elsd.tune.tuner import convergence_title, cost_label
 from plant_emulator.params import load_params

@@ -10,7 +10,7 @@ import pytest
 from elsd.cli import main
 from elsd.gains import default_gain_path, load_gain_file
 from elsd.sim.engine import SimSetup, simulate_fast
-from elsd.sim.scenario import get_scenario
+from elsd.scenario import get_scenario
 from elsd.tune.tuner import ZN_SCENARIO, gain_file_cost, tune_gwo, tuning_bounds
 from elsd.tune.zn import UltimateCycle, envelope_growth, ultimate_cycle, zn_pid_gains
 from plant_emulator.params import load_params

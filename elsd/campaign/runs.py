@@ -22,7 +22,7 @@ from numba import njit, prange
 from elsd.experiments import sine_response
 from elsd.reference import Sine
 from elsd.sim.engine import TR_ERR, TR_TORQUE, TRACE_ROWS, TRIP_NONE, SimSetup, _closed_loop
-from elsd.sim.scenario import SIG_T_REF, Scenario, get_scenario
+from elsd.scenario import SIG_T_REF, Scenario, get_scenario
 from plant_emulator.params import PlantParams
 
 TARGET_BATCH_S = 0.25       # a batch's compute on one core: well above Dask's ~1 ms per task

@@ -21,7 +21,7 @@ import numpy as np
 from elsd.control import ControlOptions
 from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
 from elsd.sim.corners import corners
-from elsd.sim.scenario import SCENARIOS
+from elsd.scenario import SCENARIOS
 from plant_emulator.params import _SCHEMA as PARAM_SCHEMA
 from elsd.schema import ConfigError, read_yaml, typed_value
 from plant_emulator.params import PlantParams, load_params

@@ -48,7 +48,7 @@ from elsd.daemon.state import (
     Transition, drive_output, ramp_command, supervise, transition,
 )
 from elsd.rt import LoopStats
-from elsd.sim.scenario import SIG_DDT_REF, SIG_DT_REF, SIG_OMEGA_REF, SIG_T_REF, SIG_THETA_REF
+from elsd.scenario import SIG_DDT_REF, SIG_DT_REF, SIG_OMEGA_REF, SIG_T_REF, SIG_THETA_REF
 
 HEARTBEAT_PERIOD_S = 0.1
 ARM_MOVE_RATE_RAD_S = 0.25     # ARMED: the actuator's way to the start position, rad/s

@@ -45,7 +45,7 @@ from elsd.daemon.recorder import WRITER_NAMES, Recorder
 from elsd.daemon.state import Fault, Limits, State, format_detail, utc_text
 from elsd.output_paths import first_missing
 from elsd.rt import CpuLatencyRequest, LoopStats, PeriodicClock, gc_suspended, prepare_realtime
-from elsd.sim.scenario import SCENARIOS, get_scenario
+from elsd.scenario import SCENARIOS, get_scenario
 from elsd.schema import ConfigError
 
 SUMMARY_SCHEMA = "elsd-summary/1"

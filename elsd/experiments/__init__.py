@@ -19,7 +19,7 @@ from elsd.metrics import iae, max_abs, sine_fit, step_info, whole_periods
 from elsd.sim.corners import corners
 from elsd.sim.engine import Run, SimSetup, simulate_fast
 from elsd.sim.margin import gain_margin
-from elsd.sim.scenario import (
+from elsd.scenario import (
     RATED_AMPLITUDE_RAD, RATED_C, RATED_RAMP_S, get_scenario, rated_sine, speed_limited_amplitude,
 )
 from elsd.schema import ConfigError

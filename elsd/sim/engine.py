@@ -35,7 +35,7 @@ from numba import njit, prange
 from elsd.control import (
     Controller, ControlOptions, N_STATE as CTRL_N_STATE, actuator_model, coefficients, controller_step,
 )
-from elsd.sim.scenario import (
+from elsd.scenario import (
     SIG_DDT_REF, SIG_DT_REF, SIG_NOISE, SIG_OMEGA_REF, SIG_T_DIST, SIG_T_REF, SIG_THETA_REF,
     Scenario,
 )

@@ -24,7 +24,7 @@ from dataclasses import replace
 import numpy as np
 
 from elsd.sim.engine import SimSetup, simulate_fast
-from elsd.sim.scenario import SIG_NOISE
+from elsd.scenario import SIG_NOISE
 
 PULSE_NM = 10.0         # 10 % of the rated torque, one sample: well above the STSMC's chatter
 PULSE_AT = 0.4          # fraction of the run where the pulse comes

@@ -42,7 +42,7 @@ from elsd.gains import GainFile, RobustProvenance
 from elsd.sim.corners import corners
 from elsd.sim.engine import LIM_TORQUE, TRIP_NONE, Batch, SimSetup, simulate_batch, simulate_fast
 from elsd.sim.margin import gain_margin, instability
-from elsd.sim.scenario import SIG_T_REF, get_scenario
+from elsd.scenario import SIG_T_REF, get_scenario
 from plant_emulator.params import PlantParams
 
 

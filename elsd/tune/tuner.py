@@ -15,7 +15,7 @@ from elsd.experiments.output import plot_convergence, write_csv
 from elsd.gains import (CONTROLLER_GAINS, DEFAULT_GAIN_FILES, GainFile, default_gain_path, load_gain_file,
                         write_gain_file)
 from elsd.sim.engine import SimSetup, simulate_batch, simulate_fast
-from elsd.sim.scenario import get_scenario
+from elsd.scenario import get_scenario
 from elsd.tune import gwo
 from elsd.tune.robust import DEFAULT_RISK, DEFAULT_SET, RobustCost
 from elsd.tune.zn import UltimateCycle, ultimate_cycle, zn_pid_gains

@@ -1,4 +1,5 @@
-"""Named test scenarios and their sampled signals at the control period.
+"""Named test scenarios (the daemon's test profiles) and their sampled signals at the control
+period, in the one signal layout (SIG_*) the offline engine and the daemon both read.
 
 Two sets (docs/model.md, "Scenarios"):
 - `thesis-*`: the thesis' protocol, theta_ref = 50 sin(2 pi f t) rad, C = 2 N.m/rad, no input
@@ -17,12 +18,23 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from elsd.reference import BandLimitedRandom, Chirp, Hold, LoadCalculator, Sine, Step
-from plant_emulator.model import FRICTION, LIMITS
-from plant_emulator.params import PlantParams
 
-# rows of the signal matrix the engines consume
+# rows of the signal matrix the engines and the daemon's profiles consume
 SIG_THETA_REF, SIG_OMEGA_REF, SIG_T_REF, SIG_DT_REF, SIG_DDT_REF, SIG_T_DIST, SIG_NOISE = range(7)
 N_SIG = 7
+
+# The plant effects a scenario switches on, as the bit mask the numba kernels take
+# (plant_emulator/model.py reads the same bits).
+LIMITS = 1      # clip U_d and U_a to their nominal voltages
+FRICTION = 2    # LuGre friction on the motor shaft
+ALL_EFFECTS = LIMITS | FRICTION
+
+
+def plant_disturbance(params) -> BandLimitedRandom:
+    """The unknown disturbance torque of a parameter set (its `disturbance` group: rms, f_low,
+    f_high, seed; `params` is a plant_emulator PlantParams): the one the offline engine samples
+    and the emulator applies."""
+    return BandLimitedRandom(params.rms, params.f_low, params.f_high, int(params.seed))
 
 
 @dataclass(frozen=True)
@@ -47,8 +59,9 @@ class Scenario:
     def with_(self, **changes) -> "Scenario":
         return replace(self, **changes)
 
-    def signals(self, dt: float, params: PlantParams) -> np.ndarray:
-        """Sampled inputs, shape (N_SIG, n): references, disturbance, noise at t_k = k dt."""
+    def signals(self, dt: float, params) -> np.ndarray:
+        """Sampled inputs, shape (N_SIG, n): references, disturbance, noise at t_k = k dt;
+        `params`: the PlantParams whose disturbance is sampled."""
         n = int(round(self.duration_s / dt))
         t = np.arange(n) * dt
         sig = np.zeros((N_SIG, n))
@@ -60,8 +73,7 @@ class Scenario:
             tr = self.torque.sample(t)
         sig[SIG_T_REF], sig[SIG_DT_REF], sig[SIG_DDT_REF] = tr
         if self.disturbance:
-            dist = BandLimitedRandom(params.rms, params.f_low, params.f_high, int(params.seed))
-            sig[SIG_T_DIST] = dist.sample(t)[0]
+            sig[SIG_T_DIST] = plant_disturbance(params).sample(t)[0]
         if self.torque_noise_nm > 0.0:
             rng = np.random.default_rng(self.noise_seed)
             sig[SIG_NOISE] = rng.normal(0.0, self.torque_noise_nm, n)
@@ -108,9 +120,9 @@ def _build() -> dict[str, Scenario]:
     return out
 
 
-def speed_limited_amplitude(params: PlantParams, f_hz: float, c_nm_per_rad: float = RATED_C) -> float:
-    """The largest actuator amplitude a sine of f_hz may have under gradient loading C with the
-    motor within its speed rating: tracking T = C theta_a, the motor turns at
+def speed_limited_amplitude(params, f_hz: float, c_nm_per_rad: float = RATED_C) -> float:
+    """The largest actuator amplitude a sine of f_hz may have on the PlantParams `params` under
+    gradient loading C with the motor within its speed rating: tracking T = C theta_a, the motor turns at
     N (w_a + T'/K_s) = N w_a (1 + C/K_s), so N A 2 pi f (1 + C/K_s) <= speed_max
     (docs/model.md section 6)."""
     return params.speed_max / (params.N * 2.0 * np.pi * f_hz * (1.0 + c_nm_per_rad / params.K_s))
