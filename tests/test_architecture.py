@@ -49,3 +49,12 @@ def test_the_contracts_fail_on_a_back_edge(tmp_path, module, back_edge, broken):
     assert result.returncode == 1, result.stdout + result.stderr
     assert "Contracts: 1 kept, 1 broken." in result.stdout
     assert broken in result.stdout, result.stdout
+
+
+def test_docs_architecture_names_every_module_of_the_enforced_layers():
+    import tomllib
+    contracts = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"]
+    (layers,) = [c["layers"] for c in contracts if c["type"] == "layers"]
+    picture = (ROOT / "docs" / "architecture.md").read_text()
+    modules = [m.strip() for layer in layers for m in layer.replace("|", ":").split(":")]
+    assert [m for m in modules if m not in picture] == []
