@@ -116,7 +116,7 @@ def check_unit(where: str, path: str, written, unit: str) -> None:
     "1": dimensionless): values are never converted, so g*m^2 must not pass for kg*m^2."""
     if written != unit:
         raise ConfigError(f"{where}: field '{path}.unit' is {written!r}, must be {unit!r}"
-                          " (values are SI, in the unit the model computes in)")
+                          " (values are in the unit the code computes in, never converted)")
 
 
 def quantity(where: str, path: str, entry, unit: str, extra_keys: tuple[str, ...] = ()) -> float:
