@@ -28,13 +28,14 @@ from elsd.protocol import Receiver, Transmitter, default_protocol
 from elsd.protocol.codec import CRC8_TABLE
 from elsd.reference import BandLimitedRandom
 from elsd.sim.engine import SimSetup, simulate_reference
-from elsd.sim.scenario import (
+from elsd.scenario import (
     SIG_DDT_REF, SIG_DT_REF, SIG_OMEGA_REF, SIG_T_DIST, SIG_T_REF, SIG_THETA_REF, get_scenario,
 )
 from plant_emulator.config import DEFAULT_PATH, load_config
 from plant_emulator.model import ALL_EFFECTS, X_OMEGA_A, X_THETA_A, Plant
 from plant_emulator.node import Bench, Disturbance
-from plant_emulator.params import ConfigError, load_params
+from elsd.schema import ConfigError
+from plant_emulator.params import load_params
 
 PROTOCOL = default_protocol()
 RUNNING = PROTOCOL.enum("HEARTBEAT", "STATE").RUNNING

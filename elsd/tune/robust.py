@@ -42,7 +42,7 @@ from elsd.gains import GainFile, RobustProvenance
 from elsd.sim.corners import corners
 from elsd.sim.engine import LIM_TORQUE, TRIP_NONE, Batch, SimSetup, simulate_batch, simulate_fast
 from elsd.sim.margin import gain_margin, instability
-from elsd.sim.scenario import SIG_T_REF, get_scenario
+from elsd.scenario import SIG_T_REF, get_scenario
 from plant_emulator.params import PlantParams
 
 
@@ -274,7 +274,8 @@ def main(argv: list[str] | None = None) -> int:
     import sys
 
     from elsd.gains import load_gain_file
-    from plant_emulator.params import ConfigError, load_params
+    from elsd.schema import ConfigError
+    from plant_emulator.params import load_params
 
     ap = argparse.ArgumentParser(prog="python -m elsd.tune.robust", description=main.__doc__)
     ap.add_argument("gain_files", nargs="+", type=str)
