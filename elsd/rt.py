@@ -15,7 +15,7 @@ Typical use by the daemon's loop thread::
             stats.record(late_ns, time.monotonic_ns() - t0_ns, clock.skipped_last)
 
 Measured on the 2-core development machine (docs/performance.md, "The development machine",
-and tests/bench_rt.py): plain `time.sleep` to absolute 1 kHz deadlines wakes late by p99
+and tests/bench/bench_rt.py): plain `time.sleep` to absolute 1 kHz deadlines wakes late by p99
 ~70 µs, max ~0.4 ms; sleeping to 150 µs before the deadline and spinning the rest, under SCHED_FIFO,
 wakes late by p99 ~0.2 µs. `time.sleep` already uses clock_nanosleep(CLOCK_MONOTONIC,
 TIMER_ABSTIME) in Python 3.11, and a ctypes clock_nanosleep to the absolute deadline
@@ -112,7 +112,7 @@ class CpuLatencyRequest:
     (docs/performance.md): on a virtual machine a halted CPU is resumed by the hypervisor, and
     both the loop's timer wake-up and a frame to a process asleep on the other CPU (an
     inter-processor interrupt) wait for that; a polling CPU takes either at once. The price is
-    power, and on a VM a CPU that looks busy to the hypervisor (tests/conftest.py).
+    power, and on a VM a CPU that looks busy to the hypervisor (tests/support/buses.py).
 
     The request lasts as long as the file stays open (the kernel drops it when the process
     exits, however it exits). Opening needs root (the file is 0600); without it `warning`

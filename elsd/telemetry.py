@@ -7,7 +7,7 @@ rare events, `Telemetry.post_event` (a deque append). Everything that can be slo
 disk, a viewer — happens on other threads.
 
 Rerun 0.41 facts the design rests on (measured on the 2-core development machine, 2026-12-13;
-tests/bench_telemetry.py):
+tests/bench/bench_telemetry.py):
 
 - `rr.log(path, rr.Scalars(x))` costs ~33 µs, so the loop never calls rerun; the telemetry
   thread sends each drained batch with `send_columns`, one call per channel, indexed by two
@@ -29,7 +29,7 @@ tests/bench_telemetry.py):
 - A recording stream's memory grows with the number of chunks it has written, more than with
   their size (rerun-io/rerun#12623, open): at 1 kHz, one `send_columns` per channel every
   50 ms drain grew the process by 66.5 kB/s, in 1 s batches by 10.0 kB/s
-  (tests/bench_rrd_memory.py, 2026-12-13). So the file gets the drained rows every
+  (tests/bench/bench_rrd_memory.py, 2026-12-13). So the file gets the drained rows every
   FILE_BATCH_S; the live viewer still gets every drain.
 """
 from __future__ import annotations
@@ -279,7 +279,7 @@ class Telemetry:
     Threads and the GIL: create it before the loop thread goes real-time (threads inherit
     their creator's scheduling policy and CPU affinity). Its thread shares the GIL with the
     loop: a batch takes ~1-2 ms of GIL time, handed back after each ~0.1-0.2 ms send_columns
-    call; what that costs the loop's wake-up is measured by tests/bench_telemetry.py
+    call; what that costs the loop's wake-up is measured by tests/bench/bench_telemetry.py
     (section 3). The daemon runs it in a recorder process of its own (elsd/daemon/recorder.py).
     """
 

@@ -13,7 +13,7 @@ models it (elsd/sim/engine.py); theta_ref(t_k) is sent ahead, in ACT_CMD(k), wit
 - lock-step: the same, in virtual time that moves only on SYNC: SYNC(k+1) first advances the
   plant exactly one period (from t_k, with what SYNC(k) applied), then acts as above. The
   emulator waits for the daemon as long as it takes, so the torque trace equals the offline
-  engine's up to the DBC's rounding (tests/test_emulator.py). A lost SYNC shows as a CYCLE
+  engine's up to the DBC's rounding (tests/system/test_emulator.py). A lost SYNC shows as a CYCLE
   gap: its period runs with the held commands. Frames between two SYNCs (ESTOP, HEARTBEAT)
   act at the start of the period they fall in.
 
@@ -260,7 +260,7 @@ class Disturbance:
     """The unknown disturbance torque at one instant: `BandLimitedRandom` of the parameter set,
     as elsd/sim/scenario.py builds it. Its sample() loops over ~400 tones in Python (2 ms per
     call, measured); summing the same tones in one vector operation costs ~11 us and agrees to
-    rounding (tests/test_emulator.py)."""
+    rounding (tests/system/test_emulator.py)."""
 
     def __init__(self, params):
         source = BandLimitedRandom(params.rms, params.f_low, params.f_high, int(params.seed))

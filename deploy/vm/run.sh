@@ -3,7 +3,7 @@
 # PREEMPT_RT kernel, the host's root as a writable overlay, udev and systemd-networkd, two
 # emulated SJA1000 CAN controllers (QEMU's kvaser_pci) on one virtual bus as can0 and can1,
 # and vcan. deploy/vm/check.sh, run in the guest by systemd, installs with deploy/install.sh
-# and checks what tests/test_deploy.py cannot outside systemd: the hardening leaves SCHED_FIFO,
+# and checks what tests/system/test_deploy.py cannot outside systemd: the hardening leaves SCHED_FIFO,
 # mlockall and SocketCAN working, networkd sets the bit rate, the socket's rights, SIGTERM,
 # SIGHUP, restart after a crash, BindsTo on the CAN device.
 #

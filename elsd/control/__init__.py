@@ -37,7 +37,7 @@ KINDS = {"stsmc": KIND_STSMC, "pid": KIND_PID}
 GAIN_NAMES = {"stsmc": ("q", "Y1", "Y2"), "pid": ("Kp", "Ki", "Kd")}
 COMPENSATIONS = ("none", "motion")
 OBSERVERS = ("none", "eso")
-DEFAULT_DIFF_BANDWIDTH_HZ = 250.0      # by measurement: tests/bench_differentiator.py, docs/model.md §8
+DEFAULT_DIFF_BANDWIDTH_HZ = 250.0      # by measurement: tests/bench/bench_differentiator.py, docs/model.md §8
 
 # Coefficient vector: the law's block, then the extension's.
 LAW_N_COEF = max(PID_N_COEF, STSMC_N_COEF)
@@ -50,7 +50,7 @@ C_HPOLE = C_ADAPT + 1                  # the observer's pole exp(-w_o dt)
 N_COEF = C_HPOLE + 1
 # With both switches on, the feed-forward's gain (1 + kappa) is adapted from the observer's
 # estimate (normalized filtered-regressor LMS, docs/model.md §13): rate by measurement
-# (tests/bench_compensation.py), kappa kept to a plausible plant (feed-forward gain 0.5 .. 2).
+# (tests/bench/bench_compensation.py), kappa kept to a plausible plant (feed-forward gain 0.5 .. 2).
 FF_ADAPTATION_RATE = 0.005
 FF_ADAPTATION_NORM = 1e6               # (N.m/s^2)^2: no adaptation on a vanishing regressor
 KAPPA_MIN, KAPPA_MAX = -0.5, 1.0
@@ -72,7 +72,7 @@ N_STATE = S_H + 3
 @dataclass(frozen=True)
 class ControlOptions:
     """compensation: none | motion (the default motion source) | one of MOTION_SOURCES (for the
-    comparison in tests/bench_compensation.py). observer: none | eso, with its bandwidth."""
+    comparison in tests/bench/bench_compensation.py). observer: none | eso, with its bandwidth."""
     compensation: str = "none"
     observer: str = "none"
     observer_bandwidth_hz: float = DEFAULT_OBSERVER_BANDWIDTH_HZ

@@ -9,7 +9,7 @@ staircase makes x2 ripple within each period and the sampled x2 under-reads a ra
 current sample instead of half a period earlier.
 
 Chosen over Levant's robust exact differentiator by measurement (docs/model.md, "Torque
-differentiator"; `python tests/bench_differentiator.py`).
+differentiator"; `python tests/bench/bench_differentiator.py`).
 """
 from __future__ import annotations
 

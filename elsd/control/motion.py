@@ -20,7 +20,7 @@ and the sources below differ in how they predict the actuator's motion over that
   actuator's position loop, run over [t_k, t_{k+2}) with the references the actuator is sent
   (held per period, as it holds them) and the measured shaft torque on it.
 
-The comparison is `python tests/bench_compensation.py`; `compensation: motion` in a gain file is
+The comparison is `python tests/bench/bench_compensation.py`; `compensation: motion` in a gain file is
 the best of them (MOTION_DEFAULT).
 """
 from __future__ import annotations

@@ -257,7 +257,7 @@ def print_summary(summary: dict, out: Path) -> None:
         if loop["skipped"]:
             print(f"  the loop skipped {loop['skipped']} periods (woken up to {j['max'] / 1e3:.1f} ms "
                   f"late): this machine does not keep a {1 / summary['period_s']:g} Hz loop "
-                  f"(python tests/bench_rt.py measures it alone); the demo tolerates gaps of "
+                  f"(python tests/bench/bench_rt.py measures it alone); the demo tolerates gaps of "
                   f"{DEMO_TOLERANCE_PERIODS} periods, a bench's drive and daemon 3")
     frames = summary["frames"]
     print(f"frames sent {sum(frames['sent'].values())}, received {sum(frames['received'].values())}, "

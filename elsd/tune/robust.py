@@ -18,7 +18,7 @@ infeasible. "The K1 x 2 run must not trip" is not cheaper and passed 3 of 35 com
 the scan finds unstable (docs/model.md, "Robust tuning").
 
 Infeasible is not +inf for the optimizer: in the default box almost no gain vector passes every
-run (0 of 60 random PIDs without compensation, tests/bench_robust_tune.py --survey), and a pack
+run (0 of 60 random PIDs without compensation, tests/bench/bench_robust_tune.py --survey), and a pack
 of +inf wolves has nothing to follow. An infeasible vector costs `infeasible_floor * (1 + lost)`,
 lost in (0, 1] the mean over the runs, the guards and the margin test of the fraction each lost
 (a run: the part after its trip; the runs after a trip are not made, to save time, and count as

@@ -1,4 +1,4 @@
-"""Cross-process round trip, unix hub against python-can-remote: python -m elsd.bus.bench.
+"""Cross-process round trip, unix hub against python-can-remote: python tests/bench/bench_bus.py.
 
 Process A sends a frame, process B answers it, A receives the answer; A times each round trip
 with the GC off. Each transport's server runs as its own process on this machine (the unix hub
@@ -115,7 +115,7 @@ def server(transport: str) -> Iterator[dict]:
 
 
 def measure(transport: str, frames: int) -> list[float]:
-    echo_args = [sys.executable, "-m", "elsd.bus.bench", "--echo"]
+    echo_args = [sys.executable, __file__, "--echo"]
     with server(transport) as config, _process([*echo_args, json.dumps(config)]) as b:
         _wait_line(b, "ready")
         with open_bus(config) as bus:

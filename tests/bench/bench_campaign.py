@@ -4,7 +4,7 @@ the campaign process as the runs go; Dask's cost per task (empty tasks) for the 
 docs/campaigns.md. Targets (issue 13): local <= 60 s, LocalCluster(2) within 1.3x of local,
 RSS not growing with the runs.
 
-    python tests/bench_campaign.py [--samples 2500]     # 2 controllers x 2 scenarios x samples
+    python tests/bench/bench_campaign.py [--samples 2500]     # 2 controllers x 2 scenarios x samples
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from elsd.campaign import run_campaign  # noqa: E402
 from elsd.campaign.executors import DaskExecutor, LocalExecutor  # noqa: E402

@@ -1,4 +1,4 @@
-"""Per-frame cost of the codec against plain cantools: python -m elsd.protocol.bench.
+"""Per-frame cost of the codec against plain cantools: python tests/bench/bench_codec.py.
 
 Median of many timed batches (a batch of calls per clock read, so timer overhead and
 resolution do not count), with the garbage collector off as in the control loop.

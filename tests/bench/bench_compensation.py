@@ -1,6 +1,6 @@
 """Motion compensation sources and the disturbance observer, compared by measurement.
 
-    python tests/bench_compensation.py [--quick] [--gains stsmc_gwo,pid_gwo,pid_zn]
+    python tests/bench/bench_compensation.py [--quick] [--gains stsmc_gwo,pid_gwo,pid_zn]
 
 For each shipped gain file, each compensation source (none, the profile's references, the
 encoder through the differentiator, the encoder + actuator model) with the observer off and

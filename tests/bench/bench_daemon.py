@@ -1,7 +1,7 @@
 """Daemon timing benchmark: daemon + real-time plant emulator on the loopback unix bus.
 
-    python tests/bench_daemon.py                    # 60 s at 1 kHz, then 10 s at 5 kHz
-    python tests/bench_daemon.py --only 1khz --seconds 20
+    python tests/bench/bench_daemon.py                    # 60 s at 1 kHz, then 10 s at 5 kHz
+    python tests/bench/bench_daemon.py --only 1khz --seconds 20
 
 Each case is one `elsd run --autostart` of rated-sine-1hz against `plant-emulator` (real time)
 through the hub, as `elsd demo` runs them; the figures come from the run's summary.json.

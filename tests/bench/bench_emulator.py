@@ -1,6 +1,6 @@
 """Benchmark of the plant emulator in real-time mode: physics cost and memory over a long run.
 
-    python tests/bench_emulator.py --minutes 3
+    python tests/bench/bench_emulator.py --minutes 3
 
 1. Physics cost at the default substep, in-process: time spent in Plant.advance per simulated
    second, the plant advanced in 1 ms chunks (one per SYNC) with friction and limits on.

@@ -1,16 +1,16 @@
 """Fuzz a running daemon: >= 100,000 random frames onto the unix bus while the daemon is RUNNING a
 profile against the real-time plant emulator.
 
-    python tests/bench_fuzz.py                       # 100,000 frames at 2,500 frames/s
-    python tests/bench_fuzz.py --frames 200000 --rate 4000 --seed 7 --keep /tmp/fuzz
+    python tests/bench/bench_fuzz.py                       # 100,000 frames at 2,500 frames/s
+    python tests/bench/bench_fuzz.py --frames 200000 --rate 4000 --seed 7 --keep /tmp/fuzz
 
 Frames: any 11- or 29-bit ID (a third of them els.dbc's), DLC 0..8 (wrong ones for the DBC's
 IDs included), random data, remote and error flags; a frame on a DBC ID that would pass its CRC
 gets its CRC byte inverted, so that every injected frame must be rejected and the expected
-drop kind of each is known in advance (tests/test_properties.py's model of the receive rules).
+drop kind of each is known in advance (tests/unit/test_properties.py's model of the receive rules).
 CAN FD frames and DLC > 8 cannot travel on the bus (it carries classic frames, like SocketCAN
 on a classic interface): a share of them is offered and the bus's refusals are counted;
-tests/test_properties.py puts those into the receiver directly.
+tests/unit/test_properties.py puts those into the receiver directly.
 
 The daemon runs at 250 Hz (the integration tests' rate; the shared VM stalls a 1 kHz loop) with
 a torque timeout of 20 periods; the rate of injection stays below what the hub queues for a
@@ -39,7 +39,7 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))     # `tests` as a package
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))     # `tests` as a package
 
 import can  # noqa: E402
 import yaml  # noqa: E402
@@ -50,10 +50,10 @@ from elsd.daemon.demo import daemon_config, python_module  # noqa: E402
 from elsd.gains import default_gain_path  # noqa: E402
 from elsd.protocol import default_protocol  # noqa: E402
 from plant_emulator.params import load_params  # noqa: E402
-from tests.bench_soak import VerboseHubBench, hub_counts, steal_ticks, USER_HZ  # noqa: E402
-from tests.test_faults import can_log, daemon_syncs  # noqa: E402
-from tests.test_integration import EMULATOR_WATCHDOG_S, LOGIC_PERIOD_S, VM_STSMC_GAINS  # noqa: E402
-from tests.test_properties import DROP_KINDS, ReceiveModel, with_crc  # noqa: E402
+from tests.bench.bench_soak import VerboseHubBench, hub_counts, steal_ticks, USER_HZ  # noqa: E402
+from tests.support.receive_model import DROP_KINDS, ReceiveModel, with_crc  # noqa: E402
+from tests.support.rig import (EMULATOR_WATCHDOG_S, LOGIC_PERIOD_S, VM_STSMC_GAINS, can_log,  # noqa: E402
+                               daemon_syncs)
 
 PROTOCOL = default_protocol()
 DBC_IDS = sorted(PROTOCOL.by_id)

@@ -1,6 +1,6 @@
 """The floor of the daemon's bus work: ElsCanDrive.read and .sync in a tight loop, one process.
 
-    python tests/bench_hotpath.py [--periods 20000]
+    python tests/bench/bench_hotpath.py [--periods 20000]
 
 Per simulated period: the three answers to SYNC(k) (TORQUE, DRIVE_STATUS, ACT_FB) are queued on
 a SOCK_SEQPACKET pair in the unix bus's record format, then timed: `read` (recv through

@@ -1,6 +1,6 @@
 """The loading response at the motor's speed-rating limit, with the full rated amplitude.
 
-    python tests/bench_rating_limit.py [--gains-dir DIR] [--hz F1,F2,...]
+    python tests/bench/bench_rating_limit.py [--gains-dir DIR] [--hz F1,F2,...]
 
 A 0.5 rad actuator sine under gradient loading (C = 200 N.m/rad) keeps the motor within its
 rating only up to f_limit = speed_max / (N 2 pi 0.5 (1 + C/K_s)) = 11.37 Hz (docs/model.md

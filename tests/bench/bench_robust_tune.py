@@ -2,8 +2,8 @@
 iterations over the robust set: 4 scenarios x 8 plants, 2 guards, the K1-margin test), wall
 time of the whole command including start-up.
 
-    python tests/bench_robust_tune.py [--controller stsmc|pid] [--repeats 1]
-    python tests/bench_robust_tune.py --survey [--agents 60]
+    python tests/bench/bench_robust_tune.py [--controller stsmc|pid] [--repeats 1]
+    python tests/bench/bench_robust_tune.py --survey [--agents 60]
 
 --survey measures the two choices behind the robust cost (docs/model.md, "Robust tuning"): how
 many log-uniform random gain vectors of the default box are feasible (why infeasible vectors

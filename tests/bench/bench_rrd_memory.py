@@ -1,6 +1,6 @@
 """Memory of the .rrd writer over a long run: the recorder process's RSS growth per second.
 
-    python tests/bench_rrd_memory.py [--seconds 60]
+    python tests/bench/bench_rrd_memory.py [--seconds 60]
 
 Each case is a fresh Python process running elsd.telemetry.Telemetry on a SampleRing fed with
 the loop's 12-channel rows at 1 kHz (10 rows every 10 ms), with the file batched every

@@ -1,7 +1,7 @@
 """Benchmark of the real-time shell: wake-up jitter and misses of an almost empty loop.
 
-    python tests/bench_rt.py --rate 1000 --seconds 60
-    python tests/bench_rt.py --rate 5000 --seconds 10
+    python tests/bench/bench_rt.py --rate 1000 --seconds 60
+    python tests/bench/bench_rt.py --rate 5000 --seconds 10
 
 Runs the loop twice in one process under the same scheduling: first sleep-then-spin (the
 daemon's clock), then plain sleep to the same absolute deadlines (spin_s=0), so the two can

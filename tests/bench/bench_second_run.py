@@ -1,8 +1,8 @@
 """Runs of one daemon compared: the first run starts at rest, the next ones with the shaft twist
 the ARMED approach left (docs/operations.md, "Comparing runs").
 
-    python tests/bench_second_run.py                   # 3 runs of 2 s at 1 kHz
-    python tests/bench_second_run.py --runs 4 --period 0.004 --seconds 3
+    python tests/bench/bench_second_run.py                   # 3 runs of 2 s at 1 kHz
+    python tests/bench/bench_second_run.py --runs 4 --period 0.004 --seconds 3
 
 One `elsd run` (no autostart) against the real-time `plant-emulator` on the loopback bus, as
 the integration tests start them, with their tolerance of host stalls (the drive's CYCLE-gap
@@ -18,10 +18,10 @@ import tempfile
 import uuid
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from tests.conftest import BusUnderTest  # noqa: E402
-from tests.test_integration import EMULATOR_WATCHDOG_S, PROFILE, Rig  # noqa: E402
+from tests.support.buses import BusUnderTest  # noqa: E402
+from tests.support.rig import EMULATOR_WATCHDOG_S, PROFILE, Rig  # noqa: E402
 
 
 def main() -> int:

@@ -1,7 +1,7 @@
 """Soak: daemon + real-time plant emulator at 1 kHz on the loopback unix bus for N minutes.
 
-    python tests/bench_soak.py                       # 10 minutes
-    python tests/bench_soak.py --minutes 1 --keep /tmp/soak
+    python tests/bench/bench_soak.py                       # 10 minutes
+    python tests/bench/bench_soak.py --minutes 1 --keep /tmp/soak
 
 One `elsd run --autostart` of rated-sine-1hz for the whole soak against `plant-emulator`
 through the hub (started with --verbose, so it logs every client's frame counts on exit).

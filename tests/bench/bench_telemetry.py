@@ -1,9 +1,9 @@
 """Benchmark of the telemetry and CAN-log paths: what the loop pays, what the consumers pay,
 and what a 1 kHz loop sees while both consumers run.
 
-    python tests/bench_telemetry.py                 # ~1 min
-    python tests/bench_telemetry.py --seconds 30    # longer loop runs
-    python tests/bench_telemetry.py --switch-interval-us 100 --consumer-fifo 10
+    python tests/bench/bench_telemetry.py                 # ~1 min
+    python tests/bench/bench_telemetry.py --seconds 30    # longer loop runs
+    python tests/bench/bench_telemetry.py --switch-interval-us 100 --consumer-fifo 10
 
 1. Producer calls, timed one by one with perf_counter_ns (the timer's own cost is printed and
    included): SampleRing.push of the loop's 12-channel row, CanLog.record of a frame.

@@ -2,7 +2,7 @@
 20 iterations = 400 closed-loop runs of 10 s at 1 kHz control, plant substepped at 10 kHz), and
 the speed of the fast engine against the plain reference loop, measured in one run.
 
-    python tests/bench_tune.py [--repeats 3]
+    python tests/bench/bench_tune.py [--repeats 3]
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """What a frame to another process costs the sender: a peer asleep in recv vs one that polls.
 
-    python tests/bench_wakeup.py [--rounds 3000]
+    python tests/bench/bench_wakeup.py [--rounds 3000]
 
 Two processes on a SOCK_SEQPACKET socket pair (the unix bus's socket type), the sender on the
 last CPU, the echoing peer on the first, one 24-byte record per 1 ms period, sent after a

@@ -22,7 +22,7 @@ from elsd.daemon.demo import python_module, stop_process, wait_for_text
 from elsd.gains import default_gain_path
 from plant_emulator import cli as emulator_cli
 from plant_emulator.params import DEFAULT_PATH as PARAMS_PATH
-from tests.test_integration import Sniffer
+from tests.support.rig import Sniffer
 
 EXIT_BAD_INPUT = 2
 

@@ -29,7 +29,7 @@ from elsd.tune.robust import ScenarioSet
 from elsd.tune.tuner import tune_robust
 from plant_emulator.params import load_params
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 EXAMPLE = Path(resources.files("elsd").joinpath("data", "campaigns", "example.yaml"))
 
 SMALL = """\

@@ -131,7 +131,7 @@ def test_record_never_waits_for_a_writer_stuck_on_the_disk(tmp_path):
     producer = threading.Thread(target=produce)
     producer.start()
     # All 10,000 calls return while the writer is still stuck (a record() that waited for it
-    # would return only after disk_free). How fast they return is tests/bench_telemetry.py's.
+    # would return only after disk_free). How fast they return is tests/bench/bench_telemetry.py's.
     returned_while_stuck = recorded.wait(30.0)
     disk_free.set()
     producer.join()

@@ -17,7 +17,7 @@ import yaml
 
 from elsd.daemon.control_socket import ControlServer
 from elsd.daemon.state import State
-from tests.test_daemon_loop import BenchDrive, run_cycles, running, start
+from tests.support.loop_bench import BenchDrive, run_cycles, running, start
 
 EXIT_USAGE = 2
 

@@ -110,7 +110,7 @@ def test_a_broken_rerun_costs_the_telemetry_and_not_the_can_log(tmp_path, monkey
     fake = tmp_path / "fake" / "rerun"
     fake.mkdir(parents=True)
     (fake / "__init__.py").write_text('raise ImportError("rerun broken on purpose")\n')
-    tree = Path(__file__).resolve().parent.parent
+    tree = Path(__file__).resolve().parents[2]
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(fake.parent), str(tree)]))
     rec = make(tmp_path)
     for k in range(50):

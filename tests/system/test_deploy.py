@@ -21,7 +21,7 @@ import pytest
 
 from plant_emulator.params import ConfigError
 
-DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
+DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 UNITS = DEPLOY / "systemd"
 NETWORKD = DEPLOY / "systemd-networkd"
 SCRIPTS = ("can-up.sh", "vcan-up.sh", "install.sh")

@@ -28,10 +28,10 @@ from pathlib import Path
 import pytest
 
 from elsd.daemon.demo import stop_process
-from elsd.protocol import Receiver, Transmitter
+from elsd.protocol import Transmitter
 from plant_emulator.params import load_params
-from tests.conftest import HOST_PERIOD_S, BusUnderTest
-from tests.test_integration import LOGIC_PERIOD_S, PROFILE, RAMP_S, Rig
+from tests.support.buses import HOST_PERIOD_S, BusUnderTest
+from tests.support.rig import LOGIC_PERIOD_S, PROFILE, RAMP_S, Rig, can_log, daemon_syncs
 
 TORQUE_TIMEOUT_PERIODS = 3                          # the shipped supervisor.torque_timeout_periods
 RAMP_PERIODS = round(RAMP_S / LOGIC_PERIOD_S)       # 5
@@ -53,25 +53,6 @@ def bus():
 
 
 # --- the run's records ----------------------------------------------------------------------
-
-def can_log(path: Path) -> list[tuple[str, object]]:
-    """(direction T|R, Record or None) for each line of a candump -L log, decoded in order."""
-    import can
-    rx, out = Receiver(), []
-    for line in path.read_text().splitlines():
-        parts = line.split()
-        ident, _, data = parts[2].partition("#")
-        remote = data.startswith("R")
-        msg = can.Message(timestamp=float(parts[0][1:-1]), arbitration_id=int(ident, 16),
-                          is_extended_id=len(ident) > 3, is_remote_frame=remote,
-                          data=b"" if remote else bytes.fromhex(data), check=False)
-        out.append((parts[3] if len(parts) > 3 else "?", rx.decode(msg)))
-    return out
-
-
-def daemon_syncs(log) -> list[dict]:
-    return [r.signals for d, r in log if d == "T" and r is not None and r.name == "SYNC"]
-
 
 def rrd_verified(path: Path) -> bool:
     result = subprocess.run(["rerun", "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)

@@ -13,7 +13,6 @@ import os
 import signal
 import stat
 import subprocess
-import threading
 import time
 import uuid
 from pathlib import Path
@@ -22,10 +21,8 @@ import can
 import pytest
 import yaml
 
-from elsd.bus import open_bus
 from elsd.control import ControlOptions
-from elsd.daemon.control_socket import request as ctl_request
-from elsd.daemon.demo import LocalBench, daemon_config, python_module, stop_process
+from elsd.daemon.demo import python_module, stop_process
 from elsd.gains import default_gain_path, load_gain_file
 from elsd.protocol import Receiver, Transmitter
 from elsd.protocol.codec import crc8_register
@@ -33,154 +30,9 @@ from elsd.rt import CPU_LATENCY_PATH
 from elsd.sim.engine import SimSetup, simulate_fast
 from elsd.sim.scenario import get_scenario
 from plant_emulator.params import load_params
-from tests.conftest import BusUnderTest
-
-PROFILE = "rated-sine-1hz"
-RAMP_S = 0.02
-# The development machine is shared, and other jobs run under SCHED_FIFO too: a loop thread
-# there can miss a few milliseconds (measured: a bare PeriodicClock under SCHED_FIFO 50 skipped
-# 4 periods in 10 s at 1 kHz while they ran), and the drive's watchdog trips on a CYCLE gap of
-# more than 3. So the tests whose subject is not the closed loop's timing run at 250 Hz (the
-# VM's rate, with gains stable there) and give the emulator's SYNC watchdog 50 ms; the closed
-# loop test runs at the bus's own rate, 1 kHz here.
-LOGIC_PERIOD_S = 0.004
-EMULATOR_WATCHDOG_S = 0.05
-START_TIMEOUT_S = 180.0   # the first process in a fresh VM compiles the numba kernels
-# Gains for 250 Hz (the VM's rate): the shipped ones are tuned at 1 kHz and unstable at 4 ms.
-VM_STSMC_GAINS = {"q": 100.0, "Y1": 0.01, "Y2": 5.0}
-
-
-class Sniffer:
-    """Every frame on the bus, from a client of its own, decoded by a Receiver of its own."""
-
-    def __init__(self, bus_config: dict):
-        self.bus = open_bus(bus_config)
-        self.frames: list[can.Message] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            msg = self.bus.recv(0.05)
-            if msg is not None:
-                self.frames.append(msg)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join()
-        self.bus.shutdown()
-
-    def records(self, name: str | None = None):
-        rx = Receiver()
-        out = [rx.decode(m) for m in list(self.frames)]
-        return [r for r in out if r is not None and (name is None or r.name == name)]
-
-
-class Rig:
-    """Emulator (and hub) + daemon processes on `bus_under_test`, with a sniffer on the bus."""
-
-    def __init__(self, tmp_path: Path, bus, period_s: float = LOGIC_PERIOD_S,
-                 emulator: dict | None = None, daemon: dict | None = None):
-        self.dir = tmp_path
-        self.bus = bus
-        self.period_s = period_s
-        self.out = tmp_path / "run"
-        self.emulator_fields = {"mode": "real-time", "period_s": period_s,
-                                "drive": {"watchdog_timeout_s": EMULATOR_WATCHDOG_S}, **(emulator or {})}
-        if self.emulator_fields["mode"] == "real-time":   # lock-step follows the SYNCs anyway
-            self.emulator_fields["realtime"] = {"time_scale": bus.time_scale}
-        fields = {"period_s": period_s, "supervisor": {"ramp_down_s": RAMP_S},
-                  "realtime": {"lock_memory": False, "answer_wait_fraction": 0.7,
-                               "time_scale": bus.time_scale, "cpu_latency_us": bus.cpu_latency_us}}
-        if period_s != 0.001:
-            fields["controller"] = {"gain_file": str(self._vm_gain_file())}
-        for key, value in (daemon or {}).items():
-            fields[key] = {**fields.get(key, {}), **value} if isinstance(value, dict) else value
-        self.daemon_fields = fields
-        self.bench = LocalBench(tmp_path / "bench", bus.config, self.emulator_fields)
-        self.daemon: subprocess.Popen | None = None
-        self.sniffer: Sniffer | None = None
-
-    def _vm_gain_file(self) -> Path:
-        doc = yaml.safe_load(default_gain_path("stsmc_gwo", nominal=True).read_text())  # no switches
-        for name, value in VM_STSMC_GAINS.items():
-            doc["gains"][name]["value"] = value
-        doc.update(method="manual", period_s=self.period_s, seed=None)
-        path = self.dir / "stsmc_vm.yaml"
-        path.write_text(yaml.safe_dump(doc))
-        return path
-
-    def __enter__(self) -> Rig:
-        self.bench.__enter__()
-        self.sniffer = Sniffer(self.bus.config)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        stop_process(self.daemon)
-        if self.sniffer:
-            self.sniffer.close()
-        self.bench.__exit__(*exc)
-
-    @property
-    def socket(self) -> Path:
-        return self.out / "elsd.sock"
-
-    def start_daemon(self, *args: str, config: dict | None = None) -> None:
-        path = daemon_config(self.dir / "elsd.yaml", self.bus.config,
-                             **{**self.daemon_fields, **(config or {})})
-        log = open(self.dir / "daemon.log", "ab")
-        self.daemon = subprocess.Popen(python_module("elsd.cli", "run", "--config", str(path),
-                                                     "--out", str(self.out), *args),
-                                       stdout=log, stderr=subprocess.STDOUT)
-        log.close()
-        self.wait_for(lambda: self.socket.exists() and self.ctl("status")["ok"], START_TIMEOUT_S,
-                      "the daemon's control socket")
-
-    def ctl(self, cmd: str, **fields) -> dict:
-        try:
-            return ctl_request(self.socket, {"cmd": cmd, **fields}, timeout_s=5.0)
-        except OSError as exc:
-            return {"ok": False, "error": str(exc)}
-
-    def state(self) -> str | None:
-        return self.ctl("status").get("state")
-
-    def wait_for(self, predicate, timeout_s: float, what: str) -> None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if predicate():
-                return
-            if self.daemon is not None and self.daemon.poll() is not None and not self.socket.exists():
-                break
-            time.sleep(0.05)
-        log = (self.dir / "daemon.log").read_text(errors="replace")[-3000:] if (self.dir / "daemon.log").exists() else ""
-        raise AssertionError(f"timed out waiting for {what}; daemon log:\n{log}")
-
-    def wait_state(self, state: str, timeout_s: float = 10.0) -> None:
-        self.wait_for(lambda: self.state() == state, timeout_s, f"state {state}")
-
-    def wait_exit(self, timeout_s: float) -> int:
-        return self.daemon.wait(timeout_s)
-
-    def summary(self) -> dict:
-        return json.loads((self.out / "summary.json").read_text())
-
-    def send(self, msg: can.Message) -> None:
-        self.sniffer.bus.send(msg)
-
-
-HOST_STALL_ATTEMPTS = 3
-
-
-def ended_by_a_timeout(summary: dict) -> bool:
-    """The run ended on the daemon's torque timeout or the drive's watchdog. Here only stalls of
-    the host did that (the daemon's, or the hub's and emulator's: docs/performance.md), which
-    says nothing about what a test of the closed loop checks; a defect that does it every time
-    still fails every attempt."""
-    fault = summary.get("fault") or {}
-    return fault.get("kind") == "TORQUE_TIMEOUT" or (
-        fault.get("kind") == "DRIVE_FAULT" and "FAULT_WATCHDOG" in (fault.get("reason") or ""))
+from tests.support.buses import BusUnderTest
+from tests.support.rig import (EMULATOR_WATCHDOG_S, HOST_STALL_ATTEMPTS, LOGIC_PERIOD_S, PROFILE, RAMP_S,
+                                Rig, ended_by_a_timeout)
 
 
 def closed_loop_run(tmp_path: Path, bus: BusUnderTest, period: float, duration: float,
@@ -232,7 +84,7 @@ def sync_after(records, cycle: int):
     # the machine as much as on the daemon: on the shared development VM a bare SCHED_FIFO loop
     # skips periods every few seconds and the answers' tail passes the window (stale samples,
     # +3..12 % IAE; a 4 ms stall trips the drive's CYCLE-gap watchdog). A benchmark, then:
-    # python -m pytest -m benchmark tests/test_integration.py
+    # python -m pytest -m benchmark tests/system/test_integration.py
     pytest.param("lock-step", "bus", marks=pytest.mark.benchmark),
     pytest.param("real-time", "bus", marks=pytest.mark.benchmark),
 ])

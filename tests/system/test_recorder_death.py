@@ -18,13 +18,13 @@ import rerun as rr
 
 from elsd.daemon.demo import python_module
 from elsd.daemon.service import EXIT_OK, EXIT_RECORDS_INCOMPLETE
-from tests.conftest import HOST_PERIOD_S, BusUnderTest
-from tests.test_integration import (EMULATOR_WATCHDOG_S, HOST_STALL_ATTEMPTS, LOGIC_PERIOD_S,
-                                    PROFILE, Rig, ended_by_a_timeout)
+from tests.support.buses import HOST_PERIOD_S, BusUnderTest
+from tests.support.rig import (EMULATOR_WATCHDOG_S, HOST_STALL_ATTEMPTS, LOGIC_PERIOD_S, PROFILE, Rig,
+                               ended_by_a_timeout)
 
 DURATION_S = 3.0
 KILL_AFTER_S = 1.5
-TREE = Path(__file__).resolve().parent.parent
+TREE = Path(__file__).resolve().parents[2]
 
 
 def unix_bus() -> BusUnderTest:
@@ -67,7 +67,7 @@ def killed_mid_run(tmp_path: Path, kind: str, config: dict | None = None) -> tup
     """An autostarted run whose `kind` recorder is SIGKILLed KILL_AFTER_S into RUNNING (after
     the telemetry's first 1 s batch is in its file): the exit status, summary.json, the SYNCs a
     sniffer saw, and the kill's wall-clock time. A run that a stall of the host ended on a
-    timeout is run again (tests/test_integration.py, closed_loop_run, says why)."""
+    timeout is run again (tests/system/test_integration.py, closed_loop_run, says why)."""
     for attempt in range(HOST_STALL_ATTEMPTS):
         folder = tmp_path / f"attempt{attempt}"
         folder.mkdir()
@@ -187,7 +187,7 @@ def test_with_both_recorders_dead_a_fault_still_zeroes_the_command_and_exit_1_wi
     still faults the daemon (no valid TORQUE) and ramps the command to zero; the exit status is
     the fault's, and the records say what they lost."""
     # a stall of the host before the emulator's kill must not end the run: the tolerances of
-    # closed_loop_run (tests/test_integration.py)
+    # closed_loop_run (tests/system/test_integration.py)
     with Rig(tmp_path, unix_bus(),
              emulator={"drive": {"watchdog_timeout_s": EMULATOR_WATCHDOG_S, "max_cycle_gap": 15}},
              daemon={"supervisor": {"torque_timeout_periods": 20}}) as rig:

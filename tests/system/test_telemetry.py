@@ -19,9 +19,9 @@ import rerun as rr
 from elsd import telemetry
 from elsd.daemon.loop import ROW_FIELDS
 from elsd.telemetry import LOOP_VIEWS, SampleRing, Telemetry
+from tests.support.telemetry import TORQUE, loop_row, push_run
 
 CHANNELS = ("a", "b", "c")
-TORQUE = ROW_FIELDS.index("torque_nm")
 
 
 def rerun_cli(*args, **kwargs) -> subprocess.Popen | subprocess.CompletedProcess:
@@ -45,28 +45,6 @@ def stop_background(proc: subprocess.Popen) -> None:
     with contextlib.suppress(ProcessLookupError):
         os.killpg(proc.pid, signal.SIGTERM)
     proc.wait(10)
-
-
-def loop_row(k: int) -> np.ndarray:
-    """Row k of a fake run: every channel distinct, cycle k, t_s = k ms."""
-    row = k + np.arange(len(ROW_FIELDS)) / 100.0
-    row[ROW_FIELDS.index("cycle")] = k
-    row[ROW_FIELDS.index("t_s")] = k * 1e-3
-    return row
-
-
-def push_run(ring: SampleRing, samples: int, burst: int = 100) -> float:
-    """Push rows 0..samples-1 in bursts (1 kHz-ish: the telemetry thread drains meanwhile);
-    return the time spent inside push."""
-    inside = 0.0
-    rows = [loop_row(k) for k in range(samples)]
-    for start in range(0, samples, burst):
-        t0 = time.perf_counter()
-        for row in rows[start:start + burst]:
-            ring.push(row)
-        inside += time.perf_counter() - t0
-        time.sleep(0.01)
-    return inside
 
 
 def recorded_rows(path) -> Counter:
@@ -342,7 +320,7 @@ def test_unreachable_viewer_stalls_neither_push_nor_the_rrd(tmp_path, caplog):
     closing = time.perf_counter() - start
     refused.close()
     # a push that waited for the viewer would take its timeouts (seconds) or forever; ~3 ms is
-    # usual, and 1 s leaves room for a stall of the host (tests/bench_telemetry.py times push)
+    # usual, and 1 s leaves room for a stall of the host (tests/bench/bench_telemetry.py times push)
     assert inside_push < PUSH_NEVER_WAITS_S, f"10,000 pushes took {inside_push * 1e3:.1f} ms"
     assert closing < telemetry.VIEWER_CLOSE_WAIT_S + 1.0
     assert ring.dropped == 0
@@ -361,7 +339,7 @@ def test_viewer_that_accepts_but_never_answers_stalls_neither_push_nor_the_rrd(t
         tel.close()
     closing = time.perf_counter() - start
     # a push that waited for the viewer would take its timeouts (seconds) or forever; ~3 ms is
-    # usual, and 1 s leaves room for a stall of the host (tests/bench_telemetry.py times push)
+    # usual, and 1 s leaves room for a stall of the host (tests/bench/bench_telemetry.py times push)
     assert inside_push < PUSH_NEVER_WAITS_S, f"10,000 pushes took {inside_push * 1e3:.1f} ms"
     assert closing < telemetry.VIEWER_CLOSE_WAIT_S + 1.0
     assert tel.stats()["viewer"]["abandoned"]

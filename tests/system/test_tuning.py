@@ -110,7 +110,7 @@ def test_shipped_gain_files_load_and_match_the_shipped_parameters(nominal):
     for name in ("stsmc_gwo", "pid_gwo", "pid_zn"):
         gf = load_gain_file(default_gain_path(name, nominal), expect_controller=name.split("_")[0])
         assert gf.plant_params_sha256 == P.digest, f"{name} was tuned on another parameter set"
-        # on its scenario, or for a robust file the risk over its set (tests/test_robust_tune.py)
+        # on its scenario, or for a robust file the risk over its set (tests/unit/test_robust_tune.py)
         assert gain_file_cost(gf, P) == pytest.approx(gf.cost_value, rel=1e-9)
 
 

@@ -31,12 +31,12 @@ from elsd.daemon.demo import python_module, stop_process
 from elsd.daemon.state import State
 from elsd.protocol import Receiver, Transmitter, default_protocol
 from plant_emulator.params import load_params
-from tests.conftest import VM_PERIOD_S, VM_TIME_SCALE, BusUnderTest, vm_bus
-from tests.test_integration import PROFILE, START_TIMEOUT_S, Rig
+from tests.support.buses import VM_PERIOD_S, VM_TIME_SCALE, BusUnderTest, vm_bus
+from tests.support.rig import PROFILE, START_TIMEOUT_S, Rig
 
 pytestmark = [pytest.mark.socketcan, pytest.mark.slow]
 
-DBC_PATH = Path(__file__).resolve().parents[1] / "elsd" / "data" / "els.dbc"
+DBC_PATH = Path(__file__).resolve().parents[2] / "elsd" / "data" / "els.dbc"
 RUN_S = 2.0
 MARKER_ID = 0x7F0            # sent until candump shows it, so we know candump is listening
 FOREIGN_ID = 0x7FF           # not in the DBC: the flood

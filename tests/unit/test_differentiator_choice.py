@@ -1,11 +1,11 @@
 """What the choice of torque differentiator rests on, measured on the signals and sensor models of
-tests/bench_differentiator.py (which prints the full table)."""
+tests/support/differentiators.py (tests/bench/bench_differentiator.py prints the full table)."""
 import math
 
 import numpy as np
 import pytest
 
-from tests.bench_differentiator import (
+from tests.support.differentiators import (
     DT, L_ENVELOPE, LAMBDA0, SVF_BANDWIDTHS_HZ, TRANSIENT_S, estimators, evaluate, measure,
     measure_all, signals, worst_case,
 )

@@ -8,9 +8,9 @@ from pathlib import Path
 from elsd import telemetry
 from elsd.daemon.loop import ROW_FIELDS
 from elsd.telemetry import SampleRing, Telemetry
-from tests.test_telemetry import TORQUE, loop_row, push_run
+from tests.support.telemetry import TORQUE, loop_row, push_run
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 OPERATIONS = ROOT / "docs" / "operations.md"
 
 

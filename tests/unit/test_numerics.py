@@ -1,7 +1,7 @@
 """Figures docs/model.md quotes, computed and checked: the integrator's convergence order (§3),
 the linearized modes with the actuator's position loop (§4), what the unpowered bench does at
 high frequency (§4), and the STSMC's perturbation-derivative condition (§7).
-Run with -s to see the figures: python -m pytest -q -s tests/test_numerics.py"""
+Run with -s to see the figures: python -m pytest -q -s tests/unit/test_numerics.py"""
 import math
 
 import numpy as np

@@ -1,5 +1,5 @@
 """Behaviour of the real-time shell (elsd.rt). None of these assert on wall-clock latency, so
-they hold on a loaded shared machine; latency is measured by tests/bench_rt.py."""
+they hold on a loaded shared machine; latency is measured by tests/bench/bench_rt.py."""
 
 import errno
 import gc
