@@ -549,7 +549,8 @@ def test_systemd_analyze_verify_accepts_the_emulator_benchs_daemon_unit(tmp_path
 @pytest.mark.skipif(os.environ.get("ELSD_DEPLOY_VM") != "1",
                     reason="boots a QEMU guest for 20..30 minutes: set ELSD_DEPLOY_VM=1 (as root)")
 def test_vm_the_installed_deployment_works_under_systemd():
-    result = subprocess.run([str(DEPLOY / "vm" / "run.sh")], capture_output=True, text=True)
+    result = subprocess.run([str(DEPLOY.parent / "tests" / "vm" / "run_deploy_check.sh")], capture_output=True,
+                            text=True)
     if result.returncode == 77:
         pytest.skip(result.stderr.strip().splitlines()[-1])
     failed = [line for line in result.stdout.splitlines() if line.startswith("FAIL")]

@@ -1,6 +1,6 @@
 #!/bin/bash
-# Run by systemd in the guest of deploy/vm/run.sh (as deploy-check.service): install the bench
-# deployment with deploy/install.sh and check it under systemd, first as the hardware bench
+# Run by systemd in the guest of tests/vm/run_deploy_check.sh (as deploy-check.service): install
+# the bench deployment with deploy/install.sh and check it under systemd, first as the hardware bench
 # (elsd.service on can0, a real SJA1000 driver configured by networkd; the plant emulator on
 # can1, the other end of the same bus), then as the bench without hardware (--emulator: vcan0,
 # plant-emulator.service). Prints PASS/FAIL per check; exit 0 only if all passed.
