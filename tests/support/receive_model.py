@@ -13,6 +13,7 @@ DROP_KINDS = ("bad_frame_type", "unknown_id", "wrong_length", "bad_checksum", "r
 
 
 def crc8_bitwise(data: bytes) -> int:
+    """CRC-8/SAE-J1850 bit by bit: independent of the codec's table."""
     crc = 0xFF
     for byte in data:
         crc ^= byte

@@ -15,6 +15,7 @@ from elsd.protocol.busload import (
     DESIGN_LIMIT, frame_bits_worst_case, frame_loads, max_control_rate, utilisation,
 )
 from elsd.protocol.codec import CRC8_TABLE, crc8_register
+from tests.support.receive_model import crc8_bitwise
 
 PROTOCOL = default_protocol()
 NAMES = sorted(PROTOCOL.by_name)
@@ -47,15 +48,6 @@ def with_payload(name: str, payload: bytes) -> can.Message:
 
 # --- CRC-8/SAE-J1850 ------------------------------------------------------------------------
 
-def _crc8_bitwise(data: bytes) -> int:
-    crc = 0xFF
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc ^ 0xFF
-
-
 def test_crc8_gives_the_catalogue_check_value():
     assert crc8_sae_j1850(b"123456789") == 0x4B
 
@@ -71,13 +63,13 @@ def test_crc8_matches_the_autosar_examples(data, crc):
 @given(st.binary(max_size=16))
 def test_crc8_table_agrees_with_the_bitwise_definition(data):
     assert len(CRC8_TABLE) == 256
-    assert crc8_sae_j1850(data) == _crc8_bitwise(data)
+    assert crc8_sae_j1850(data) == crc8_bitwise(data)
 
 
 def test_crc_covers_the_can_id_as_data_id():
     spec = PROTOCOL.by_name["SYNC"]
     msg = frame("SYNC", counter=3)
-    assert msg.data[0] == _crc8_bitwise(spec.frame_id.to_bytes(2, "little") + msg.data[1:])
+    assert msg.data[0] == crc8_bitwise(spec.frame_id.to_bytes(2, "little") + msg.data[1:])
 
 
 # --- The DBC --------------------------------------------------------------------------------
