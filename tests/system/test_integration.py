@@ -1,0 +1,348 @@
+"""The daemon and the plant emulator as separate processes on one bus: the closed loop against
+the offline engine, the faults each side must catch, frames the daemon must drop.
+
+The bus is the fixture `bus_under_test`: the loopback unix bus here, vcan0 inside the QEMU guest
+(tests/vm/run_vcan_tests.sh runs the `socketcan` variants there). The emulator runs in real
+time: its watchdog and the transport delay are wall-clock behaviour.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import stat
+import subprocess
+import time
+import uuid
+from pathlib import Path
+
+import can
+import pytest
+import yaml
+
+from elsd.control import ControlOptions
+from elsd.daemon.demo import python_module, stop_process
+from elsd.gains import default_gain_path, load_gain_file
+from elsd.protocol import Receiver, Transmitter
+from elsd.protocol.codec import crc8_register
+from elsd.rt import CPU_LATENCY_PATH
+from elsd.sim.engine import SimSetup, simulate_fast
+from elsd.scenario import get_scenario
+from plant_emulator.params import load_params
+from tests.support.buses import BusUnderTest
+from tests.support.rig import (EMULATOR_WATCHDOG_S, HOST_STALL_ATTEMPTS, LOGIC_PERIOD_S, PROFILE, RAMP_S,
+                                Rig, ended_by_a_timeout)
+
+
+def closed_loop_run(tmp_path: Path, bus: BusUnderTest, period: float, duration: float,
+                    mode: str, controller: dict | None = None) -> tuple[dict, list]:
+    """One autostarted run of PROFILE; the daemon's summary.json and the SYNCs a sniffer saw.
+
+    A late answer or a short stall of the host costs a stale sample, not the run (the timeouts
+    have their own tests): torque timeout 20 periods, the drive's CYCLE-gap limit 15. A run that
+    a longer stall ended on a timeout is run again, up to HOST_STALL_ATTEMPTS times (stalls of
+    the daemon of 20, 76 and 151 ms were seen in repeated runs here, with and without the CPU
+    latency request). In real time, a completed run that stepped on stale samples is run again
+    too: it is not the closed loop the offline engine computes.
+    """
+    for attempt in range(HOST_STALL_ATTEMPTS):
+        folder = tmp_path / f"attempt{attempt}"
+        folder.mkdir()
+        with Rig(folder, fresh_bus(bus, attempt), period,
+                 emulator={"mode": mode, "drive": {"watchdog_timeout_s": EMULATOR_WATCHDOG_S,
+                                                   "max_cycle_gap": 15}},
+                 daemon={"supervisor": {"torque_timeout_periods": 20},
+                         "controller": controller or {}}) as rig:
+            rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(duration))
+            status = rig.wait_exit(duration * bus.time_scale + 60)
+            summary = rig.summary()
+            syncs = rig.sniffer.records("SYNC")
+        if status != 0 and ended_by_a_timeout(summary):
+            print(f"\nattempt {attempt}: the run ended on a timeout ({summary['fault']['reason']}), "
+                  f"a stall of the host here; again")
+        elif status == 0 and mode == "real-time" and stale_periods(summary):
+            print(f"\nattempt {attempt}: {stale_periods(summary)} periods stepped on stale samples "
+                  f"(answers late: a stall of the host), which moves the IAE; again")
+        else:
+            break
+    assert status == 0, summary["fault"]
+    return summary, syncs
+
+
+def stale_periods(summary: dict) -> int:
+    """RUNNING periods whose answers were not all in within the window: the controller stepped
+    on the previous sample. The offline engine has none, so its IAE is comparable only
+    without them (docs/performance.md: the host's stalls, not the daemon's work, cause them)."""
+    return sum(run["loop"]["answers_missing"] for run in summary["runs"])
+
+
+def fresh_bus(bus: BusUnderTest, attempt: int) -> BusUnderTest:
+    """A private hub name per attempt on the unix bus (vcan0 is vcan0)."""
+    if bus.interface != "unix":
+        return bus
+    return dataclasses.replace(bus, config={**bus.config, "channel": f"{bus.config['channel']}-{attempt}"})
+
+
+def sync_after(records, cycle: int):
+    return [r for r in records if r.name == "SYNC" and r.signals["CYCLE"] > cycle]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode, rate", [
+    ("lock-step", "logic"),
+    ("real-time", "logic"),
+    # At the bus's own rate (1 kHz on the host, with the shipped gains) the result depends on
+    # the machine as much as on the daemon: on the shared development VM a bare SCHED_FIFO loop
+    # skips periods every few seconds and the answers' tail passes the window (stale samples,
+    # +3..12 % IAE; a 4 ms stall trips the drive's CYCLE-gap watchdog). A benchmark, then:
+    # python -m pytest -m benchmark tests/system/test_integration.py
+    pytest.param("lock-step", "bus", marks=pytest.mark.benchmark),
+    pytest.param("real-time", "bus", marks=pytest.mark.benchmark),
+])
+def test_closed_loop_over_the_bus_has_the_offline_iae(tmp_path, bus_under_test, mode, rate):
+    duration = 5.0
+    period = LOGIC_PERIOD_S if rate == "logic" else bus_under_test.period_s
+    summary, _ = closed_loop_run(tmp_path, bus_under_test, period, duration, mode)
+    run = summary["runs"][0]
+    assert run["outcome"] == "completed" and run["samples"] == round(duration / period)
+    gain_file = load_gain_file(summary["gain_file"])      # run with its switches, as the daemon does
+    offline = simulate_fast(SimSetup(get_scenario(PROFILE).with_(duration_s=duration), load_params(),
+                                     period, options=gain_file.options), "stsmc", gain_file.gains)
+    assert run["iae_nm_s"] == pytest.approx(offline.cost, rel=0.10), (run["loop"], offline.cost)
+    for name in ("summary", "rrd", "can_log", "log"):
+        assert Path(summary["files"][name]).exists(), name
+
+
+@pytest.mark.slow
+def test_the_daemon_runs_motion_compensation_and_the_observer_live_with_the_offline_iae(
+        tmp_path, bus_under_test):
+    """The compensation takes ACT_FB's encoder and the profile's references on the bus, the
+    observer the commands the drive applied: the run over the bus is the offline one."""
+    duration = 3.0
+    switches = {"compensation": "motion", "observer": "eso", "observer_bandwidth_hz": 20.0}
+    summary, _ = closed_loop_run(tmp_path, bus_under_test, LOGIC_PERIOD_S, duration, "lock-step",
+                                 switches)
+    run = summary["runs"][0]
+    assert run["outcome"] == "completed" and run["samples"] == round(duration / LOGIC_PERIOD_S)
+    gains = load_gain_file(summary["gain_file"]).gains
+    setup = SimSetup(get_scenario(PROFILE).with_(duration_s=duration), load_params(), LOGIC_PERIOD_S)
+    offline = simulate_fast(dataclasses.replace(setup, options=ControlOptions("motion", "eso", 20.0)),
+                            "stsmc", gains)
+    without = simulate_fast(setup, "stsmc", gains)
+    assert run["iae_nm_s"] == pytest.approx(offline.cost, rel=0.10), (run["loop"], offline.cost)
+    assert offline.cost < 0.8 * without.cost       # the switches are on, not ignored
+
+
+@pytest.mark.slow
+def test_slow_motion_runs_the_same_closed_loop_on_a_slower_clock(tmp_path):
+    """realtime.time_scale 5 in the daemon and the real-time emulator: the SYNCs come every
+    5 x 4 ms of wall clock, and the closed loop is the offline one at 4 ms (as in real time).
+    (x5, with closed_loop_run's tolerances: a stall of the host must pass 250 ms of wall clock,
+    the drive's 50 ms SYNC watchdog in plant time, to end the run.)"""
+    scale = 5.0
+    bus = BusUnderTest({"interface": "unix", "channel": f"@elsd-test-{uuid.uuid4().hex[:12]}"},
+                       LOGIC_PERIOD_S, scale)
+    duration = 1.5
+    summary, syncs = closed_loop_run(tmp_path, bus, LOGIC_PERIOD_S, duration, "real-time")
+    run = summary["runs"][0]
+    assert run["outcome"] == "completed" and run["samples"] == round(duration / LOGIC_PERIOD_S)
+    assert summary["realtime"]["time_scale"] == scale
+    spacing = sorted(b.timestamp - a.timestamp for a, b in zip(syncs, syncs[1:]))
+    assert spacing[len(spacing) // 2] == pytest.approx(scale * LOGIC_PERIOD_S, rel=0.05)
+    gain_file = load_gain_file(summary["gain_file"])      # run with its switches, as the daemon does
+    offline = simulate_fast(SimSetup(get_scenario(PROFILE).with_(duration_s=duration), load_params(),
+                                     LOGIC_PERIOD_S, options=gain_file.options), "stsmc", gain_file.gains)
+    assert run["iae_nm_s"] == pytest.approx(offline.cost, rel=0.10), (run["loop"], offline.cost)
+
+
+@pytest.mark.slow
+def test_killing_the_emulator_faults_the_daemon_and_zeroes_the_command(tmp_path, bus_under_test):
+    with Rig(tmp_path, bus_under_test) as rig:
+        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", "30")
+        rig.wait_state("RUNNING")
+        time.sleep(0.5)
+        rig.bench.emulator.kill()
+        rig.bench.emulator.wait()
+        assert rig.wait_exit(20) == 1
+        summary = rig.summary()
+        records = rig.sniffer.records()
+    assert summary["state"] == "FAULT" and summary["fault"]["kind"] == "TORQUE_TIMEOUT"
+    fault = next(t for t in summary["transitions"] if t["to"] == "FAULT")
+    last_torque = max(i for i, r in enumerate(records) if r.name == "TORQUE")
+    unanswered = [r for r in records[last_torque:] if r.name == "SYNC"
+                  and r.signals["CYCLE"] <= fault["cycle"]]
+    assert len(unanswered) <= 3 + 2, "FAULT once the torque has been missing for 3 periods"
+    ramp = sync_after(records, fault["cycle"])
+    assert len(ramp) <= round(RAMP_S / LOGIC_PERIOD_S) + 2, "zero within the ramp"
+    magnitudes = [abs(r.signals["U_D"]) for r in ramp]
+    assert magnitudes == sorted(magnitudes, reverse=True)
+    assert ramp[-1].signals["U_D"] == 0.0 and ramp[-1].signals["DRIVE_ENABLE"] == 0
+
+
+@pytest.mark.slow
+def test_killing_the_daemon_trips_the_emulators_watchdog(tmp_path, bus_under_test):
+    with Rig(tmp_path, bus_under_test) as rig:
+        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", "30")
+        rig.wait_state("RUNNING")
+        time.sleep(0.5)
+        rig.daemon.send_signal(signal.SIGKILL)
+        rig.daemon.wait()
+        time.sleep(4 * EMULATOR_WATCHDOG_S * bus_under_test.time_scale)   # 4x its watchdog
+        tx, rx = Transmitter(), Receiver()
+        # The next CYCLE after the daemon's last: a SYNC repeating the last one's E2E counter
+        # (CYCLE & 0xF) is dropped as a repeat, as it should be. The answer is the DRIVE_STATUS
+        # with that counter received after the SYNC was sent (receive stamps are on
+        # time.time()), however late this process gets to look, as it may in the TCG guest.
+        cycle = rig.sniffer.records("SYNC")[-1].signals["CYCLE"] + 1
+        sent_s = time.time()
+        rig.send(tx.encode("SYNC", {"CYCLE": cycle, "DRIVE_MODE": 0, "DRIVE_ENABLE": 0, "U_D": 0.0}))
+        deadline = time.monotonic() + 5.0 * bus_under_test.time_scale
+        status = None
+        while status is None and time.monotonic() < deadline:
+            answers = [r for r in rig.sniffer.records("DRIVE_STATUS")
+                       if r.timestamp >= sent_s and r.counter == cycle & 0x0F]
+            status = answers[0].signals if answers else None
+            time.sleep(0.02)
+        stop_process(rig.bench.emulator)
+        emulator = json.loads(rig.bench.emulator_summary.read_text())
+    assert status is not None, "the emulator answers the test's SYNC"
+    assert status["FAULT_WATCHDOG"] == 1 and status["STATE"] == 2
+    assert emulator["drive"]["trips"]["fault_watchdog"] == 1
+    assert emulator["drive"]["final_state"] == "FAULT"
+
+
+@pytest.mark.slow
+def test_an_estop_frame_faults_the_daemon_and_disables_the_drive_at_once(tmp_path, bus_under_test):
+    with Rig(tmp_path, bus_under_test) as rig:
+        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", "30")
+        rig.wait_state("RUNNING")
+        time.sleep(0.3)
+        rig.send(Transmitter().encode("ESTOP_ACTUATOR", {"SOURCE_NODE": 4, "REASON": 1}))
+        assert rig.wait_exit(20) == 1
+        summary = rig.summary()
+        records = rig.sniffer.records()
+    assert summary["fault"]["kind"] == "ESTOP_RECEIVED" and "ESTOP_ACTUATOR" in summary["fault"]["reason"]
+    fault = next(t for t in summary["transitions"] if t["to"] == "FAULT")
+    syncs = sync_after(records, fault["cycle"])
+    assert len(syncs) == 1, "one more SYNC, with the drive disabled, then none"
+    assert syncs[0].signals["DRIVE_ENABLE"] == 0 and syncs[0].signals["U_D"] == 0.0
+
+
+@pytest.mark.slow
+def test_operator_estop_sends_the_estop_frame_and_faults(tmp_path, bus_under_test):
+    with Rig(tmp_path, bus_under_test) as rig:
+        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", "30")
+        rig.wait_state("RUNNING")
+        result = subprocess.run(python_module("elsd.cli", "ctl", "estop", "--socket", str(rig.socket)),
+                                capture_output=True, text=True, timeout=30)
+        assert result.returncode == 0 and json.loads(result.stdout)["ok"]
+        assert rig.wait_exit(20) == 1
+        records = rig.sniffer.records()
+        summary = rig.summary()
+    assert summary["fault"]["kind"] == "ESTOP_OPERATOR"
+    assert any(r.name == "ESTOP_ELSD" for r in records)
+
+
+@pytest.mark.slow
+def test_bad_frames_are_dropped_and_counted_and_the_run_goes_on(tmp_path, bus_under_test):
+    duration = 2.0
+    # a late answer or two from a stalled host costs a stale sample, not the run (seen once:
+    # TORQUE_TIMEOUT at 3 periods in a full suite run); the timeout has its own test
+    with Rig(tmp_path, bus_under_test, daemon={"supervisor": {"torque_timeout_periods": 20}}) as rig:
+        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(duration))
+        rig.wait_state("RUNNING")
+        tx = Transmitter()
+        torque = tx.encode("TORQUE", {"COUNTER": 0, "OVERRANGE": 0, "SENSOR_FAULT": 0, "T_S": 1.0})
+        bad_crc = can.Message(arbitration_id=torque.arbitration_id, is_extended_id=False,
+                              data=bytes([torque.data[0] ^ 0xFF]) + bytes(torque.data[1:]))
+        short = can.Message(arbitration_id=torque.arbitration_id, is_extended_id=False,
+                            data=bytes(torque.data[:4]))
+        unknown = can.Message(arbitration_id=0x7FF, is_extended_id=False, data=b"\x00\x01")
+        remote = can.Message(arbitration_id=torque.arbitration_id, is_extended_id=False,
+                             is_remote_frame=True, dlc=5)
+        # A feedback frame with a valid CRC and an angle beyond the DBC's +-60 rad (raw + 1),
+        # sent twice: out of range, then the same counter again.
+        fb = tx.encode("ACT_FB", {"COUNTER": 9, "THETA_A": 60.0, "OMEGA_A": 0.0})
+        raw = bytearray(fb.data)
+        u = int.from_bytes(raw, "little") + (1 << 12)              # THETA_A starts at bit 12
+        raw = bytearray(u.to_bytes(len(raw), "little"))
+        raw[0] = crc8_register(bytes(raw[1:]), tx.protocol.by_name["ACT_FB"].crc_seed) ^ 0xFF
+        out_of_range = can.Message(arbitration_id=fb.arbitration_id, is_extended_id=False, data=bytes(raw))
+        injected = {"bad_checksum": bad_crc, "wrong_length": short, "unknown_id": unknown,
+                    "bad_frame_type": remote}
+        for _ in range(5):
+            for msg in injected.values():
+                rig.send(msg)
+            rig.send(out_of_range)
+            rig.send(out_of_range)
+            time.sleep(0.1)
+        assert rig.wait_exit(duration * bus_under_test.time_scale + 30) == 0
+        summary = rig.summary()
+    run = summary["runs"][0]
+    assert run["outcome"] == "completed" and summary["state"] == "IDLE"
+    dropped = summary["frames"]["dropped"]
+    for kind in injected:
+        assert dropped[kind] >= 5, (kind, dropped)
+    assert dropped["out_of_range"] >= 1 and dropped["repeated_counter"] >= 1, dropped
+
+
+@pytest.mark.slow
+def test_operator_start_stop_reload_and_sigterm(tmp_path, bus_under_test):
+    gains = tmp_path / "gains.yaml"
+    with Rig(tmp_path, bus_under_test) as rig:
+        gains.write_text(rig._vm_gain_file().read_text())
+        rig.start_daemon(config={"controller": {"gain_file": str(gains)}})
+        assert rig.state() == "IDLE"
+        assert stat.S_IMODE(os.stat(rig.socket).st_mode) == 0o660, "the daemon's user and group only"
+        assert not rig.ctl("start", profile="thesis-sine-1hz")["ok"], "offline-only profile refused"
+        assert rig.ctl("start", profile=PROFILE, duration_s=30)["ok"]
+        rig.wait_state("RUNNING")
+
+        doc = yaml.safe_load(gains.read_text())
+        doc["gains"]["q"]["value"] *= 1.1
+        gains.write_text(yaml.safe_dump(doc))
+        rig.daemon.send_signal(signal.SIGHUP)
+        rig.wait_for(lambda: "reload of" in (rig.out / "elsd.log").read_text(), 5, "the reload")
+
+        gains.write_text(default_gain_path("pid_gwo").read_text())      # another controller
+        reply = rig.ctl("reload")
+        assert not reply["ok"] and "cannot change the controller type" in reply["error"]
+
+        assert rig.ctl("stop")["ok"]
+        rig.wait_state("IDLE")
+        rig.daemon.send_signal(signal.SIGTERM)
+        assert rig.wait_exit(20) == 0
+        summary = rig.summary()
+    assert summary["final"] and summary["state"] == "IDLE"
+    run = summary["runs"][0]
+    assert run["outcome"] == "stopped" and len(run["reloads"]) == 1
+    assert [t["to"] for t in summary["transitions"]] == ["ARMED", "RUNNING", "STOPPING", "IDLE"]
+    assert not rig.socket.exists(), "the socket is removed on exit"
+
+
+@pytest.mark.slow
+def test_demo_leaves_summary_recording_and_can_log(tmp_path):
+    out = tmp_path / "demo"
+    result = subprocess.run(python_module("elsd.cli", "demo", "--duration", "1", "--out", str(out)),
+                            capture_output=True, text=True, timeout=180)
+    # 1: the run faulted, 3: a record is incomplete (a starved recorder dropped rows); printed
+    assert result.returncode in (0, 1, 3), result.stderr[-2000:]
+    # the demo tolerates stalls of the desktop (docs/operations.md), a bench does not
+    emulator = yaml.safe_load((out / "emulator.yaml").read_text())
+    assert emulator["drive"]["max_cycle_gap"] == 15
+    assert yaml.safe_load((out / "elsd.yaml").read_text())["supervisor"]["torque_timeout_periods"] == 15
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["final"] and summary["runs"][0]["profile"] == PROFILE
+    assert (result.returncode == 3) == (summary["recordings"]["complete"] is False
+                                        and summary["state"] != "FAULT")
+    assert ("RECORDS INCOMPLETE" in result.stdout) == (summary["recordings"]["complete"] is False)
+    assert "IAE" in result.stdout and "jitter" in result.stdout
+    # the default PM QoS request (idle CPUs poll) is held where permitted, and recorded
+    held = os.access(CPU_LATENCY_PATH, os.W_OK)
+    assert summary["realtime"]["cpu_latency_us"] == (0 if held else None)
+    assert any("CPU latency request" in w for w in summary["realtime"]["warnings"]) != held
+    for name in ("rrd", "can_log"):
+        path = Path(summary["files"][name])
+        assert path.exists() and path.stat().st_size > 0, name
+    assert (out / "can.log").read_text().splitlines()[0].endswith((" T", " R"))

@@ -1,0 +1,353 @@
+"""The control loop against an in-process bench: the state machine in action, each supervisor
+fault ending with the command at zero and the drive disabled, and the offline timing."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from elsd.control import ControlOptions, actuator_model
+from elsd.daemon.loop import Request
+from elsd.daemon.reload import prepare
+from elsd.daemon.state import (
+    ARM_STEADY_CYCLES, ARM_TIMEOUT_S, DRIVE_ENABLED, DRIVE_FAULTED, Fault, State,
+)
+from elsd.gains import default_gain_path
+from elsd.sim.engine import SimSetup, simulate_fast
+from elsd.scenario import get_scenario
+from tests.support.loop_bench import (
+    DT, GAINS, LIMITS, PARAMS, RAMP_S, BenchDrive, make_loop, profile, run_cycles, running, start,
+)
+
+def assert_safe_stop(loop, drive, fault: Fault, cycles=100, k=200):
+    run_cycles(loop, cycles, k)
+    assert loop.state is State.FAULT and loop.fault is fault
+    cycle, u, enable, _ = drive.syncs[-1]
+    assert (u, enable) == (0.0, False), "the last SYNC disables the drive with U_d = 0"
+    assert not loop.sync_active, "no SYNC after the disabling one"
+    assert loop.transitions[-1].reason == fault.text
+    return [s for s in drive.syncs if s[0] >= k]
+
+
+def test_start_arms_then_runs_once_the_drive_is_enabled():
+    drive = BenchDrive()
+    loop = make_loop(drive)
+    reply = start(loop)
+    run_cycles(loop, ARM_STEADY_CYCLES + 3)
+    assert reply.reply["ok"]
+    assert [t.target for t in loop.transitions] == [State.ARMED, State.RUNNING]
+    armed = drive.syncs[:ARM_STEADY_CYCLES]
+    assert all(s[1:3] == (0.0, False) for s in armed), "armed: the drive stays disabled"
+    assert drive.syncs[ARM_STEADY_CYCLES][2] is True and drive.state == DRIVE_ENABLED
+
+
+def test_arming_resets_a_latched_drive_fault_first():
+    drive = BenchDrive()
+    drive.state = DRIVE_FAULTED
+    loop = make_loop(drive)
+    start(loop)
+    run_cycles(loop, ARM_STEADY_CYCLES + 4)
+    resets = [s[3] for s in drive.syncs]
+    assert resets[:2] == [False, True] and loop.state is State.RUNNING
+    assert drive.state == DRIVE_ENABLED
+
+
+def test_nodes_working_off_a_backlog_keep_the_loop_armed():
+    drive = BenchDrive()
+    drive.backlog_until = 100
+    loop = make_loop(drive)
+    start(loop)
+    run_cycles(loop, 100)
+    assert loop.state is State.ARMED
+    run_cycles(loop, ARM_STEADY_CYCLES + 1, 101)
+    assert loop.state is State.RUNNING
+
+
+def test_drive_that_never_enables_faults_after_the_arm_timeout():
+    drive = BenchDrive()
+    drive.drive_fault = True
+    loop = make_loop(drive)
+    start(loop)
+    run_cycles(loop, round(ARM_TIMEOUT_S / DT) + 2)
+    assert loop.fault is Fault.DRIVE_NOT_READY and drive.syncs[-1][2] is False
+
+
+def test_profile_plays_to_the_end_then_ramps_disables_and_idles():
+    drive = BenchDrive()
+    loop = make_loop(drive)
+    start(loop, profile(duration_s=0.2))
+    run_cycles(loop, 260 + ARM_STEADY_CYCLES)
+    assert [t.target for t in loop.transitions] == [State.ARMED, State.RUNNING, State.STOPPING,
+                                                   State.IDLE]
+    run = loop.runs[0]
+    assert run.outcome == "completed" and run.samples == 200
+    assert drive.syncs[-1][1:3] == (0.0, False) and not loop.sync_active
+
+
+def test_periods_skipped_past_the_end_of_the_profile_end_it():
+    drive = BenchDrive()
+    loop = make_loop(drive)
+    start(loop, profile(duration_s=0.1))
+    k = run_cycles(loop, ARM_STEADY_CYCLES + 50)
+    k = run_cycles(loop, 30, k + 100)                 # the clock skipped 100 periods
+    assert loop.runs[0].outcome == "completed" and loop.state is State.IDLE
+
+
+def test_ramp_down_is_linear_over_ramp_down_s():
+    drive = BenchDrive()
+    loop, k = running(drive)
+    u0 = loop.u_cmd
+    loop.commands.append(Request("stop"))
+    run_cycles(loop, 30, k)
+    ramp = [s[1:3] for s in drive.syncs if s[0] > k]
+    n = round(RAMP_S / DT)
+    np.testing.assert_allclose([u for u, _ in ramp[:n]], [u0 * (1 - i / n) for i in range(n)],
+                               rtol=1e-12)
+    assert ramp[n:] == [(0.0, False)] and loop.state is State.IDLE
+
+
+@pytest.mark.parametrize("scenario, options", [
+    ("rated-sine-1hz", ControlOptions()), ("rated-sine-10hz", ControlOptions("motion", "eso")),
+    ("rated-sine-5hz", ControlOptions("motion")), ("rated-sine-1hz", ControlOptions(observer="eso"))],
+    ids=["thesis-law", "motion+eso", "motion", "eso"])
+def test_closed_loop_matches_the_offline_simulation(scenario, options):
+    # With compensation the loop feeds the controller ACT_FB's encoder and the profile's
+    # references for this period and the next two, as the offline engine does.
+    drive = BenchDrive(scenario)
+    loop = make_loop(drive, options=options)
+    start(loop, profile(scenario, duration_s=2.0))
+    run_cycles(loop, 2100 + ARM_STEADY_CYCLES)
+    offline = simulate_fast(SimSetup(get_scenario(scenario).with_(duration_s=2.0), PARAMS, DT,
+                                     options=options), "stsmc", GAINS.gains)
+    run = loop.runs[0]
+    assert run.iae == pytest.approx(offline.cost, rel=1e-9)
+    assert run.max_abs_error == pytest.approx(np.max(np.abs(offline.error)), rel=1e-9)
+
+
+def test_torque_timeout_faults_ramps_and_disables():
+    drive = BenchDrive()
+    loop, k = running(drive)
+    drive.answer_torque = False
+    after = assert_safe_stop(loop, drive, Fault.TORQUE_TIMEOUT, k=k)
+    assert after[LIMITS.torque_timeout_periods + 1][1] != 0.0, "ramps, not a step to zero"
+    assert "periods_without_torque = 4" in loop.transitions[-1].describe()
+
+
+def test_torque_beyond_the_limit_faults():
+    drive = BenchDrive()
+    loop, k = running(drive)
+    drive.torque_override = 151.0
+    assert_safe_stop(loop, drive, Fault.OVERTORQUE, k=k)
+
+
+def test_a_drive_fault_disables_at_once_and_the_actuator_follows_the_coasting_motor():
+    # the drive has zeroed its own output (overspeed, watchdog): no ramp, every SYNC from the
+    # next one on carries U_d = 0 with enable = 0; the actuator's speed reference is the motor's
+    # over N until the motor is at rest, then the last ACT_CMD tells it to hold
+    drive = BenchDrive()
+    loop, k = running(drive)
+    drive.drive_fault = True
+    after = assert_safe_stop(loop, drive, Fault.DRIVE_FAULT, k=k)
+    fault_cycle = loop.transitions[-1].cycle
+    follow = [s for s in after if s[0] > fault_cycle]
+    assert all(s[1:3] == (0.0, False) for s in follow)
+    acts = [drive.act[c] for c, *_ in follow]
+    assert acts[-1][2] is False and all(a[2] for a in acts[:-1]), "follows, then holds"
+
+
+def test_an_overtorque_unloads_under_control_the_actuator_held_then_disables():
+    # not the last command ramped (issue 10): the controller on a torque reference ramped from
+    # the measured torque to zero over ramp_down_s, then the disabling SYNC
+    drive = BenchDrive()
+    loop, k = running(drive)
+    drive.torque_override = 151.0
+    after = assert_safe_stop(loop, drive, Fault.OVERTORQUE, k=k)
+    fault_cycle = loop.transitions[-1].cycle
+    unload = [s for s in after if s[0] > fault_cycle]
+    n = round(RAMP_S / DT)
+    assert len(unload) == n + 1 and all(s[2] for s in unload[:n]), "enabled through the unload"
+    assert all(drive.act[c][2] is False for c, *_ in unload), "the actuator holds"
+
+
+def test_nan_torque_faults():
+    drive = BenchDrive()
+    loop, k = running(drive)
+    drive.torque_override = math.nan
+    after = assert_safe_stop(loop, drive, Fault.NOT_FINITE, k=k)
+    assert all(math.isfinite(s[1]) for s in after), "no NaN ever reaches the drive"
+
+
+def test_nan_command_faults_and_never_reaches_the_drive():
+    drive = BenchDrive()
+    prof = profile()
+    prof.t_ref[50] = math.nan
+    loop = make_loop(drive)
+    start(loop, prof)
+    assert_safe_stop(loop, drive, Fault.NOT_FINITE, cycles=200, k=1)
+    assert all(math.isfinite(s[1]) for s in drive.syncs)
+
+
+def test_drive_fault_bit_faults():
+    drive = BenchDrive()
+    loop, k = running(drive)
+    drive.drive_fault = True
+    assert_safe_stop(loop, drive, Fault.DRIVE_FAULT, k=k)
+
+
+def test_sensor_fault_flag_faults():
+    drive = BenchDrive()
+    loop, k = running(drive)
+    drive.sensor_fault = True
+    assert_safe_stop(loop, drive, Fault.SENSOR_FAULT, k=k)
+
+
+def test_received_estop_disables_at_once_without_a_ramp():
+    drive = BenchDrive()
+    loop, k = running(drive)
+    drive.estop_from = "ESTOP_ACTUATOR"
+    after = assert_safe_stop(loop, drive, Fault.ESTOP_RECEIVED, k=k)
+    assert after[1][1:3] == (0.0, False) and len(after) == 2
+
+
+def test_bus_error_faults():
+    drive = BenchDrive()
+    loop, k = running(drive)
+    drive.bus_error = "SYNC: unix bus: hub is gone"
+    assert_safe_stop(loop, drive, Fault.BUS_ERROR, k=k)
+
+
+def test_operator_estop_sends_estop_frames_and_disables_at_once():
+    drive = BenchDrive()
+    loop, k = running(drive)
+    loop.commands.append(Request("estop"))
+    assert_safe_stop(loop, drive, Fault.ESTOP_OPERATOR, cycles=250, k=k)
+    assert len(drive.estops) >= 3, "sent at once, then every 100 ms while latched"
+
+
+def test_fault_is_latched_and_start_is_refused():
+    drive = BenchDrive()
+    loop, k = running(drive)
+    drive.torque_override = 500.0
+    k = run_cycles(loop, 50, k)
+    request = start(loop)
+    run_cycles(loop, 5, k)
+    assert loop.state is State.FAULT and request.reply["ok"] is False
+
+
+def test_exception_in_the_loop_leaves_the_drive_disabled():
+    class Clock:
+        period_ns = 1_000_000
+        skipped_last = 0
+
+        def __init__(self):
+            self.cycle = 1
+            self.next_deadline_ns = 0
+
+        def wait_next(self):
+            self.cycle += 1
+            return 0
+
+    drive = BenchDrive()
+    loop = make_loop(drive)
+    start(loop)
+    clock = Clock()
+    drive_fails_after = 150
+
+    original = drive.read
+
+    def read(m, cycle, wait):
+        if cycle > drive_fails_after:
+            raise RuntimeError("decoder bug")
+        return original(m, cycle, wait)
+    drive.read = read
+    with pytest.raises(RuntimeError):
+        loop.run_forever(clock)
+    assert loop.state is State.FAULT and loop.fault is Fault.INTERNAL
+    assert drive.syncs[-1][1:3] == (0.0, False)
+    assert loop.runs[0].outcome == "fault"
+
+
+def test_shutdown_ramps_disables_and_ends_the_loop():
+    class Clock:
+        period_ns = 1_000_000
+        skipped_last = 0
+
+        def __init__(self):
+            self.cycle = 1
+            self.next_deadline_ns = 0
+
+        def wait_next(self):
+            self.cycle += 1
+            if self.cycle == 100:
+                loop.commands.append(Request("shutdown"))
+            return 0
+
+    drive = BenchDrive()
+    loop = make_loop(drive)
+    start(loop, profile(duration_s=10.0))
+    loop.run_forever(Clock())
+    assert loop.state is State.IDLE and loop.runs[0].outcome == "stopped"
+    assert drive.syncs[-1][1:3] == (0.0, False)
+
+
+def test_reload_swaps_gains_during_a_run_and_records_the_file():
+    drive = BenchDrive()
+    loop, k = running(drive)
+    # the shipped file runs the motion compensation: its model needs the actuator, as the daemon passes
+    prepared = prepare(default_gain_path("stsmc_gwo"), "stsmc", PARAMS.loading_model(),
+                       PARAMS.U_d_max, DT, actuator=actuator_model(PARAMS))
+    request = Request("reload", prepared)
+    loop.commands.append(request)
+    run_cycles(loop, 5, k)
+    assert request.reply["ok"] and loop.runs[0].reloads[0]["gain_file"].endswith("stsmc_gwo.yaml")
+
+
+def test_heartbeat_every_100_ms_and_on_each_change_of_state():
+    drive = BenchDrive()
+    loop = make_loop(drive)
+    run_cycles(loop, 300)
+    assert len(drive.heartbeats) == 3 + 1          # cycles 100, 200, 300 and the first one
+    start(loop)
+    run_cycles(loop, ARM_STEADY_CYCLES + 3, 301)
+    assert drive.heartbeats[-2:] == [State.ARMED, State.RUNNING]
+
+
+def play(loop, k, prof):
+    """Start `prof` at cycle k and step until the loop is IDLE again; the run's |e| per sample."""
+    start(loop, prof)
+    errors = {}
+    while True:
+        loop.step(k, 0)
+        k += 1
+        run = loop.run
+        if run is not None and run.samples and run.samples - 1 not in errors:
+            errors[run.samples - 1] = abs(loop.error)
+        if loop.state is State.IDLE:
+            return k, np.array([errors[j] for j in range(len(errors))])
+        assert loop.state is not State.FAULT and k < 100_000, loop.transitions[-1].reason
+
+
+def test_a_second_run_starts_with_the_approach_drag_and_its_steady_metrics_leave_it_out():
+    """The ARMED approach drags the disabled motor through its friction: a second run starts
+    with tens of N.m of error (34.5 N.m here since a profile's end unloads under control and the
+    actuator holds where it is; ~100 N.m when the stop held the profile's last position). The whole-run IAE counts it; the steady IAE (from STEADY_FROM_S)
+    does not, so the two runs compare."""
+    from elsd.daemon.loop import STEADY_FROM_S
+    drive = BenchDrive()
+    loop = make_loop(drive)
+    k, first_e = play(loop, 1, profile(duration_s=1.5))
+    k, second_e = play(loop, k, profile(duration_s=1.5))
+    first, second = loop.runs
+    assert first.initial_abs_error < 5.0 and second.initial_abs_error > 20.0
+    assert second.iae > 1.3 * first.iae, "the whole-run IAE counts the drag"   # 1.52 vs 0.91
+    n = round(STEADY_FROM_S / DT)
+    for run, e in ((first, first_e), (second, second_e)):
+        assert len(e) == run.samples == 1500
+        assert run.initial_abs_error == e[0]
+        assert run.iae == pytest.approx(np.trapezoid(e) * DT)
+        assert run.steady_iae == pytest.approx(np.trapezoid(e[n:]) * DT)
+        assert run.steady_max_abs_error == e[n:].max()
+    # measured here: whole-run IAE 0.597 and 12.96 N.m.s, steady 0.135 and 0.150 (the plant's
+    # state after the approach is not quite a first run's: +11 %, against x22 for the whole run)
+    assert second.steady_iae == pytest.approx(first.steady_iae, rel=0.2)
