@@ -1,14 +1,14 @@
-"""The drive adapter: frames in, measurements out; commands in, frames out.
+"""The DBC drive: frames in, measurements out; commands in, frames out.
 
-The loop talks to the bench through the small `Drive` interface below; `ElsCanDrive` implements
-it for our own protocol (elsd/data/els.dbc, docs/protocol.md) and is the only module of the
-daemon that knows its messages. A CANopen CiA 402 drive would be another class with the same
-methods (its SYNC is the CANopen SYNC, its command an RPDO, its torque a TPDO).
+`ElsCanDrive` is the frame level of our own protocol (elsd/data/els.dbc, docs/protocol.md) on any
+python-can bus, and the only module of the daemon that knows its messages; `DbcDrive` is the
+drive adapter over it (the lifecycle of elsd/daemon/lifecycle.py: what enable, disable,
+deactivate, fault and reset mean in SYNC frames). The loop talks to a `DriveAdapter` only; it
+wraps a bare `DbcPort` (ElsCanDrive, or an in-process bench in the tests) in a DbcDrive.
 
-Per period the loop calls, in this order: `sync` (the nodes sample now), `read` (newest valid
-values into a preallocated `Measurement`), then `actuator_command` and `prepare_sync` for the
-next cycle. Nothing here allocates per call beyond what the codec and python-can do for each
-frame.
+Per period: `sync` (the nodes sample now), `read` (newest valid values into a preallocated
+`Measurement`), then `actuator_command` and `prepare_sync` for the next cycle. Nothing here
+allocates per call beyond what the codec and python-can do for each frame.
 """
 from __future__ import annotations
 
@@ -19,6 +19,8 @@ from typing import Protocol
 
 import can
 
+from elsd.daemon.lifecycle import DriveAdapter, DriveState
+from elsd.daemon.state import DRIVE_NOT_READY, Command, DriveOutput
 from elsd.protocol import Receiver, Transmitter, default_protocol
 
 NEVER = -(1 << 62)          # cycle number of a value never received
@@ -49,8 +51,11 @@ class Measurement:
         self.torque_cycle = NEVER
         self.sensor_fault = False
         self.overrange = False
-        self.drive_state = -1               # DRIVE_STATUS.STATE, -1 before any
-        self.drive_faults = 0               # bit i: DRIVE_FAULT_FLAGS[i]
+        # the drive's answer in the daemon's terms (elsd/daemon/lifecycle.py): DRIVE_NOT_READY,
+        # DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULTED; for the DBC drive DRIVE_STATUS.STATE
+        self.drive_state = DRIVE_NOT_READY
+        self.drive_faults = 0               # why it faulted: the adapter's code (DBC: bit i
+                                            # is DRIVE_FAULT_FLAGS[i]); adapter.fault_names
         self.omega_m_rad_s = 0.0
         self.drive_cycle = NEVER
         self.theta_a_rad = 0.0
@@ -75,8 +80,8 @@ def drive_fault_names(mask: int) -> str:
     return ", ".join(name for i, name in enumerate(DRIVE_FAULT_FLAGS) if mask >> i & 1) or "none"
 
 
-class Drive(Protocol):
-    """What the loop needs from the bench: the loading drive, torque sensor and actuator."""
+class DbcPort(Protocol):
+    """The bench at the frame level of els.dbc: the loading drive, torque sensor and actuator."""
 
     def sync(self, cycle: int, u_d_v: float, enable: bool, reset: bool) -> None:
         """Start control cycle `cycle`: the nodes sample now; the drive takes U_d and enable."""
@@ -103,7 +108,7 @@ class Drive(Protocol):
 
 
 class ElsCanDrive:
-    """`Drive` over our DBC protocol on any python-can bus.
+    """`DbcPort` over our DBC protocol on any python-can bus.
 
     recorder: called with every frame sent and received (the CAN log); must not block.
     Send failures (can.CanError) are counted and reported in m.bus_error on the next read, not
@@ -298,3 +303,76 @@ class ElsCanDrive:
             "dropped_total": counts.dropped(),
             "skipped_counter": counts.skipped_counter,
         }
+
+
+class DbcDrive(DriveAdapter):
+    """The drive adapter of the DBC drive, over its frames (`port`: an ElsCanDrive).
+
+    configure: nothing to set up (els.dbc fixes every frame). activate: SYNC every period,
+    DRIVE_ENABLE = 0. enable: DRIVE_ENABLE = 1 from the given SYNC on (els.dbc: a drive enables
+    only while the HEARTBEAT says RUNNING, which the loop sends ahead of that SYNC). disable and
+    fault: DRIVE_ENABLE = 0 in the next SYNC. deactivate: the next SYNC carries U_D = 0,
+    DRIVE_ENABLE = 0 and ACT_ENABLE = 0 and is the last. reset: DRIVE_MODE = FAULT_RESET in the
+    next SYNC (the emulated drive clears its latched fault on it)."""
+
+    command_quantity = "armature voltage U_d, V"
+
+    def __init__(self, port: DbcPort):
+        super().__init__()
+        self.port = port
+        # what the next SYNC carries (written by write, a period ahead)
+        self._u = 0.0
+        self._power = False
+        self._reset_next = False
+        self._reset_pending = False
+
+    def _reset(self) -> None:
+        self._reset_pending = True
+
+    def begin_cycle(self, cycle: int) -> None:
+        if not self.cyclic:
+            return
+        # the lifecycle decides at the send: a fault or deactivate since the write switches off
+        if self.deactivating or self.state is not DriveState.ENABLED:
+            self.port.sync(cycle, 0.0, False, self._reset_next and not self.deactivating)
+        else:
+            self.port.sync(cycle, self._u, self._power, False)
+        if self.deactivating:
+            self._deactivated()
+
+    def read(self, m: Measurement, cycle: int, wait_until_ns: int) -> int:
+        idle_ns = self.port.read(m, cycle, wait_until_ns)
+        self.report = m.drive_state
+        return idle_ns
+
+    def write(self, cycle: int, command: float, out: DriveOutput, theta_ref_rad: float,
+              omega_ref_rad_s: float, hold: bool = False) -> None:
+        """The command (U_d, V) and the actuator's references for SYNC(cycle), as `out` allows:
+        out.command NONE ends the exchange with this SYNC, out.enable False disables the drive.
+        hold: the actuator holds even where `out` lets it follow (its position not yet known)."""
+        if out.command is Command.NONE and self.cyclic and not self.deactivating:
+            self.deactivate()
+        if not out.enable and self.state is DriveState.ENABLED:
+            self.disable()
+        last = self.deactivating
+        power = self.state is DriveState.ENABLED and not last
+        u = command if power else 0.0
+        reset = self._reset_pending and not power and not last
+        self._reset_pending = False
+        self._u, self._power, self._reset_next = u, power, reset
+        port = self.port
+        port.actuator_command(cycle, theta_ref_rad, omega_ref_rad_s,
+                              out.actuator_follows and not hold and not last)
+        port.prepare_sync(cycle, u, power, reset)
+
+    def heartbeat(self, state: int) -> None:
+        self.port.heartbeat(state)
+
+    def estop(self, reason: int) -> None:
+        self.port.estop(reason)
+
+    def fault_names(self, mask: int) -> str:
+        return drive_fault_names(mask)
+
+    def frame_counts(self) -> dict:
+        return self.port.frame_counts()

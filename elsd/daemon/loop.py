@@ -42,10 +42,11 @@ import numpy as np
 
 from elsd.control import Controller
 from elsd.daemon import reload as gain_reload
-from elsd.daemon.drive import Drive, Measurement
+from elsd.daemon.drive import DbcDrive, DbcPort, Measurement
+from elsd.daemon.lifecycle import DriveAdapter, DriveState
 from elsd.daemon.state import (
-    ARM_STEADY_CYCLES, ARM_TIMEOUT_S, DRIVE_DISABLED, DRIVE_FAULTED, Command, Event, Fault, Limits, State,
-    Transition, drive_output, ramp_command, supervise, transition,
+    ARM_STEADY_CYCLES, ARM_TIMEOUT_S, DRIVE_DISABLED, DRIVE_FAULTED, DRIVE_OFF, Command, Event, Fault,
+    Limits, Response, State, Transition, drive_output, ramp_command, supervise, transition,
 )
 from elsd.rt import LoopStats
 from elsd.sim.scenario import SIG_DDT_REF, SIG_DT_REF, SIG_OMEGA_REF, SIG_T_REF, SIG_THETA_REF
@@ -54,7 +55,6 @@ HEARTBEAT_PERIOD_S = 0.1
 ARM_MOVE_RATE_RAD_S = 0.25     # ARMED: the actuator's way to the start position, rad/s
 ARM_POSITION_TOL_RAD = 0.05    # ... and how close it must be before the drive enables
 ARM_MAX_WAY_RAD = 10.0         # ... and the longest way it is given time for
-NEVER_ENABLED = 1 << 62
 ESTOP_REPEAT_S = 0.1
 # FAULT, Response.UNLOAD: the drive disables once the torque reference is at zero and the motor
 # is at rest: a motor coasting at w_m twists the shaft by up to (w_m/N) sqrt(K_s N^2 J_d)
@@ -135,10 +135,13 @@ class Request:
 class ControlLoop:
     """State and logic of the loop; `step` is one period, `run_forever` the clock around it."""
 
-    def __init__(self, drive: Drive, controller: Controller, limits: Limits, period_s: float,
+    def __init__(self, drive: DriveAdapter | DbcPort, controller: Controller, limits: Limits, period_s: float,
                  ramp_down_s: float, answer_wait_fraction: float, gain_file_path,
                  reducer_ratio: float, ring=None, t0_ns: int | None = None, time_scale: float = 1.0):
-        self.drive = drive
+        # the drive adapter (elsd/daemon/lifecycle.py); a bare DBC bench gets the DBC lifecycle
+        self.drive = drive if isinstance(drive, DriveAdapter) else DbcDrive(drive)
+        if self.drive.state is DriveState.UNCONFIGURED:
+            self.drive.configure()
         self.reducer_ratio = reducer_ratio        # N: motor speed / actuator speed
         self.controller = controller
         self.limits = limits
@@ -167,26 +170,23 @@ class ControlLoop:
         self.run: RunRecord | None = None           # the run in progress, until it ends
         self.exit_requested = False
 
-        # what the next SYNC carries
-        self.sync_active = False
-        self.u_cmd = 0.0
-        self.enable = False
-        self.reset = False
-        self.disabling = False                    # the next SYNC is the last one, enable = 0
-        self.sync_start_cycle = 0
-        self.enable_cycle = NEVER_ENABLED         # first SYNC of this run with enable = 1
+        # The sequencer: what the drive and the actuator are commanded, from drive_output(state,
+        # fault, ramp_done, controlling, stop_response) alone (_respond); whether SYNC runs and
+        # the drive is enabled is the adapter's lifecycle (self.drive.state), which follows it.
+        self.output = DRIVE_OFF
+        self.ramp_done = False                    # the ramp, unload or follow has ended: switch off
+        self.controlling = False                  # the controller was stepping at the fault / stop
+        self.stop_response = Response.RAMP        # STOPPING: an operator's stop ramps, a profile's end unloads
+        self.u_cmd = 0.0                          # the command for the next SYNC, V
         self.arm_steady = 0                       # ARMED: periods in a row the nodes kept pace
         self.arm_target = 0.0                     # ARMED: the profile's first position
         self.arm_tracking = False                 # ARMED: actuator position known, moving to target
         self.arm_deadline = 0                     # ARMED: fault if not RUNNING by this cycle
         self.estop_latched = False
-        # ramp (STOPPING, FAULT) and unload (FAULT: the torque reference ramped to zero)
-        self.ramping = False
+        # ramp (Command.RAMP) and unload (Command.UNLOAD: the torque reference ramped to zero)
         self.ramp_u0 = 0.0
-        self.ramp_cycle0 = 0
-        self.unloading = False
+        self.ramp_cycle0 = 0                      # ... and the start of a follow (FOLLOW)
         self.unload_t0 = 0.0
-        self.following = False                    # FAULT, Response.FOLLOW: actuator follows the motor
         # last controller sample, for bumpless reload
         self.last_error = 0.0
         self.last_dt_ref = 0.0
@@ -198,16 +198,21 @@ class ControlLoop:
         self._state_changed = True
         self.idle_ns = 0                          # this period's wait on an empty bus
 
+    @property
+    def sync_active(self) -> bool:
+        """SYNC runs (the drive's cyclic exchange), until its disabling SYNC has gone out."""
+        return self.drive.cyclic
+
     # --- one period ------------------------------------------------------------------------
 
     def step(self, cycle: int, deadline_ns: int) -> None:
         self.cycle = cycle
         drive, m = self.drive, self.m
-        syncing = self.sync_active
+        syncing = drive.cyclic
         if syncing:
-            drive.sync(cycle, self.u_cmd, self.enable, self.reset)
+            drive.begin_cycle(cycle)
             sync_ns = time.monotonic_ns()
-            if self.disabling:
+            if not drive.cyclic:                # that was the disabling SYNC
                 self._finish_disable(cycle)
         self.idle_ns = drive.read(m, cycle, deadline_ns + self.answer_wait_ns if syncing else 0)
         run = self.run
@@ -223,10 +228,10 @@ class ControlLoop:
         self._write(cycle)
 
     def _update(self, cycle: int) -> None:
-        m, state = self.m, self.state
-        torque_age = cycle - max(m.torque_cycle, self.sync_start_cycle)
+        m, state, drive = self.m, self.state, self.drive
+        torque_age = cycle - max(m.torque_cycle, drive.active_cycle)
         fault = supervise(state, m.torque_nm, torque_age, m.sensor_fault, m.drive_state,
-                          m.drive_cycle >= self.enable_cycle, m.estop_source is not None,
+                          m.drive_cycle >= drive.enabled_cycle, m.estop_source is not None,
                           self.u_cmd, self.limits)
         if fault is None and m.bus_error is not None and state is not State.FAULT:
             fault = Fault.BUS_ERROR
@@ -236,25 +241,25 @@ class ControlLoop:
         if state is State.ARMED:
             self._arm(cycle)
             state = self.state
-        if state is State.RUNNING:
+        command = self.output.command
+        if command is Command.CONTROL:
             if cycle >= self.run.start_cycle:
                 self._control(cycle)
-        elif self.unloading:
+        elif command is Command.UNLOAD:
             self._unload(cycle)
-        elif self.following:
-            self._follow(cycle)
-        elif self.ramping:
+        elif command is Command.RAMP:
             elapsed = (cycle - self.ramp_cycle0) * self.period_s
             self.u_cmd = ramp_command(self.ramp_u0, elapsed, self.ramp_down_s)
             if self.u_cmd == 0.0:
-                self.ramping = False
-                self.enable = False
-                self.disabling = True
+                self._disable_now()
+        elif command is Command.ZERO and state is State.FAULT:
+            self._follow(cycle)
 
     def _arm(self, cycle: int) -> None:
         m = self.m
         fresh = m.drive_cycle >= cycle - 1
-        self.reset = fresh and m.drive_state == DRIVE_FAULTED
+        if fresh and m.drive_state == DRIVE_FAULTED:
+            self.drive.reset()
         # The nodes must keep pace before the drive may enable: ARM_STEADY_CYCLES periods in a
         # row with all three answers at most one period late and no backlog (a node that starts
         # slowly works off a queue of SYNCs, and its late answers alias onto fresh counters).
@@ -281,15 +286,15 @@ class ControlLoop:
                     and abs(m.theta_a_rad - target) <= ARM_POSITION_TOL_RAD)
         if (fresh and m.drive_state == DRIVE_DISABLED and self.arm_steady >= ARM_STEADY_CYCLES
                 and at_start):
-            # Sample 0 is taken at the next SYNC, which also enables the drive; the ACT_CMD sent
-            # now for it carries reference sample 0 with its speed (until now: held, speed 0).
+            # When the drive may be enabled: here, and nowhere else. Sample 0 is taken at the
+            # next SYNC, which also enables the drive; the ACT_CMD sent now for it carries
+            # reference sample 0 with its speed (until now: held, speed 0).
             self._transition(cycle, Event.DRIVE_READY, "drive ready, torque valid")
             run = self.run
             run.start_cycle = cycle + 1
             self.theta_ref = run.profile.theta_ref[0]
             self.omega_ref = run.profile.omega_ref[0]
-            self.enable = True
-            self.enable_cycle = cycle + 1
+            self.drive.enable(cycle + 1)
         elif cycle >= self.arm_deadline:
             self._fault(cycle, Fault.DRIVE_NOT_READY,
                         {"drive_state": m.drive_state, "drive_faults": m.drive_faults,
@@ -392,12 +397,12 @@ class ControlLoop:
         control, as an over-torque fault does: the torque reference ramped to zero, the actuator
         held, the drive disabled once the motor is at rest."""
         self.run.outcome = "completed"
+        self.stop_response = Response.UNLOAD
+        self.controlling = True
         self._transition(cycle, Event.PROFILE_END, "profile complete")
         self._start_unload(cycle)
 
     def _start_unload(self, cycle: int) -> None:
-        self.ramping = False
-        self.unloading = True
         self.unload_t0 = self.m.torque_nm
         self.ramp_cycle0 = cycle
         self.theta_ref = self.m.theta_a_rad        # where the actuator holds
@@ -405,18 +410,17 @@ class ControlLoop:
 
     def _write(self, cycle: int) -> None:
         drive, state = self.drive, self.state
-        if self.sync_active:
-            actuator_on = (not self.disabling and not self.unloading
-                           and (self.state is not State.ARMED or self.arm_tracking))
-            drive.actuator_command(cycle + 1, self.theta_ref, self.omega_ref, actuator_on)
-            drive.prepare_sync(cycle + 1, self.u_cmd, self.enable, self.reset)
+        if drive.cyclic:
+            # ARMED: the actuator holds until its position is known
+            drive.write(cycle + 1, self.u_cmd, self.output, self.theta_ref, self.omega_ref,
+                        state is State.ARMED and not self.arm_tracking)
         if self._state_changed or cycle % self.heartbeat_cycles == 0:
             drive.heartbeat(int(state))
             self._state_changed = False
         if self.estop_latched and cycle % self.estop_cycles == 0:
             drive.estop(Fault.ESTOP_OPERATOR.estop_reason)
         ring = self.ring
-        if ring is not None and (self.sync_active or self.run is not None):
+        if ring is not None and (self.drive.cyclic or self.run is not None):
             row, m = self.row, self.m
             row[R_T] = (time.monotonic_ns() - self.t0_ns) * 1e-9
             row[R_CYCLE] = cycle
@@ -432,7 +436,7 @@ class ControlLoop:
     def push_row(self, late_ns: int, compute_ns: int) -> None:
         """Called by the runner after the period's timing is known."""
         ring = self.ring
-        if ring is not None and (self.sync_active or self.run is not None):
+        if ring is not None and (self.drive.cyclic or self.run is not None):
             row = self.row
             row[R_LATE] = late_ns * 1e-3
             row[R_COMPUTE] = compute_ns * 1e-3
@@ -452,25 +456,32 @@ class ControlLoop:
         self.events.append(("transition", record.t_s, record))
         self.state = target
         self._state_changed = True
+        self._respond()
         return True
 
+    def _respond(self) -> None:
+        """The drive's and the actuator's command from now on: drive_output's, nothing else's."""
+        self.output = drive_output(self.state, self.fault, self.ramp_done, self.controlling,
+                                   self.stop_response)
+
     def _fault(self, cycle: int, fault: Fault, detail=None) -> None:
-        controlling = (self.state is State.RUNNING and self.run is not None
-                       and cycle >= self.run.start_cycle)
-        if not self._transition(cycle, Event.FAULT, fault.text, detail):
+        if transition(self.state, Event.FAULT) is None:
             return
+        self.controlling = (self.state is State.RUNNING and self.run is not None
+                            and cycle >= self.run.start_cycle)
         self.fault = fault
-        # the fault's declared response (state.Response): unload, ramp, or cut at once with
-        # the actuator held (_disable_now: the next ACT_CMD carries ACT_ENABLE = 0)
-        command = drive_output(State.FAULT, fault, False, controlling).command
-        self.unloading = self.ramping = self.following = False   # a stop's unload is replaced
-        if command is Command.NONE or not self.sync_active or self.disabling:
+        self.ramp_done = False                    # a stop's unload is replaced
+        drive = self.drive
+        if not fault.ramp:                        # the power stage off at once
+            drive.fault()
+        self._transition(cycle, Event.FAULT, fault.text, detail)
+        # the fault's declared response (state.Response): unload, ramp, follow, or cut at once
+        # with the actuator held (_disable_now: the next SYNC is the last)
+        command = self.output.command
+        if command is Command.NONE or not drive.cyclic or drive.deactivating:
             self._disable_now()
-        elif command is Command.ZERO:
-            self.following = True
+        elif command is Command.ZERO:             # FOLLOW
             self.u_cmd = 0.0
-            self.enable = False
-            self.reset = False
             self.ramp_cycle0 = cycle
         elif command is Command.UNLOAD:
             self._start_unload(cycle)
@@ -484,24 +495,18 @@ class ControlLoop:
         self._end_run_if_idle(cycle)
 
     def _start_ramp(self, cycle: int) -> None:
-        self.unloading = False
-        self.ramping = True
         self.ramp_u0 = self.u_cmd
         self.ramp_cycle0 = cycle
 
     def _disable_now(self) -> None:
-        self.ramping = False
-        self.unloading = False
-        self.following = False
+        """Command at zero, and the next SYNC, the last, disables the drive (drive_output says
+        NONE once ramp_done: the adapter's write deactivates)."""
         self.u_cmd = 0.0
-        self.enable = False
-        self.reset = False
-        self.disabling = self.sync_active
+        self.ramp_done = True
+        self._respond()
 
     def _finish_disable(self, cycle: int) -> None:
         """The SYNC with enable = 0 just went out: the drive is off, the SYNC stops."""
-        self.sync_active = False
-        self.disabling = False
         self.events.append(("drive_disabled", self._now_s(), cycle))
         if self.state is State.STOPPING:
             self._transition(cycle, Event.RAMP_DONE, "command at zero, drive disabled")
@@ -509,7 +514,7 @@ class ControlLoop:
 
     def _end_run_if_idle(self, cycle: int) -> None:
         run = self.run
-        if run is None or self.sync_active or self.disabling:
+        if run is None or self.drive.cyclic:
             return
         run.end_cycle = cycle
         if self.state is State.FAULT:
@@ -537,6 +542,8 @@ class ControlLoop:
             self.run = run
             self.runs.append(run)
             self.controller.reset()
+            self.ramp_done = False
+            self.controlling = False
             self.u_cmd = 0.0
             self.last_abs_error = 0.0
             self.arm_target = run.profile.theta_ref[0]
@@ -546,18 +553,17 @@ class ControlLoop:
             self.omega_ref = 0.0
             self.t_ref = run.profile.t_ref[0]
             self.error = 0.0
-            self.sync_active = True
-            self.sync_start_cycle = cycle + 1
-            self.enable = False
-            self.reset = False
-            self.enable_cycle = NEVER_ENABLED
+            self.drive.activate(cycle + 1)                # SYNC from the next period, disabled
             self.arm_steady = 0
             self._transition(cycle, Event.START, "operator start", {"profile": run.profile.name})
             request.reply = {"ok": True, "state": self.state.name, "profile": run.profile.name}
         elif kind in ("stop", "shutdown"):
             if kind == "shutdown":
                 self.exit_requested = True
-            if self._transition(cycle, Event.STOP, "operator stop" if kind == "stop" else "signal"):
+            if transition(state, Event.STOP) is not None:
+                self.stop_response = Response.RAMP
+                self.controlling = state is State.RUNNING
+                self._transition(cycle, Event.STOP, "operator stop" if kind == "stop" else "signal")
                 if self.run is not None:
                     self.run.outcome = "stopped"
                 self._start_ramp(cycle)
@@ -605,7 +611,7 @@ class ControlLoop:
         `finally` sends a SYNC with enable = 0 if the drive may still be enabled.
         """
         try:
-            while not (self.exit_requested and not self.sync_active):
+            while not (self.exit_requested and not self.drive.cyclic):
                 late_ns = clock.wait_next()
                 start_ns = time.monotonic_ns()
                 cycle = clock.cycle - 1
@@ -626,12 +632,14 @@ class ControlLoop:
             self._leave_disabled()
 
     def _leave_disabled(self) -> None:
-        if self.sync_active or self.enable:
+        drive = self.drive
+        if drive.cyclic:
             cycle = self.cycle + 1
-            self.drive.actuator_command(cycle, self.theta_ref, 0.0, False)
-            self.drive.sync(cycle, 0.0, False, False)
+            if not drive.deactivating:
+                drive.deactivate()
             self.u_cmd = 0.0
-            self.enable = False
+            drive.write(cycle, 0.0, DRIVE_OFF, self.theta_ref, 0.0)
+            drive.begin_cycle(cycle)
             self.cycle = cycle
             self._finish_disable(cycle)
-        self.drive.heartbeat(int(self.state))
+        drive.heartbeat(int(self.state))

@@ -39,7 +39,7 @@ from elsd.control import Controller, actuator_model
 from elsd.daemon import reload as gain_reload
 from elsd.daemon.config import SOCKET_PATH_MAX, DaemonConfig, control_options
 from elsd.daemon.control_socket import ControlServer
-from elsd.daemon.drive import ElsCanDrive, drive_fault_names
+from elsd.daemon.drive import DbcDrive, ElsCanDrive
 from elsd.daemon.loop import ROW_FIELDS, STEADY_FROM_S, ControlLoop, Profile, Request, RunRecord
 from elsd.daemon.recorder import WRITER_NAMES, Recorder
 from elsd.daemon.state import Fault, Limits, State, format_detail, utc_text
@@ -182,9 +182,10 @@ class Service:
             self.log(f"recorders ready in {time.monotonic() - start:.1f} s" if not late else
                      f"recorders not ready after {RECORDER_READY_S:g} s: {', '.join(late)}; what "
                      f"they miss is counted as lost")
-        drive = ElsCanDrive(self.bus, recorder=self.recorder.canlog.record
-                            if self.recorder and self.recorder.canlog else None,
-                            spin=c.realtime.answer_wait == "spin")
+        drive = DbcDrive(ElsCanDrive(self.bus, recorder=self.recorder.canlog.record
+                                     if self.recorder and self.recorder.canlog else None,
+                                     spin=c.realtime.answer_wait == "spin"))
+        drive.configure()
         params = c.params
         controller = Controller(c.controller, c.gain_file.gains, params.loading_model(),
                                 c.limits.command_max_v, c.period_s,
@@ -355,7 +356,7 @@ class Service:
     def _describe(self, t) -> str:
         if t.detail and isinstance(t.detail, dict) and "drive_faults" in t.detail:
             d = dict(t.detail)
-            d["drive_faults"] = drive_fault_names(d["drive_faults"])
+            d["drive_faults"] = self.loop.drive.fault_names(d["drive_faults"])
             return f"{t.reason}: {format_detail(d)}"
         return t.describe()
 

@@ -189,28 +189,43 @@ class DriveOutput:
     actuator_follows: bool  # ACT_CMD.ACT_ENABLE: the actuator follows the references (else holds)
 
 
+# The few outputs there are, built once: drive_output allocates nothing.
+DRIVE_OFF = DriveOutput(Command.NONE, False, False)
+_ARMING = DriveOutput(Command.ZERO, False, True)
+_CONTROL = DriveOutput(Command.CONTROL, True, True)
+_UNLOAD = DriveOutput(Command.UNLOAD, True, False)
+_FOLLOW = DriveOutput(Command.ZERO, False, True)
+_RAMP = DriveOutput(Command.RAMP, True, True)
+
+
 def drive_output(state: State, fault: Fault | None, ramp_done: bool,
-                 controlling: bool = False) -> DriveOutput:
+                 controlling: bool = False, stop: Response = Response.RAMP) -> DriveOutput:
     """The drive's and the actuator's command in `state` (FAULT: after `fault`).
 
     ramp_done: STOPPING or a fault's ramp or unload has brought the command to zero and sent the
-    disabling SYNC. controlling: the controller was stepping when the fault came (RUNNING, from
-    sample 0 on). ARMED commands zero with the drive disabled while the actuator moves to the
-    profile's start; the loop holds the actuator until its position is known."""
+    disabling SYNC. controlling: the controller was stepping when the fault or the stop came
+    (RUNNING, from sample 0 on). stop: STOPPING's response, RAMP for an operator's stop, UNLOAD
+    for a profile's end (ControlLoop._profile_end says why). ARMED commands zero with the drive
+    disabled while the actuator moves to the profile's start; the loop holds the actuator until
+    its position is known. The drive is enabled only where this says so, and only once the
+    loop has enabled it on DRIVE_READY (the adapter refuses an enable elsewhere)."""
     if state is State.IDLE:
-        return DriveOutput(Command.NONE, False, False)
+        return DRIVE_OFF
     if state is State.ARMED:
-        return DriveOutput(Command.ZERO, False, True)
+        return _ARMING
     if state is State.RUNNING:
-        return DriveOutput(Command.CONTROL, True, True)
-    response = fault.response if state is State.FAULT and fault is not None else Response.RAMP
+        return _CONTROL
+    if state is State.FAULT:
+        response = fault.response if fault is not None else Response.RAMP
+    else:
+        response = stop
     if response is Response.CUT or ramp_done:
-        return DriveOutput(Command.NONE, False, False)
+        return DRIVE_OFF
     if response is Response.UNLOAD and controlling:
-        return DriveOutput(Command.UNLOAD, True, False)
+        return _UNLOAD
     if response is Response.FOLLOW:
-        return DriveOutput(Command.ZERO, False, True)
-    return DriveOutput(Command.RAMP, True, True)
+        return _FOLLOW
+    return _RAMP
 
 
 @dataclass(frozen=True)
@@ -220,11 +235,13 @@ class Limits:
     torque_timeout_periods: int
 
 
-# DRIVE_STATUS.STATE values, from els.dbc's VAL_ table (plain ints: the loop compares them
-# every period)
+# The drive's answer as every adapter reports it in Measurement.drive_state (plain ints: the
+# loop compares them every period): DRIVE_STATUS.STATE's values, from els.dbc's VAL_ table, and
+# DRIVE_NOT_READY for no answer yet or a drive still switching on (elsd/daemon/lifecycle.py)
 _DRIVE_STATE = default_protocol().enum("DRIVE_STATUS", "STATE")
 DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULTED = (int(_DRIVE_STATE.DISABLED), int(_DRIVE_STATE.ENABLED),
                                                 int(_DRIVE_STATE.FAULT))
+DRIVE_NOT_READY = -1
 
 
 def supervise(state: State, torque_nm: float, torque_age: int, sensor_fault: bool,
