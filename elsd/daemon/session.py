@@ -1,0 +1,258 @@
+"""The daemon's session: its threads and signals, and the operator's requests.
+
+The loop thread runs the ControlLoop (real-time: elsd/daemon/service.py says what each thread
+may cost it); the main thread waits on it, drains its events into the text log (and the
+telemetry's), checks the recorder children, rewrites summary.json every SUMMARY_CHECKPOINT_S
+and serves SIGHUP's reload; the control-socket thread hands requests to the loop through its
+command queue and waits for the reply.
+
+Signals: SIGTERM, SIGINT -> orderly stop (ramp to zero, disable, flush, summary, exit 0);
+SIGHUP -> reload the gain file (validated completely first, same controller type only).
+"""
+from __future__ import annotations
+
+import gc
+import signal
+import sys
+import threading
+import time
+
+from elsd.control import actuator_model
+from elsd.daemon import reload as gain_reload
+from elsd.daemon.config import DaemonConfig, control_options
+from elsd.daemon.loop import Profile, Request, RunRecord
+from elsd.daemon.recorder import WRITER_NAMES
+from elsd.daemon.state import State
+from elsd.daemon.summary import describe
+from elsd.rt import LoopStats, PeriodicClock, gc_suspended, prepare_realtime
+from elsd.sim.scenario import SCENARIOS, get_scenario
+from plant_emulator.params import ConfigError
+
+MAIN_TICK_S = 0.1
+SUMMARY_CHECKPOINT_S = 0.25  # summary.json is rewritten this often (atomically), so a daemon
+                             # killed outright still leaves the record of the run so far
+SWITCH_INTERVAL_S = 50e-6
+REQUEST_TIMEOUT_S = 2.0
+SHUTDOWN_MARGIN_S = 2.0
+EXIT_OK, EXIT_FAULT, EXIT_RECORDS_INCOMPLETE = 0, 1, 3    # 2: a configuration error (cli.main)
+
+
+def check_profile(name: str) -> None:
+    """Only scenarios a bench can play: closed loop, with the drive's limits."""
+    if name not in SCENARIOS:
+        raise ConfigError(f"unknown profile {name!r}; known: "
+                          f"{', '.join(n for n in sorted(SCENARIOS) if playable(n))}")
+    if not playable(name):
+        raise ConfigError(f"profile {name!r} is offline only: "
+                          + ("it runs with U_d = 0 (open loop)" if not SCENARIOS[name].loading_enabled
+                             else "it ignores the drive's voltage limit (beyond the bench's ratings)"))
+
+
+def playable(name: str) -> bool:
+    s = SCENARIOS[name]
+    return s.loading_enabled and s.limits
+
+
+def build_run(config: DaemonConfig, profile: str, duration_s: float | None) -> RunRecord:
+    """A run ready to hand to the loop: the profile sampled, fresh statistics (pre-faulted)."""
+    check_profile(profile)
+    scenario = get_scenario(profile)
+    if duration_s is not None:
+        scenario = scenario.with_(duration_s=duration_s)
+    sig = scenario.signals(config.period_s, config.params)
+    wall_period_s = config.period_s * config.realtime.time_scale
+    return RunRecord(Profile.from_signals(profile, sig), LoopStats(wall_period_s),
+                     LoopStats(wall_period_s), [])
+
+
+class Session:
+    """One `elsd run` from the loop's start to the final summary, over an opened Service."""
+
+    def __init__(self, service):
+        self.service = service
+        self.config = service.config
+        self.options = service.options
+        self.log = service.log
+        self.loop_thread: threading.Thread | None = None
+        self.loop_ready = threading.Event()
+        self._reload_requested = False
+
+    @property
+    def loop(self):
+        return self.service.loop
+
+    @property
+    def recorder(self):
+        return self.service.recorder
+
+    # --- the session -----------------------------------------------------------------------
+
+    def serve(self) -> int:
+        """Run until an orderly stop or a fault that ends an autostarted run; the exit status."""
+        loop = self.loop
+        signal.signal(signal.SIGTERM, self._on_stop_signal)
+        signal.signal(signal.SIGINT, self._on_stop_signal)
+        signal.signal(signal.SIGHUP, self._on_hup)
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        self.service.server.start()
+        self.loop_thread = threading.Thread(target=self._loop_main, name="elsd-loop")
+        self.loop_thread.start()
+        # mlockall of a process with numba and rerun loaded takes seconds (measured ~7 s here)
+        while not self.loop_ready.wait(MAIN_TICK_S) and self.loop_thread.is_alive():
+            pass
+        for warning in self.service.rt_warnings:
+            self.log(f"real-time: {warning}")
+        self.log(f"loop running; control socket {self.service.socket_path}")
+        if self.options.autostart:
+            reply = self.start(self.options.profile, self.options.duration_s)
+            if not reply["ok"]:
+                self.log(f"autostart failed: {reply['error']}")
+                self._request_shutdown()
+        try:
+            checkpoint = time.monotonic() + SUMMARY_CHECKPOINT_S
+            while self.loop_thread.is_alive():
+                self.loop_thread.join(MAIN_TICK_S)
+                self._drain_events()
+                self.service.check_recorders()
+                if time.monotonic() >= checkpoint:
+                    self.service.write_summary(final=False)
+                    checkpoint = time.monotonic() + SUMMARY_CHECKPOINT_S
+                if self._reload_requested:
+                    self._reload_requested = False
+                    self.reload()
+        finally:
+            if self.loop_thread.is_alive():      # this thread failed: stop the loop in order
+                loop.commands.append(Request("shutdown"))
+                self.loop_thread.join(self.config.supervisor.ramp_down_s + SHUTDOWN_MARGIN_S)
+            # the loop thread has left the drive disabled (its own finally) or never enabled it
+            self._drain_events()
+            self.service.close_recorders()
+            self.service.write_summary(final=True)
+            self.log(f"stopped in state {loop.state.name}; summary {self.service.paths['summary']}")
+        if loop.state is State.FAULT or self.service.loop_error:
+            return EXIT_FAULT
+        incomplete = self.service.records_incomplete()
+        if incomplete:
+            self.log(f"exit status {EXIT_RECORDS_INCOMPLETE}: records incomplete: "
+                     + ", ".join(f"{WRITER_NAMES[k]} {self.recorder.writers[k].file.name}" for k in incomplete))
+            return EXIT_RECORDS_INCOMPLETE
+        return EXIT_OK
+
+    def _loop_main(self) -> None:
+        c = self.config
+        self.service.rt_warnings = prepare_realtime(c.realtime.priority, c.realtime.cpu, c.realtime.lock_memory)
+        if self.service.cpu_latency.warning:
+            self.service.rt_warnings.append(self.service.cpu_latency.warning)
+        clock = PeriodicClock(c.period_s * c.realtime.time_scale, c.realtime.spin_s)
+        try:
+            with gc_suspended():
+                self.loop_ready.set()
+                self.loop.run_forever(clock)
+        except BaseException as exc:      # the loop has faulted and disabled the drive
+            self.service.loop_error = exc
+
+    def _on_stop_signal(self, signum, frame) -> None:
+        self._request_shutdown()
+
+    def _request_shutdown(self) -> None:
+        """The loop ramps down, disables the drive and ends; then serve() writes the summary.
+        (Python runs signal handlers in the main thread between bytecodes: a deque append is
+        safe there.)"""
+        self.loop.commands.append(Request("shutdown"))
+
+    def _on_hup(self, signum, frame) -> None:
+        self._reload_requested = True
+
+    def _drain_events(self) -> None:
+        events = self.loop.events
+        while events:
+            kind, t_s, payload = events.popleft()
+            at = self.service.wall_start + t_s
+            if kind == "transition":
+                self.log(f"cycle {payload.cycle}: {payload.source.name} -> {payload.target.name}: "
+                         f"{describe(payload, self.loop)}", at)
+                if self.recorder:
+                    self.recorder.post_event(
+                        f"{payload.source.name} -> {payload.target.name}: {describe(payload, self.loop)}",
+                        "WARN" if payload.target is State.FAULT else "INFO",
+                        cycle=payload.cycle, t_s=payload.t_s)
+            elif kind == "drive_disabled":
+                self.log(f"cycle {payload}: drive disabled", at)
+            elif kind == "reload":
+                self.log(f"cycle {payload[0]}: gains reloaded from {payload[1]} (bumpless)", at)
+            elif kind == "exception":
+                self.log(f"exception in the control loop: {type(payload).__name__}: {payload}", at)
+            elif kind == "run_end":
+                self.log(f"run {payload.profile.name} ended: {payload.outcome}, "
+                         f"IAE {payload.iae:.6g} N*m*s, max |e| {payload.max_abs_error:.6g} N*m", at)
+                self.service.write_summary(final=False)
+                gc.collect()              # the loop is idle: cheap moment for a collection
+                if self.options.autostart:
+                    self._request_shutdown()
+
+    # --- operator requests (control-socket thread, main thread) ----------------------------
+
+    def handle(self, request: dict) -> dict:
+        cmd = request["cmd"]
+        if cmd == "status":
+            return self.status()
+        if cmd == "start":
+            return self.start(request.get("profile") or self.options.profile, request.get("duration_s"))
+        if cmd == "reload":
+            return self.reload()
+        return self._submit(Request(cmd))
+
+    def start(self, profile: str, duration_s) -> dict:
+        if duration_s is not None and (isinstance(duration_s, bool) or not isinstance(duration_s, (int, float))
+                                       or not duration_s > 0):
+            return {"ok": False, "error": f"duration_s must be a number > 0, got {duration_s!r}"}
+        try:
+            run = build_run(self.config, profile, duration_s)
+        except ConfigError as exc:
+            return {"ok": False, "error": str(exc)}
+        return self._submit(Request("start", run))
+
+    def reload(self) -> dict:
+        c = self.config
+        old = self.loop.gain_file_path
+        try:
+            prepared = gain_reload.prepare(c.gain_file_path, c.controller, c.params.loading_model(),
+                                           c.limits.command_max_v, c.period_s,
+                                           lambda gain_file: control_options(c, gain_file),
+                                           actuator_model(c.params))
+        except ConfigError as exc:
+            self.log(f"reload refused, keeping the gains of {old}: {exc}")
+            return {"ok": False, "error": str(exc), "gain_file": str(old)}
+        reply = self._submit(Request("reload", prepared))
+        if reply["ok"]:
+            self.log(f"reload of {prepared.path} accepted: {prepared.gain_file.gains}")
+        return reply
+
+    def _submit(self, request: Request) -> dict:
+        if not self.loop_thread or not self.loop_thread.is_alive():
+            return {"ok": False, "error": "the control loop is not running"}
+        self.loop.commands.append(request)
+        deadline = time.monotonic() + REQUEST_TIMEOUT_S
+        while request.reply is None:
+            if time.monotonic() > deadline:
+                return {"ok": False, "error": f"the loop did not answer within {REQUEST_TIMEOUT_S} s"}
+            time.sleep(0.001)
+        return request.reply
+
+    def status(self) -> dict:
+        loop = self.loop
+        run = loop.run
+        return {
+            "ok": True,
+            "state": loop.state.name,
+            "cycle": loop.cycle,
+            "fault": loop.fault.text if loop.fault else None,
+            "controller": self.config.controller,
+            "gain_file": str(loop.gain_file_path),
+            "period_s": self.config.period_s,
+            "run": None if run is None else {
+                "profile": run.profile.name, "samples": run.samples,
+                "of": run.profile.samples, "iae": run.iae, "max_abs_error_nm": run.max_abs_error},
+            "runs_finished": sum(1 for r in loop.runs if r.outcome),
+            "frames": loop.drive.frame_counts(),
+        }
