@@ -300,3 +300,119 @@ def test_the_fault_response_table_in_reliability_md_is_the_enums():
                 assert disable == ("at once" if not fault.ramp else
                                    "after the unload" if response == "UNLOAD" else "after the ramp"), (name, disable)
     assert seen == set(Fault), "every fault has its row"
+
+
+# --- the loop over the adapter ----------------------------------------------------------
+
+class InstantBench(Port):
+    """Answers every SYNC at once: no torque, the drive in the state the SYNC asks for (it
+    enables only while the daemon's HEARTBEAT says RUNNING, as els.dbc requires), an ideal
+    actuator."""
+
+    def __init__(self):
+        super().__init__()
+        self.theta = 0.0
+        self.answered = -1
+        self.enabled = False
+
+    def sync(self, cycle, u_d_v, enable, reset):
+        super().sync(cycle, u_d_v, enable, reset)
+        self.answered = cycle
+        self.enabled = enable and (self.enabled or self.heartbeats[-1:] == [int(State.RUNNING)])
+
+    def actuator_command(self, cycle, theta_ref_rad, omega_ref_rad_s, enable):
+        if enable:
+            self.theta = theta_ref_rad
+
+    def prepare_sync(self, cycle, u_d_v, enable, reset):
+        pass                                    # (recording it would allocate)
+
+    def heartbeat(self, state):
+        self.heartbeats[:] = (state,)
+
+    def read(self, m, cycle, wait_until_ns):
+        if self.answered == cycle:
+            m.torque_nm, m.torque_cycle = 0.0, cycle
+            m.drive_state, m.drive_cycle = (DRIVE_ENABLED if self.enabled else DRIVE_DISABLED), cycle
+            m.theta_a_rad, m.omega_a_rad_s, m.act_cycle = self.theta, 0.0, cycle
+        return 0
+
+
+def bench_loop(samples: int):
+    from elsd.control import Controller
+    from elsd.daemon.loop import ControlLoop, Profile, Request, RunRecord
+    from elsd.daemon.state import Limits
+    from elsd.gains import default_gain_path, load_gain_file
+    from elsd.rt import LoopStats
+    from plant_emulator.params import load_params
+    params = load_params()
+    ctrl = Controller("stsmc", load_gain_file(default_gain_path("stsmc_gwo")).gains, params.loading_model(),
+                      params.U_d_max, 1e-3)
+    bench = InstantBench()
+    loop = ControlLoop(bench, ctrl, Limits(150.0, params.U_d_max, 3), 1e-3, 0.01, 0.5, "gains.yaml", params.N)
+    zeros = [0.0] * samples
+    run = RunRecord(Profile("flat", zeros, zeros, zeros, zeros, zeros), LoopStats(1e-3), LoopStats(1e-3), [])
+    loop.commands.append(Request("start", run))
+    return loop, bench, run
+
+
+def test_the_lifecycle_follows_a_run_and_the_drive_is_enabled_only_from_its_first_sample():
+    loop, bench, run = bench_loop(200)
+    seen = []
+    for k in range(1, 400):
+        loop.step(k, 0)
+        if not seen or seen[-1] != (loop.state, loop.drive.state):
+            seen.append((loop.state, loop.drive.state))
+    # STOPPING, ACTIVE: the unload is done, the last SYNC (power off) is written and goes out
+    assert seen == [(State.ARMED, S.ACTIVE), (State.RUNNING, S.ENABLED), (State.STOPPING, S.ENABLED),
+                    (State.STOPPING, S.ACTIVE), (State.IDLE, S.INACTIVE)], seen
+    enabled = [c for c, _, enable, _ in bench.syncs if enable]
+    assert enabled[0] == run.start_cycle == loop.drive.enabled_cycle
+    assert run.outcome == "completed" and bench.syncs[-1][1:3] == (0.0, False)
+
+
+def test_a_refused_lifecycle_request_in_the_loop_faults_it_and_leaves_the_drive_disabled():
+    class Clock:
+        period_ns, skipped_last, cycle = 1_000_000, 0, 0
+
+        def wait_next(self):
+            self.cycle += 1
+            self.next_deadline_ns = self.cycle * self.period_ns
+            return 0
+
+    loop, bench, run = bench_loop(200)
+    for k in range(1, 5):
+        loop.step(k, 0)
+    loop.drive.enable = lambda cycle: (_ for _ in ()).throw(LifecycleRefused("drive enable refused"))
+    clock = Clock()
+    clock.cycle = 5
+    with pytest.raises(LifecycleRefused):
+        loop.run_forever(clock)
+    assert loop.state is State.FAULT and loop.fault is Fault.INTERNAL
+    assert bench.syncs[-1][1:3] == (0.0, False) and not loop.sync_active
+    assert not any(enable for _, _, enable, _ in bench.syncs)
+
+
+def test_a_running_period_keeps_nothing_it_allocates():
+    # The hot path through the adapter: after warm-up, 5,000 RUNNING periods leave the traced
+    # memory where it was.
+    import tracemalloc
+    loop, bench, run = bench_loop(20_000)
+    k = 1
+    while k < 2000:
+        loop.step(k, 0)
+        k += 1
+    assert loop.state is State.RUNNING
+    bench.syncs = bench.syncs[-1:]              # the fake's own record would grow
+    tracemalloc.start()
+    try:
+        before, _ = tracemalloc.get_traced_memory()
+        for _ in range(5000):
+            loop.step(k, 0)
+            bench.syncs.pop()
+            k += 1
+        after, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert loop.state is State.RUNNING
+    assert after - before < 1024 and peak - before < 4096, (after - before, peak - before)
