@@ -19,7 +19,7 @@ from typing import Protocol
 
 import can
 
-from elsd.daemon.lifecycle import DriveAdapter, DriveState
+from elsd.daemon.lifecycle import DriveAdapter
 from elsd.daemon.state import DRIVE_NOT_READY, Command, DriveOutput
 from elsd.protocol import Receiver, Transmitter, default_protocol
 
@@ -305,6 +305,9 @@ class ElsCanDrive:
         }
 
 
+_NONE = Command.NONE     # (a module global: an enum member's lookup costs ~0.1 us per period)
+
+
 class DbcDrive(DriveAdapter):
     """The drive adapter of the DBC drive, over its frames (`port`: an ElsCanDrive).
 
@@ -333,12 +336,13 @@ class DbcDrive(DriveAdapter):
         if not self.cyclic:
             return
         # the lifecycle decides at the send: a fault or deactivate since the write switches off
-        if self.deactivating or self.state is not DriveState.ENABLED:
-            self.port.sync(cycle, 0.0, False, self._reset_next and not self.deactivating)
-        else:
-            self.port.sync(cycle, self._u, self._power, False)
         if self.deactivating:
+            self.port.sync(cycle, 0.0, False, False)
             self._deactivated()
+        elif self.enabled:
+            self.port.sync(cycle, self._u, self._power, False)
+        else:
+            self.port.sync(cycle, 0.0, False, self._reset_next)
 
     def read(self, m: Measurement, cycle: int, wait_until_ns: int) -> int:
         idle_ns = self.port.read(m, cycle, wait_until_ns)
@@ -350,12 +354,12 @@ class DbcDrive(DriveAdapter):
         """The command (U_d, V) and the actuator's references for SYNC(cycle), as `out` allows:
         out.command NONE ends the exchange with this SYNC, out.enable False disables the drive.
         hold: the actuator holds even where `out` lets it follow (its position not yet known)."""
-        if out.command is Command.NONE and self.cyclic and not self.deactivating:
+        if out.command is _NONE and self.cyclic and not self.deactivating:
             self.deactivate()
-        if not out.enable and self.state is DriveState.ENABLED:
+        if not out.enable and self.enabled:
             self.disable()
         last = self.deactivating
-        power = self.state is DriveState.ENABLED and not last
+        power = self.enabled and not last
         u = command if power else 0.0
         reset = self._reset_pending and not power and not last
         self._reset_pending = False

@@ -120,16 +120,19 @@ class DriveAdapter:
     command_quantity = "armature voltage U_d, V"   # what write's command is
 
     def __init__(self) -> None:
-        self.state = DriveState.UNCONFIGURED
+        self._set(DriveState.UNCONFIGURED)
         self.active_cycle = 0
         self.enabled_cycle = NEVER_ENABLED
         self.deactivating = False
         self.report = -1            # the drive's last m.drive_state (read keeps it)
 
-    @property
-    def cyclic(self) -> bool:
-        """The exchange runs this period (until the deactivating period has gone out)."""
-        return self.state in CYCLIC
+    def _set(self, state: DriveState) -> None:
+        # cyclic: the exchange runs this period (until the deactivating period has gone out);
+        # enabled: the power stage is on. Plain bools: the loop asks every period, and an
+        # enum's attribute or hash costs ~0.1 us each in CPython 3.11.
+        self.state = state
+        self.cyclic = state in CYCLIC
+        self.enabled = state is DriveState.ENABLED
 
     def _change(self, change: Change) -> DriveState:
         target = lifecycle_transition(self.state, change)
@@ -140,10 +143,10 @@ class DriveAdapter:
     def configure(self) -> None:
         target = self._change(Change.CONFIGURE)
         self._configured()
-        self.state = target
+        self._set(target)
 
     def activate(self, cycle: int) -> None:
-        self.state = self._change(Change.ACTIVATE)
+        self._set(self._change(Change.ACTIVATE))
         self.active_cycle = cycle
         self.enabled_cycle = NEVER_ENABLED
         self.deactivating = False
@@ -155,11 +158,11 @@ class DriveAdapter:
                                    f"not ready ({DRIVE_DISABLED})")
         if self.deactivating:
             raise LifecycleRefused("drive enable refused: the exchange is ending")
-        self.state = target
+        self._set(target)
         self.enabled_cycle = cycle
 
     def disable(self) -> None:
-        self.state = self._change(Change.DISABLE)
+        self._set(self._change(Change.DISABLE))
 
     def deactivate(self) -> None:
         """The next begin_cycle is the exchange's last (power off, actuator held); then
@@ -168,18 +171,18 @@ class DriveAdapter:
         if self.cyclic:
             self.deactivating = True
         else:
-            self.state = target
+            self._set(target)
 
     def fault(self) -> None:
-        self.state = self._change(Change.FAULT)
+        self._set(self._change(Change.FAULT))
 
     def reset(self) -> None:
-        self.state = self._change(Change.RESET)
+        self._set(self._change(Change.RESET))
         self._reset()
 
     def _deactivated(self) -> None:
         """The deactivating period went out: the exchange has ended."""
-        self.state = DriveState.INACTIVE
+        self._set(DriveState.INACTIVE)
         self.deactivating = False
 
     def _configured(self) -> None:

@@ -69,6 +69,11 @@ UNLOAD_MAX_S = 0.5
 # run makes the runs of one daemon comparable; the whole-run IAE stays the thesis' figure.
 STEADY_FROM_S = 0.5
 
+# The enum members the loop compares every period, as module globals (an enum member's lookup
+# costs ~0.1 us in CPython 3.11)
+_CONTROL, _UNLOAD, _RAMP, _ZERO = Command.CONTROL, Command.UNLOAD, Command.RAMP, Command.ZERO
+_ARMED, _RUNNING, _FAULT = State.ARMED, State.RUNNING, State.FAULT
+
 # Telemetry row layout (one float64 row per period).
 ROW_FIELDS = ("t_s", "cycle", "state", "t_ref_nm", "torque_nm", "error_nm", "u_d_v",
               "theta_ref_rad", "theta_a_rad", "omega_m_rad_s", "late_us", "compute_us")
@@ -219,7 +224,7 @@ class ControlLoop:
         if syncing and run is not None:
             if m.answered(cycle):
                 run.answer_stats.record(time.monotonic_ns() - sync_ns, 0)
-            elif self.state is State.RUNNING:
+            elif self.state is _RUNNING:
                 run.answers_missing += 1
 
         if self.commands:
@@ -233,26 +238,26 @@ class ControlLoop:
         fault = supervise(state, m.torque_nm, torque_age, m.sensor_fault, m.drive_state,
                           m.drive_cycle >= drive.enabled_cycle, m.estop_source is not None,
                           self.u_cmd, self.limits)
-        if fault is None and m.bus_error is not None and state is not State.FAULT:
+        if fault is None and m.bus_error is not None and state is not _FAULT:
             fault = Fault.BUS_ERROR
         if fault is not None:
             self._fault(cycle, fault, self._fault_detail(fault, torque_age))
             state = self.state
-        if state is State.ARMED:
+        if state is _ARMED:
             self._arm(cycle)
             state = self.state
         command = self.output.command
-        if command is Command.CONTROL:
+        if command is _CONTROL:
             if cycle >= self.run.start_cycle:
                 self._control(cycle)
-        elif command is Command.UNLOAD:
+        elif command is _UNLOAD:
             self._unload(cycle)
-        elif command is Command.RAMP:
+        elif command is _RAMP:
             elapsed = (cycle - self.ramp_cycle0) * self.period_s
             self.u_cmd = ramp_command(self.ramp_u0, elapsed, self.ramp_down_s)
             if self.u_cmd == 0.0:
                 self._disable_now()
-        elif command is Command.ZERO and state is State.FAULT:
+        elif command is _ZERO and state is _FAULT:
             self._follow(cycle)
 
     def _arm(self, cycle: int) -> None:
@@ -413,7 +418,7 @@ class ControlLoop:
         if drive.cyclic:
             # ARMED: the actuator holds until its position is known
             drive.write(cycle + 1, self.u_cmd, self.output, self.theta_ref, self.omega_ref,
-                        state is State.ARMED and not self.arm_tracking)
+                        state is _ARMED and not self.arm_tracking)
         if self._state_changed or cycle % self.heartbeat_cycles == 0:
             drive.heartbeat(int(state))
             self._state_changed = False
@@ -467,7 +472,7 @@ class ControlLoop:
     def _fault(self, cycle: int, fault: Fault, detail=None) -> None:
         if transition(self.state, Event.FAULT) is None:
             return
-        self.controlling = (self.state is State.RUNNING and self.run is not None
+        self.controlling = (self.state is _RUNNING and self.run is not None
                             and cycle >= self.run.start_cycle)
         self.fault = fault
         self.ramp_done = False                    # a stop's unload is replaced
@@ -517,7 +522,7 @@ class ControlLoop:
         if run is None or self.drive.cyclic:
             return
         run.end_cycle = cycle
-        if self.state is State.FAULT:
+        if self.state is _FAULT:
             run.outcome = "fault"
         elif not run.outcome:
             run.outcome = "stopped"
@@ -531,7 +536,7 @@ class ControlLoop:
         if kind == "start":
             if state is not State.IDLE:
                 error = "start refused in state " + state.name
-                if state is State.FAULT:
+                if state is _FAULT:
                     error += (": FAULT is latched until the daemon restarts (systemctl restart elsd, "
                               "or end and start `elsd run` again); docs/operations.md, Faults")
                 request.reply = {"ok": False, "error": error}
@@ -562,7 +567,7 @@ class ControlLoop:
                 self.exit_requested = True
             if transition(state, Event.STOP) is not None:
                 self.stop_response = Response.RAMP
-                self.controlling = state is State.RUNNING
+                self.controlling = state is _RUNNING
                 self._transition(cycle, Event.STOP, "operator stop" if kind == "stop" else "signal")
                 if self.run is not None:
                     self.run.outcome = "stopped"
