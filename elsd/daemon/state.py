@@ -250,7 +250,7 @@ def supervise(state: State, torque_nm: float, torque_age: int, sensor_fault: boo
     """The first fault in this cycle's inputs, or None. Checks in order of severity.
 
     torque_age: periods since the last valid TORQUE frame (0: one arrived this cycle).
-    drive_state: the last DRIVE_STATUS.STATE, -1 before any.
+    drive_state: the drive's last report (Measurement.drive_state; DRIVE_NOT_READY before any).
     drive_enable_sent: that DRIVE_STATUS answered a SYNC that enabled the drive, so it must
     report ENABLED.
     A received e-stop counts in every state; the rest while SYNC runs and the drive answers
