@@ -1,19 +1,23 @@
-"""The control loop: it owns the period and runs read -> update -> write once per deadline.
+"""The control loop: it owns the period and runs read -> supervise -> transition -> control ->
+write once per deadline.
 
 Each period k (ros2_control style; the controller never touches the bus, the drive adapter
-never knows the control law):
+(elsd/daemon/lifecycle.py) never knows the control law):
 
-1. sync:   ACT_CMD(k) and SYNC(k) go out at once after the deadline, the SYNC carrying the
-           drive command computed in the previous period; every node samples at it.
+1. sync:   drive.begin_cycle: ACT_CMD(k) and SYNC(k) go out at once after the deadline, the SYNC
+           carrying the drive command computed in the previous period; every node samples at it.
 2. read:   drain the bus without blocking, keep the newest valid values, and wait up to
            realtime.answer_wait_fraction of the period (asleep on the socket, or spinning:
            realtime.answer_wait) for the three answers to SYNC(k), so the controller steps on
            the sample taken at t_k, as in the offline simulation.
-3. update: operator commands (one queue poll), supervisor, state machine, the profile's
-           sample, Controller.step.
-4. write:  ACT_CMD for SYNC(k+1) with the profile's references and SYNC(k+1) with the command,
-           both encoded now and sent at the next deadline; HEARTBEAT every 100 ms and on a
-           change of state; one telemetry row.
+3. update: operator commands (one queue poll), supervisor, state machine (each transition
+           sets the drive's output from state.drive_output alone: `_respond`), then what that
+           output asks for: the profile's sample and Controller.step, the unload, the ramp or
+           the follow.
+4. write:  drive.write: ACT_CMD for SYNC(k+1) with the references and SYNC(k+1) with the
+           command and the output, both encoded now and sent at the next deadline (the adapter
+           powers the drive only while its lifecycle is ENABLED: enabled on DRIVE_READY alone,
+           in `_arm`); HEARTBEAT every 100 ms and on a change of state; one telemetry row.
 
 Timing against the offline engine (elsd/sim/engine.py): sample j of a profile is taken at
 SYNC(k0 + j); the controller steps on it in period k0 + j, and its command rides on
