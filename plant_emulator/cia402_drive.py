@@ -1,0 +1,230 @@
+"""The emulated loading drive as a CiA 402 servo drive in cyclic synchronous torque (mode 10).
+
+Pure behaviour, no bus and no physics: what a real drive does with the controlword, the
+statusword it shows, the torque it asks of its current loop, and the faults it raises. A
+node (canopen LocalNode or our own frames) feeds it the RPDO, SYNC and heartbeats it receives
+and the motor speed the plant computes, sends the TPDOs and the EMCYs it queues.
+
+Timing as a real drive in a synchronous mode: an RPDO is held and applied at the next SYNC;
+one that arrives later than the synchronous window (0x1007) after the SYNC is dropped and
+counted, and the drive keeps the command it has. The state machine is the profile's
+(transitions 1-16); choices this drive makes where the profile lets a drive choose:
+- Enable operation is refused (the drive stays Switched on) unless 0x6060 is 10.
+- Quick stop and the fault reaction bring the torque to zero at once (0x6087 torque slope is
+  not modelled); with 0x605A 0..4 the drive goes on to Switch on disabled at the next SYNC,
+  with 5..8 it stays in Quick stop active until disable voltage or enable operation (16).
+- HALT (controlword bit 8) in CST: zero torque, statusword bit 12 ("follows target") low.
+- Faults: overspeed (|speed| > 0x6080), the master's heartbeat lost (0x1016), no SYNC for
+  `sync_timeout_periods` x 0x1006 while enabled, no RPDO for `rpdo_timeout_periods` SYNCs
+  while enabled. Each raises one EMCY with its 0x603F code; a fault reset (rising edge of
+  controlword bit 7) clears the fault only once its cause is gone, and sends EMCY 0x0000.
+"""
+from __future__ import annotations
+
+from collections import deque
+
+from elsd.protocol.cia402 import (
+    CW_FAULT_RESET, CW_HALT, EMCY_HEARTBEAT, EMCY_NO_ERROR, EMCY_RPDO_TIMEOUT, EMCY_SPEED,
+    EMCY_SYNC, ERROR_REGISTER_COMMUNICATION, ERROR_REGISTER_GENERIC, MODE_CST, SW_IN_SYNC,
+    SW_INTERNAL_LIMIT, SW_FOLLOWS_TARGET, SW_QUICK_STOP, SW_REMOTE, SW_VOLTAGE_ENABLED,
+    DriveState, Emergency, TorqueScale,
+)
+
+S = DriveState
+_VOLTAGE_ON = (S.SWITCHED_ON, S.OPERATION_ENABLED, S.QUICK_STOP_ACTIVE,
+               S.FAULT_REACTION_ACTIVE)
+_QUICK_STOP_BIT_HIGH = (S.READY_TO_SWITCH_ON, S.SWITCHED_ON, S.OPERATION_ENABLED)
+
+
+def _command(controlword: int) -> str:
+    """The device-control command of a controlword (CiA 402 command coding, bits 0-3, 7)."""
+    if controlword & CW_FAULT_RESET:
+        return "fault reset"
+    if not controlword & 0x02:
+        return "disable voltage"
+    if not controlword & 0x04:
+        return "quick stop"
+    if not controlword & 0x01:
+        return "shutdown"
+    return "enable operation" if controlword & 0x08 else "switch on"
+
+
+class Cia402Drive:
+    def __init__(self, *, rated_torque_mnm: int = 3000, max_torque_permille: int = 3000,
+                 max_speed_rad_s: float = 1500.0, quick_stop_option: int = 2,
+                 cycle_period_s: float = 1e-3, sync_window_s: float = 0.0,
+                 heartbeat_timeout_s: float = 0.0, sync_timeout_periods: int = 10,
+                 rpdo_timeout_periods: int = 3):
+        if not 0 <= quick_stop_option <= 8:
+            raise ValueError(f"0x605A quick stop option code must be 0..8, got {quick_stop_option}")
+        self.scale = TorqueScale(rated_torque_mnm, max_torque_permille)
+        self.max_speed_rad_s = max_speed_rad_s
+        self.quick_stop_option = quick_stop_option
+        self.cycle_period_s = cycle_period_s            # 0x1006
+        self.sync_window_s = sync_window_s              # 0x1007, 0: no window
+        self.heartbeat_timeout_s = heartbeat_timeout_s  # 0x1016, 0: not consumed
+        self.sync_timeout_periods = sync_timeout_periods
+        self.rpdo_timeout_periods = rpdo_timeout_periods
+        self.mode = 0                                   # 0x6060, written by SDO
+        self.state = S.NOT_READY_TO_SWITCH_ON
+        self.controlword = 0
+        self.target_raw = 0
+        self.error_code = EMCY_NO_ERROR                 # 0x603F
+        self.error_register = 0                         # 0x1001
+        self.emcy: deque[Emergency] = deque()           # sent by the node, oldest first
+        self.late_rpdos = 0
+        self.in_sync = False
+        self._pending: tuple[int, int] | None = None
+        self._last_sync_s: float | None = None
+        self._last_heartbeat_s: float | None = None
+        self._syncs_without_rpdo = 0
+        self._speed_rad_s = 0.0
+        self._now_s = 0.0
+
+    # --- inputs from the bus and the plant --------------------------------------------------
+    def receive_rpdo(self, controlword: int, target_torque: int, t: float) -> None:
+        if (self.sync_window_s > 0.0 and self._last_sync_s is not None
+                and t - self._last_sync_s > self.sync_window_s):
+            self.late_rpdos += 1
+            return
+        self._pending = (controlword, target_torque)
+
+    def receive_heartbeat(self, t: float) -> None:
+        self._last_heartbeat_s = t
+
+    def sync(self, t: float) -> None:
+        """A SYNC: finish self-driven transitions, then apply the RPDO held since the last."""
+        if self._last_sync_s is not None:
+            interval = t - self._last_sync_s
+            self.in_sync = abs(interval - self.cycle_period_s) <= 0.25 * self.cycle_period_s
+        self._last_sync_s = t
+        self._now_s = t
+        if self.state is S.NOT_READY_TO_SWITCH_ON:
+            self.state = S.SWITCH_ON_DISABLED                           # 1: self-test done
+        elif self.state is S.FAULT_REACTION_ACTIVE:
+            self.state = S.FAULT                                        # 14: torque is zero
+        elif self.state is S.QUICK_STOP_ACTIVE and self.quick_stop_option <= 4:
+            self.state = S.SWITCH_ON_DISABLED                           # 12: stopped
+        pending, self._pending = self._pending, None
+        if pending is None:
+            self._syncs_without_rpdo += 1
+            if (self.state is S.OPERATION_ENABLED
+                    and self._syncs_without_rpdo > self.rpdo_timeout_periods):
+                self._fault(EMCY_RPDO_TIMEOUT, ERROR_REGISTER_COMMUNICATION)
+            return
+        self._syncs_without_rpdo = 0
+        controlword, self.target_raw = pending
+        self._apply(controlword)
+
+    def supervise(self, t: float, speed_rad_s: float) -> None:
+        """The drive's own checks between SYNCs: overspeed, heartbeat, SYNC lost."""
+        self._now_s = t
+        self._speed_rad_s = speed_rad_s
+        if self.state in (S.FAULT, S.FAULT_REACTION_ACTIVE):
+            return
+        if abs(speed_rad_s) > self.max_speed_rad_s:
+            self._fault(EMCY_SPEED, ERROR_REGISTER_GENERIC)
+        elif self._heartbeat_lost():
+            self._fault(EMCY_HEARTBEAT, ERROR_REGISTER_COMMUNICATION)
+        elif self.state is S.OPERATION_ENABLED and self._sync_lost():
+            self._fault(EMCY_SYNC, ERROR_REGISTER_COMMUNICATION)
+
+    # --- outputs ----------------------------------------------------------------------------
+    @property
+    def torque_demand_nm(self) -> float:
+        """Motor torque asked of the current loop: the clamped target while enabled in CST."""
+        if not self._follows_target():
+            return 0.0
+        return self.scale.to_nm(self._clamped_target())
+
+    @property
+    def statusword(self) -> int:
+        word = self.state.pattern | SW_REMOTE
+        if self.state in _VOLTAGE_ON:
+            word |= SW_VOLTAGE_ENABLED
+        if self.state in _QUICK_STOP_BIT_HIGH:
+            word |= SW_QUICK_STOP
+        if self.in_sync:
+            word |= SW_IN_SYNC
+        if self._follows_target():
+            word |= SW_FOLLOWS_TARGET
+            if self._clamped_target() != self.target_raw:
+                word |= SW_INTERNAL_LIMIT
+        return word
+
+    @property
+    def mode_display(self) -> int:
+        return self.mode
+
+    # --- the state machine ------------------------------------------------------------------
+    def _follows_target(self) -> bool:
+        return (self.state is S.OPERATION_ENABLED and self.mode == MODE_CST
+                and not self.controlword & CW_HALT)
+
+    def _clamped_target(self) -> int:
+        limit = self.scale.limit_raw
+        return max(-limit, min(limit, self.target_raw))
+
+    def _apply(self, controlword: int) -> None:
+        rising_reset = controlword & CW_FAULT_RESET and not self.controlword & CW_FAULT_RESET
+        self.controlword = controlword
+        command = _command(controlword)
+        state = self.state
+        if state is S.FAULT:
+            if rising_reset and not self._fault_cause_present():
+                self.state = S.SWITCH_ON_DISABLED                       # 15
+                self.error_code, self.error_register = EMCY_NO_ERROR, 0
+                self.emcy.append(Emergency(EMCY_NO_ERROR, 0, bytes(5)))
+            return
+        if command == "fault reset":
+            return
+        if state is S.SWITCH_ON_DISABLED:
+            if command == "shutdown":
+                self.state = S.READY_TO_SWITCH_ON                       # 2
+        elif state is S.READY_TO_SWITCH_ON:
+            if command in ("switch on", "enable operation"):
+                self.state = S.SWITCHED_ON                              # 3 (then 4 on the next)
+            elif command in ("disable voltage", "quick stop"):
+                self.state = S.SWITCH_ON_DISABLED                       # 7
+        elif state is S.SWITCHED_ON:
+            if command == "enable operation" and self.mode == MODE_CST:
+                self.state = S.OPERATION_ENABLED                        # 4
+            elif command == "shutdown":
+                self.state = S.READY_TO_SWITCH_ON                       # 6
+            elif command in ("disable voltage", "quick stop"):
+                self.state = S.SWITCH_ON_DISABLED                       # 10
+        elif state is S.OPERATION_ENABLED:
+            if command == "switch on":
+                self.state = S.SWITCHED_ON                              # 5
+            elif command == "shutdown":
+                self.state = S.READY_TO_SWITCH_ON                       # 8
+            elif command == "disable voltage":
+                self.state = S.SWITCH_ON_DISABLED                       # 9
+            elif command == "quick stop":
+                self.state = S.QUICK_STOP_ACTIVE                        # 11
+        elif state is S.QUICK_STOP_ACTIVE:
+            if command == "disable voltage":
+                self.state = S.SWITCH_ON_DISABLED                       # 12
+            elif command == "enable operation" and self.quick_stop_option >= 5:
+                self.state = S.OPERATION_ENABLED                        # 16
+
+    def _fault(self, code: int, register: int) -> None:
+        self.state = S.FAULT_REACTION_ACTIVE                            # 13
+        self.error_code, self.error_register = code, register
+        self.emcy.append(Emergency(code, register, bytes(5)))
+
+    def _heartbeat_lost(self) -> bool:
+        return (self.heartbeat_timeout_s > 0.0 and self._last_heartbeat_s is not None
+                and self._now_s - self._last_heartbeat_s > self.heartbeat_timeout_s)
+
+    def _sync_lost(self) -> bool:
+        return (self._last_sync_s is not None and self.cycle_period_s > 0.0
+                and self._now_s - self._last_sync_s
+                > self.sync_timeout_periods * self.cycle_period_s)
+
+    def _fault_cause_present(self) -> bool:
+        if self.error_code == EMCY_SPEED:
+            return abs(self._speed_rad_s) > self.max_speed_rad_s
+        if self.error_code == EMCY_HEARTBEAT:
+            return self._heartbeat_lost()
+        return False        # SYNC and RPDO: this SYNC carrying an RPDO shows they are back

@@ -1,0 +1,336 @@
+"""CiA 402 master side: the EDS, statusword, controlword sequencing, torque units, PDO layouts."""
+from __future__ import annotations
+
+import logging
+import re
+import warnings
+
+import canopen
+import pytest
+
+from elsd.protocol import cia402 as c
+from elsd.protocol.cia402 import DriveState, Sequencer, Target, TorqueScale
+
+NODE_ID = 5
+OD = c.default_od(NODE_ID)
+
+
+# --- EDS ------------------------------------------------------------------------------------
+
+def test_canopen_loads_the_eds_without_a_warning_or_log_record(caplog):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with caplog.at_level(logging.DEBUG, logger="canopen"):
+            od = canopen.import_od(c.default_eds_path(), NODE_ID)
+    assert [r.getMessage() for r in caplog.records] == []
+    assert len(list(od)) == 30
+
+
+@pytest.mark.parametrize("index", [
+    0x1000, 0x1001, 0x1005, 0x1006, 0x1007, 0x1014, 0x1016, 0x1017, 0x1018, 0x1400, 0x1600,
+    0x1800, 0x1801, 0x1A00, 0x1A01, 0x603F, 0x6040, 0x6041, 0x605A, 0x6060, 0x6061, 0x6064,
+    0x606C, 0x6071, 0x6072, 0x6076, 0x6077, 0x6080, 0x60C2, 0x6502])
+def test_the_eds_has_every_object_the_cst_path_uses(index):
+    assert index in OD
+
+
+def test_the_eds_says_cia402_servo_drive_with_cst():
+    assert OD[c.DEVICE_TYPE].default == 0x00020192
+    assert c.is_cia402(OD[c.DEVICE_TYPE].default)
+    assert c.supports_cst(OD[c.SUPPORTED_DRIVE_MODES].default)
+    assert not c.is_cia402(0x00000191) and not c.supports_cst(0x0000_0001)
+
+
+def test_the_eds_cob_ids_follow_the_node_id():
+    assert OD[0x1014].default == 0x80 + NODE_ID
+    assert OD[0x1400][1].default == 0x200 + NODE_ID
+    assert OD[0x1800][1].default == 0x180 + NODE_ID
+    assert OD[0x1801][1].default == 0x280 + NODE_ID
+    assert all(OD[i][2].default == 1 for i in (0x1400, 0x1800, 0x1801))   # every SYNC
+
+
+def test_the_eds_default_mapping_is_the_layout_the_daemon_writes():
+    layouts = c.cst_layouts(OD, NODE_ID)
+    for layout, mapping in ((layouts.rpdo1, 0x1600), (layouts.tpdo1, 0x1A00),
+                            (layouts.tpdo2, 0x1A01)):
+        count = OD[mapping][0].default
+        assert tuple(OD[mapping][i].default for i in range(1, count + 1)) \
+            == layout.mapping_entries
+
+
+def test_the_eds_types_give_the_expected_frame_lengths():
+    layouts = c.cst_layouts(OD, NODE_ID)
+    assert (layouts.rpdo1.length, layouts.tpdo1.length, layouts.tpdo2.length) == (4, 5, 8)
+    assert (layouts.rpdo1.cob_id, layouts.tpdo1.cob_id, layouts.tpdo2.cob_id) == (
+        0x205, 0x185, 0x285)
+
+
+def test_canopen_pdo_map_from_the_eds_agrees_with_our_layout():
+    node = canopen.RemoteNode(NODE_ID, c.default_eds_path())
+    canopen.Network().add_node(node)            # no bus: only the mapping is read
+    node.tpdo.read(from_od=True)
+    tpdo1 = node.tpdo[1]
+    tpdo1.data = bytearray(c.cst_layouts(OD, NODE_ID).tpdo1.codec.pack(0x1237, -1234, 10))
+    assert (tpdo1[c.STATUSWORD].raw, tpdo1[c.TORQUE_ACTUAL].raw, tpdo1[c.MODES_DISPLAY].raw) \
+        == (0x1237, -1234, 10)
+
+
+def test_a_layout_refuses_objects_it_cannot_carry():
+    with pytest.raises(ValueError, match="0x6502 is not a PDO-mappable"):
+        c.pdo_layout(OD, "RPDO1", 0x205, (c.CONTROLWORD, c.SUPPORTED_DRIVE_MODES))
+    with pytest.raises(ValueError, match="0x6099 is not in the object dictionary"):
+        c.pdo_layout(OD, "RPDO1", 0x205, (0x6099,))
+    with pytest.raises(ValueError, match="9 bytes"):
+        c.pdo_layout(OD, "TPDO2", 0x285, (c.POSITION_ACTUAL, c.VELOCITY_ACTUAL, c.MODES_DISPLAY))
+    with pytest.raises(ValueError, match="node id must be 1..127"):
+        c.cst_layouts(OD, 0)
+
+
+def test_emcy_round_trip_and_length_check():
+    data = c.encode_emcy(c.EMCY_SPEED, c.ERROR_REGISTER_GENERIC)
+    assert data == bytes([0x00, 0x84, 0x01, 0, 0, 0, 0, 0])
+    assert c.decode_emcy(data) == (c.EMCY_SPEED, 0x01, bytes(5))
+    with pytest.raises(ValueError, match="8 bytes, got 7"):
+        c.decode_emcy(data[:7])
+
+
+# --- Statusword -----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("word, state", [
+    (0x0000, DriveState.NOT_READY_TO_SWITCH_ON), (0x0040, DriveState.SWITCH_ON_DISABLED),
+    (0x0021, DriveState.READY_TO_SWITCH_ON), (0x0023, DriveState.SWITCHED_ON),
+    (0x0027, DriveState.OPERATION_ENABLED), (0x0007, DriveState.QUICK_STOP_ACTIVE),
+    (0x000F, DriveState.FAULT_REACTION_ACTIVE), (0x0008, DriveState.FAULT),
+    # bits outside each mask do not change the state
+    (0x0060, DriveState.SWITCH_ON_DISABLED), (0x0028, DriveState.FAULT),
+    (0x1637, DriveState.OPERATION_ENABLED), (0xFFB7 & ~0x40, DriveState.OPERATION_ENABLED),
+])
+def test_statusword_state_under_the_profile_masks(word, state):
+    assert c.drive_state(word) is state
+
+
+@pytest.mark.parametrize("word", [0x0001, 0x0003, 0x000B, 0x0025, 0x0061, 0x0041])
+def test_statusword_combinations_the_profile_lacks_have_no_state(word):
+    assert c.drive_state(word) is None
+
+
+def test_every_low_byte_has_at_most_one_state():
+    # 4 states under 0x4F (bits 4, 5 free) and 4 under 0x6F (bit 4 free); an overlap would
+    # have failed at import (the table's assert)
+    assert sum(c.drive_state(w) is not None for w in range(0x80)) == 4 * 4 + 4 * 2
+
+
+def test_statusword_flags():
+    status = c.decode_statusword(0x0027 | c.SW_IN_SYNC | c.SW_REMOTE | c.SW_FOLLOWS_TARGET)
+    assert status.state is DriveState.OPERATION_ENABLED
+    assert status.in_sync and status.remote and status.follows_target
+    assert not (status.warning or status.internal_limit or status.target_reached
+                or status.voltage_enabled)
+    assert c.decode_statusword(0x0890).internal_limit and c.decode_statusword(0x0090).warning
+
+
+# --- Controlword sequencing (against a scripted drive) --------------------------------------
+
+REMOTE = c.SW_REMOTE
+
+
+def sw(state: DriveState) -> int:
+    return state.pattern | REMOTE
+
+
+def test_the_enable_sequence_is_shutdown_switch_on_enable_operation():
+    seq = Sequencer(timeout_periods=3)
+    seq.enable()
+    assert seq.step(sw(DriveState.SWITCH_ON_DISABLED)) == 0x06
+    assert seq.step(sw(DriveState.READY_TO_SWITCH_ON)) == 0x07
+    assert seq.step(sw(DriveState.SWITCHED_ON)) == 0x0F
+    assert not seq.enabled
+    assert seq.step(sw(DriveState.OPERATION_ENABLED)) == 0x0F
+    assert seq.enabled and seq.refusal is None
+
+
+def test_halt_sets_bit_8_and_withholds_torque():
+    seq = Sequencer(3)
+    seq.enable()
+    seq.halt = True
+    assert seq.step(sw(DriveState.OPERATION_ENABLED)) == 0x10F
+    assert not seq.enabled
+    seq.halt = False
+    assert seq.step(sw(DriveState.OPERATION_ENABLED)) == 0x0F and seq.enabled
+
+
+def test_a_transition_not_made_in_time_is_refused_and_disables():
+    seq = Sequencer(timeout_periods=3)
+    seq.enable()
+    words = [seq.step(sw(DriveState.SWITCHED_ON)) for _ in range(4)]
+    assert words == [0x0F, 0x0F, 0x0F, 0x00]
+    assert seq.target is Target.DISABLED
+    assert seq.refusal == ("controlword 0x000F refused: drive still in SWITCHED_ON after 3"
+                           " periods, expected OPERATION_ENABLED")
+    assert seq.step(sw(DriveState.SWITCHED_ON)) == 0x00
+
+
+@pytest.mark.parametrize("state", [DriveState.SWITCH_ON_DISABLED,
+                                   DriveState.READY_TO_SWITCH_ON])
+def test_every_enable_transition_has_its_timeout(state):
+    seq = Sequencer(2)
+    seq.enable()
+    for _ in range(3):
+        seq.step(sw(state))
+    assert seq.refusal.endswith(f"still in {state.name} after 2 periods, expected"
+                                f" {c._STEP[state, Target.OPERATION_ENABLED][1].name}")
+
+
+def test_a_drive_that_stays_not_ready_is_reported():
+    seq = Sequencer(2)
+    for _ in range(3):
+        assert seq.step(sw(DriveState.NOT_READY_TO_SWITCH_ON)) == 0x00
+    assert "start-up refused" in seq.refusal and "NOT_READY_TO_SWITCH_ON" in seq.refusal
+
+
+def test_leaving_operation_enabled_unasked_is_refused():
+    seq = Sequencer(3)
+    seq.enable()
+    seq.step(sw(DriveState.OPERATION_ENABLED))
+    assert seq.step(sw(DriveState.SWITCHED_ON)) == 0x00
+    assert seq.refusal == "drive left OPERATION_ENABLED for SWITCHED_ON unasked"
+    assert not seq.enabled
+
+
+def test_an_undefined_statusword_is_refused():
+    seq = Sequencer(3)
+    seq.enable()
+    assert seq.step(0x0025 | REMOTE) == 0x00
+    assert seq.refusal == "statusword 0x0225 shows no CiA 402 state"
+
+
+def test_a_drive_in_local_control_is_not_enabled():
+    seq = Sequencer(3)
+    seq.enable()
+    assert seq.step(DriveState.SWITCH_ON_DISABLED.pattern) == 0x00
+    assert seq.refusal == "drive in local control (statusword bit 9 remote = 0)"
+
+
+def test_disable_from_each_state_is_disable_voltage():
+    for state in (DriveState.READY_TO_SWITCH_ON, DriveState.SWITCHED_ON,
+                  DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE):
+        seq = Sequencer(3)
+        seq.disable()
+        assert seq.step(sw(state)) == 0x00
+        assert seq.step(sw(DriveState.SWITCH_ON_DISABLED)) == 0x00
+        assert seq.refusal is None
+
+
+def test_quick_stop_then_the_drive_ends_switch_on_disabled():
+    seq = Sequencer(3)
+    seq.enable()
+    seq.step(sw(DriveState.OPERATION_ENABLED))
+    seq.quick_stop()
+    assert seq.step(sw(DriveState.OPERATION_ENABLED)) == 0x02
+    assert seq.step(sw(DriveState.QUICK_STOP_ACTIVE)) == 0x02
+    assert seq.step(sw(DriveState.SWITCH_ON_DISABLED)) == 0x00
+    assert seq.refusal is None
+
+
+def test_enable_from_quick_stop_goes_through_switch_on_disabled():
+    seq = Sequencer(3)
+    seq.enable()
+    assert seq.step(sw(DriveState.QUICK_STOP_ACTIVE)) == 0x00
+    assert seq.step(sw(DriveState.SWITCH_ON_DISABLED)) == 0x06
+
+
+def test_a_fault_disables_and_a_reset_is_a_rising_edge_held_until_the_drive_leaves_fault():
+    seq = Sequencer(3)
+    seq.enable()
+    seq.step(sw(DriveState.OPERATION_ENABLED))
+    assert seq.step(sw(DriveState.FAULT_REACTION_ACTIVE)) == 0x00
+    assert seq.refusal.startswith("drive entered FAULT_REACTION_ACTIVE")
+    assert seq.target is Target.DISABLED
+    assert seq.step(sw(DriveState.FAULT)) == 0x00
+    seq.reset_fault()
+    assert seq.refusal is None
+    assert seq.step(sw(DriveState.FAULT)) == 0x80     # the previous word had bit 7 low
+    assert seq.step(sw(DriveState.FAULT)) == 0x80     # held, not toggled
+    assert seq.step(sw(DriveState.SWITCH_ON_DISABLED)) == 0x00
+    assert seq.refusal is None and seq.target is Target.DISABLED   # no automatic re-enable
+
+
+def test_a_reset_asked_again_while_bit_7_is_high_starts_with_a_low_period():
+    seq = Sequencer(5)
+    seq.step(sw(DriveState.FAULT))
+    seq.reset_fault()
+    assert [seq.step(sw(DriveState.FAULT)) for _ in range(2)] == [0x80, 0x80]
+    seq.reset_fault()                               # bit 7 is high: a new edge needs a low
+    assert [seq.step(sw(DriveState.FAULT)) for _ in range(2)] == [0x00, 0x80]
+
+
+def test_a_fault_reset_the_drive_ignores_is_refused():
+    seq = Sequencer(2)
+    seq.step(sw(DriveState.FAULT))
+    seq.reset_fault()
+    words = [seq.step(sw(DriveState.FAULT)) for _ in range(4)]
+    assert words == [0x80, 0x80, 0x00, 0x00]
+    assert seq.refusal == ("fault reset refused: drive still in FAULT after 2 periods,"
+                           " expected SWITCH_ON_DISABLED")
+
+
+def test_a_stuck_fault_reaction_keeps_the_voltage_off_and_the_first_cause():
+    seq = Sequencer(2)
+    assert [seq.step(sw(DriveState.FAULT_REACTION_ACTIVE)) for _ in range(4)] == [0] * 4
+    assert seq.refusal == "drive entered FAULT_REACTION_ACTIVE (its EMCY carries the 0x603F code)"
+
+
+def test_the_first_refusal_is_kept_until_the_next_request():
+    seq = Sequencer(3)
+    seq.enable()
+    seq.step(0x0025 | REMOTE)
+    seq.step(sw(DriveState.FAULT))
+    assert seq.refusal.startswith("statusword 0x0225")
+    seq.disable()
+    assert seq.refusal is None
+
+
+def test_the_timeout_must_be_a_period_or_more():
+    with pytest.raises(ValueError, match=">= 1 period, got 0"):
+        Sequencer(0)
+
+
+# --- Torque units ---------------------------------------------------------------------------
+
+def test_target_torque_is_in_tenths_of_a_percent_of_rated():
+    scale = TorqueScale(rated_torque_mnm=3000, max_torque_permille=3000)
+    assert scale.target_raw(3.0) == 1000            # rated torque = 100.0 %
+    assert scale.target_raw(-1.5) == -500
+    assert scale.nm_per_raw == pytest.approx(0.003)
+    assert scale.to_nm(-500) == pytest.approx(-1.5)
+    assert not scale.saturated and scale.saturations == 0
+
+
+def test_rounding_is_to_the_nearest_unit_and_reported():
+    scale = TorqueScale(3000, 3000)
+    assert scale.target_raw(0.0041) == 1            # 1.37 units
+    assert scale.rounding_nm == pytest.approx(0.003 - 0.0041)
+    assert scale.target_raw(0.0047) == 2            # 1.57 units
+    assert scale.rounding_nm == pytest.approx(0.006 - 0.0047)
+
+
+def test_saturation_at_0x6072_is_clamped_and_counted():
+    scale = TorqueScale(3000, 2000)                 # 200 % = 6 N*m
+    assert scale.limit_nm == pytest.approx(6.0)
+    assert scale.target_raw(7.0) == 2000 and scale.saturated
+    assert scale.target_raw(-100.0) == -2000 and scale.saturations == 2
+    assert scale.rounding_nm == 0.0
+    assert scale.target_raw(5.0) == 1667 and not scale.saturated
+
+
+def test_a_max_torque_beyond_int16_clamps_to_the_int16_range():
+    assert TorqueScale(1000, 60000).target_raw(1e6) == 0x7FFF
+
+
+@pytest.mark.parametrize("rated, limit, message", [
+    (0, 1000, "0x6076 motor rated torque must be 1..2^32-1 mN*m, got 0"),
+    (1000, 0, "0x6072 max torque must be 1..65535"),
+])
+def test_torque_scale_refuses_bad_drive_values(rated, limit, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        TorqueScale(rated, limit)
