@@ -12,12 +12,19 @@ Network (CAN) schedulability analysis: Refuted, revisited and revised", Real-Tim
 How often a frame goes comes from its DBC attribute ElsTrigger: SYNC frames once per control
 period, CYCLIC ones every GenMsgCycleTime ms, EVENT ones (ESTOP_*) not at all in normal
 operation and every GenMsgCycleTime ms while a stop is latched.
+
+With a CiA 402 loading drive (--drive cia402) the drive's DBC frames (DRIVE_STATUS,
+ESTOP_LOAD_DRIVE) and the DBC SYNC give way to CANopen's: one SYNC (COB-ID 0x80, 0 bytes, or 1
+with the counter of 0x1019) that every node samples on, RPDO1 and the TPDOs from their layouts
+in elsd/protocol/cia402.py, each sent every n-th SYNC (transmission type n), the drive's
+heartbeat and the master's heartbeat it consumes (1 byte each), and EMCY (8 bytes, on an event).
 """
 from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass
 
+from elsd.protocol import cia402
 from elsd.protocol.codec import Protocol, default_protocol
 
 TRIGGER_ATTRIBUTE = "ElsTrigger"
@@ -74,34 +81,130 @@ def utilisation(protocol: Protocol, control_rate_hz: float, bitrate: float,
     return sum(f.bits_per_s for f in frame_loads(protocol, control_rate_hz, estop_latched)) / bitrate
 
 
-def max_control_rate(protocol: Protocol, bitrate: float, limit: float = 1.0) -> float:
-    """Highest control rate whose worst-case load stays at or below `limit` of the bitrate."""
-    loads = frame_loads(protocol, 1.0)
-    per_period = sum(f.bits for f in loads if f.trigger == "SYNC")
-    fixed = sum(f.bits_per_s for f in loads if f.trigger != "SYNC")
+def max_rate(loads_at_1hz: list[FrameLoad], bitrate: float, limit: float = 1.0) -> float:
+    """Highest control rate whose worst-case load stays at or below `limit` of the bitrate,
+    from the frame loads computed at a control rate of 1 Hz."""
+    per_period = sum(f.bits_per_s for f in loads_at_1hz if f.trigger == "SYNC")
+    fixed = sum(f.bits_per_s for f in loads_at_1hz if f.trigger != "SYNC")
     return (limit * bitrate - fixed) / per_period
+
+
+def max_control_rate(protocol: Protocol, bitrate: float, limit: float = 1.0) -> float:
+    return max_rate(frame_loads(protocol, 1.0), bitrate, limit)
+
+
+# --- a CiA 402 loading drive --------------------------------------------------------------
+DBC_FRAMES_REPLACED = ("SYNC",)         # by CANopen's SYNC
+DBC_DRIVE_NODE = "LOAD_DRIVE"           # its DBC frames go: the drive speaks CANopen
+CANOPEN_SYNC, EMCY_DLC, HEARTBEAT_DLC = 0x080, 8, 1
+
+
+@dataclass(frozen=True)
+class Cia402Bus:
+    """The CANopen side of a CiA 402 run: PDOs with their transmission types and the rest."""
+    pdos: tuple[tuple[cia402.PdoLayout, int], ...]      # (layout, sent every n-th SYNC)
+    node_id: int
+    sync_dlc: int = 0               # 1 with the SYNC counter
+    heartbeat_ms: float = 100.0     # the drive's 0x1017 and the master's, consumed in 0x1016
+
+    @classmethod
+    def cst(cls, node_id: int = 5, tpdo1: tuple[int, ...] = cia402.TPDO1_OBJECTS,
+            tpdo2: tuple[int, ...] = cia402.TPDO2_OBJECTS, tpdo2_every: int = 1,
+            sync_dlc: int = 0) -> Cia402Bus:
+        """RPDO1 of elsd/protocol/cia402.py, TPDO1 and TPDO2 mapping the objects given (by
+        default the module's map), TPDO2 every n-th SYNC (0 or no objects: not sent)."""
+        od = cia402.default_od(node_id)
+        pdos = [(cia402.pdo_layout(od, "RPDO1", cia402.RPDO1_BASE + node_id,
+                                   cia402.RPDO1_OBJECTS), 1),
+                (cia402.pdo_layout(od, "TPDO1", cia402.TPDO1_BASE + node_id, tpdo1), 1)]
+        if tpdo2_every and tpdo2:
+            pdos.append((cia402.pdo_layout(od, "TPDO2", cia402.TPDO2_BASE + node_id, tpdo2),
+                         tpdo2_every))
+        return cls(tuple(pdos), node_id, sync_dlc)
+
+
+def cia402_frame_loads(protocol: Protocol, bus: Cia402Bus, control_rate_hz: float,
+                       estop_latched: bool = False) -> list[FrameLoad]:
+    loads = [f for f in frame_loads(protocol, control_rate_hz, estop_latched)
+             if f.name not in DBC_FRAMES_REPLACED
+             and DBC_DRIVE_NODE not in protocol.database.get_message_by_name(f.name).senders]
+    loads.append(FrameLoad("CANopen SYNC", CANOPEN_SYNC, bus.sync_dlc, "SYNC",
+                           frame_bits_worst_case(bus.sync_dlc), control_rate_hz))
+    for layout, every in bus.pdos:
+        if not 1 <= every <= 240:
+            raise ValueError(f"{layout.name}: transmission type must be 1..240 SYNCs,"
+                             f" got {every}")
+        loads.append(FrameLoad(layout.name, layout.cob_id, layout.length, "SYNC",
+                               frame_bits_worst_case(layout.length), control_rate_hz / every))
+    heartbeat_rate = 1000.0 / bus.heartbeat_ms
+    for name, cob_id in (("drive heartbeat", cia402.HEARTBEAT_BASE + bus.node_id),
+                         ("master heartbeat", cia402.HEARTBEAT_BASE + MASTER_NODE_ID)):
+        loads.append(FrameLoad(name, cob_id, HEARTBEAT_DLC, "CYCLIC",
+                               frame_bits_worst_case(HEARTBEAT_DLC), heartbeat_rate))
+    loads.append(FrameLoad("EMCY", cia402.EMCY_BASE + bus.node_id, EMCY_DLC, "EVENT",
+                           frame_bits_worst_case(EMCY_DLC), 0.0))
+    return loads
+
+
+MASTER_NODE_ID = 1                      # the daemon's own node id for its heartbeat
+
+
+def total_utilisation(loads: list[FrameLoad], bitrate: float) -> float:
+    return sum(f.bits_per_s for f in loads) / bitrate
+
+
+def _indices(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(part, 16) for part in text.split(",") if part)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected hex object indices like 6041,6077,"
+                                         f" got {text!r}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rate", type=float, default=1000.0, help="control rate, Hz (1000)")
     parser.add_argument("--bitrate", type=float, default=1e6, help="CAN bitrate, bit/s (1e6)")
+    parser.add_argument("--drive", choices=("dbc", "cia402"), default="dbc",
+                        help="loading drive protocol (dbc)")
+    parser.add_argument("--tpdo1", type=_indices, default=cia402.TPDO1_OBJECTS,
+                        metavar="HEX,...", help="cia402: objects TPDO1 maps (6041,6077,6061)")
+    parser.add_argument("--tpdo2", type=_indices, default=cia402.TPDO2_OBJECTS,
+                        metavar="HEX,...", help="cia402: objects TPDO2 maps (6064,606C)")
+    parser.add_argument("--tpdo2-every", type=int, default=1, metavar="N",
+                        help="cia402: TPDO2 every N-th SYNC, 0: not sent (1)")
+    parser.add_argument("--sync-counter", action="store_true",
+                        help="cia402: SYNC with its 1-byte counter (0x1019)")
     args = parser.parse_args(argv)
     protocol = default_protocol()
-    loads = frame_loads(protocol, args.rate)
+    if args.drive == "cia402":
+        def loads_at(rate: float, estop_latched: bool = False) -> list[FrameLoad]:
+            return cia402_frame_loads(protocol, bus, rate, estop_latched)
+        try:
+            bus = Cia402Bus.cst(tpdo1=args.tpdo1, tpdo2=args.tpdo2, tpdo2_every=args.tpdo2_every,
+                                sync_dlc=1 if args.sync_counter else 0)
+            loads_at(1.0)
+        except ValueError as exc:
+            parser.error(str(exc))
+    else:
+        def loads_at(rate: float, estop_latched: bool = False) -> list[FrameLoad]:
+            return frame_loads(protocol, rate, estop_latched)
+    loads = loads_at(args.rate)
     print(f"{'frame':<20}{'id':>6}{'dlc':>4}  {'trigger':<8}{'bits':>6}{'frames/s':>10}"
           f"{'kbit/s':>9}{'load %':>8}")
     for f in loads:
         print(f"{f.name:<20}{f.frame_id:>#6x}{f.dlc:>4}  {f.trigger:<8}{f.bits:>6}"
               f"{f.frames_per_s:>10.1f}{f.bits_per_s / 1e3:>9.2f}"
               f"{100 * f.bits_per_s / args.bitrate:>8.2f}")
-    load = utilisation(protocol, args.rate, args.bitrate)
-    stopped = utilisation(protocol, args.rate, args.bitrate, estop_latched=True)
+    load = total_utilisation(loads, args.bitrate)
+    stopped = total_utilisation(loads_at(args.rate, estop_latched=True), args.bitrate)
+    estops = ("no", "one", "two", "three", "four")[sum(f.name.startswith("ESTOP_") for f in loads)]
     print(f"worst-case load at {args.rate:g} Hz, {args.bitrate / 1e6:g} Mbit/s: {100 * load:.2f} %"
-          f" (design limit {100 * DESIGN_LIMIT:.0f} %); with all four ESTOPs latched:"
+          f" (design limit {100 * DESIGN_LIMIT:.0f} %); with all {estops} ESTOPs latched:"
           f" {100 * stopped:.2f} %")
-    print(f"max control rate: {max_control_rate(protocol, args.bitrate, DESIGN_LIMIT):.0f} Hz at"
-          f" {100 * DESIGN_LIMIT:.0f} % load, {max_control_rate(protocol, args.bitrate):.0f} Hz at"
+    at_1hz = loads_at(1.0)
+    print(f"max control rate: {max_rate(at_1hz, args.bitrate, DESIGN_LIMIT):.0f} Hz at"
+          f" {100 * DESIGN_LIMIT:.0f} % load, {max_rate(at_1hz, args.bitrate):.0f} Hz at"
           f" 100 %")
     return 0
 
