@@ -97,6 +97,7 @@ def max_control_rate(protocol: Protocol, bitrate: float, limit: float = 1.0) -> 
 DBC_FRAMES_REPLACED = ("SYNC",)         # by CANopen's SYNC
 DBC_DRIVE_NODE = "LOAD_DRIVE"           # its DBC frames go: the drive speaks CANopen
 CANOPEN_SYNC, EMCY_DLC, HEARTBEAT_DLC = 0x080, 8, 1
+MASTER_NODE_ID = 1                      # the daemon's own node id for its heartbeat
 
 
 @dataclass(frozen=True)
@@ -144,9 +145,6 @@ def cia402_frame_loads(protocol: Protocol, bus: Cia402Bus, control_rate_hz: floa
     loads.append(FrameLoad("EMCY", cia402.EMCY_BASE + bus.node_id, EMCY_DLC, "EVENT",
                            frame_bits_worst_case(EMCY_DLC), 0.0))
     return loads
-
-
-MASTER_NODE_ID = 1                      # the daemon's own node id for its heartbeat
 
 
 def total_utilisation(loads: list[FrameLoad], bitrate: float) -> float:

@@ -137,11 +137,6 @@ def decode_statusword(statusword: int) -> Status:
                   bool(statusword & SW_INTERNAL_LIMIT), bool(statusword & SW_FOLLOWS_TARGET))
 
 
-def statusword_of(state: DriveState) -> int:
-    """The state bits alone (bits 0-3, 5, 6) of a statusword showing `state`."""
-    return state.pattern
-
-
 # --- Controlword ----------------------------------------------------------------------------
 CW_SHUTDOWN = 0x06
 CW_SWITCH_ON = 0x07
