@@ -264,10 +264,11 @@ class Sequencer:
         controlword, goal = _STEP[state, self.target]
         if self.halt and controlword == CW_ENABLE_OPERATION:
             controlword |= CW_HALT
-        return self._send(controlword, goal, f"controlword 0x{controlword:04X}")
+        return self._send(controlword, goal)
 
     def _send(self, controlword: int, goal: DriveState | None = None, what: str = "") -> int:
-        """Send `controlword`; with a `goal`, count the periods the drive takes to reach it."""
+        """Send `controlword`; with a `goal`, count the periods the drive takes to reach it.
+        `what` names the request in a refusal (default: the controlword)."""
         if goal is None:
             self._waiting_for = None
         else:
@@ -276,6 +277,7 @@ class Sequencer:
             self._waited += 1
             if self._waited > self.timeout_periods:
                 if self.refusal is None:
+                    what = what or f"controlword 0x{controlword:04X}"
                     self.refusal = (f"{what} refused: drive still in {self.state.name} after"
                                     f" {self.timeout_periods} periods, expected {goal.name}")
                 self.target = Target.DISABLED
