@@ -4,7 +4,7 @@ Pure code, no bus: the statusword decoded as the profile defines it, the control
 that brings a drive to Operation enabled as a state machine stepped once per control period
 (never blocking, a timeout per transition), the drive's torque units, EMCY frames, and the PDO
 layouts resolved once from the object dictionary so that the per-period path is one
-`struct` call per frame, not canopen's per-variable objects (tests/bench_cia402.py measures
+`struct` call per frame, not canopen's per-variable objects (tests/bench/bench_cia402.py measures
 both). The SDO start-up (device type, identity, mapping, mode 10) and the bus belong to the
 drive adapter that uses this module; `canopen` is used there and here only to read the EDS.
 

@@ -1,6 +1,6 @@
 """Per-period cost of the CiA 402 PDOs: our precomputed layouts against canopen's PdoMap objects.
 
-    python tests/bench_cia402.py [--batches 2000]
+    python tests/bench/bench_cia402.py [--batches 2000]
 
 One period of the CST path is RPDO1 out (controlword, target torque) and TPDO1 (statusword,
 torque actual, mode display) and TPDO2 (position, velocity) in. `layouts` packs and unpacks
