@@ -43,19 +43,23 @@ import can
 import numpy as np
 
 from elsd.protocol import Protocol, Receiver, Record, Transmitter, default_protocol
+from elsd.protocol import values as protocol_values
+from elsd.protocol.values import DriveMode, DriveState
 from elsd.reference import BandLimitedRandom
 from plant_emulator.config import EmulatorConfig
 from plant_emulator.model import (
     FRICTION, LIMITS, X_OMEGA_A, X_OMEGA_M, X_THETA_A, Plant,
 )
 
-CYCLE_MODULUS = 1 << 16      # SYNC.CYCLE wraps 65535 -> 0
+CYCLE_MODULUS = protocol_values.CYCLE_MODULUS      # SYNC.CYCLE wraps 65535 -> 0
 ESTOP_HOLD_REPEATS = 2.5     # an e-stop is still active until 2.5 repeat periods without one
 MAX_FRAME_AGE_S = 0.1        # a receive timestamp older than this (or in the future) is not trusted
-LATCHED_FAULTS = ("FAULT_WATCHDOG", "FAULT_ESTOP", "FAULT_OVERCURRENT", "FAULT_OVERSPEED")
-
-
-BENCH_NODES = frozenset({"LOAD_DRIVE", "TORQUE_SENSOR", "ACTUATOR"})
+# DRIVE_STATUS's flags (els.dbc): all but FAULT_BAD_CMD latch and disable the drive
+BAD_COMMAND_FLAG = "FAULT_BAD_CMD"
+LATCHED_FAULTS = tuple(f for f in protocol_values.DRIVE_FAULT_FLAGS if f != BAD_COMMAND_FLAG)
+BENCH_NODES = protocol_values.BENCH_NODES
+DAEMON_RUNNING = protocol_values.State.RUNNING       # HEARTBEAT.STATE that allows an enable
+ESTOP_FRAMES = frozenset(protocol_values.ESTOP_FRAME.values())
 
 
 def acceptance_filters(protocol: Protocol) -> list[dict]:
@@ -85,12 +89,9 @@ class LoadingDrive:
     """Node LOAD_DRIVE: state machine, held command, watchdog. Times are in seconds (the
     monotonic clock in real-time mode, virtual plant time in lock-step)."""
 
-    def __init__(self, protocol: Protocol, watchdog_timeout_s: float,
+    def __init__(self, watchdog_timeout_s: float,
                  heartbeat_timeout_s: float | None, overspeed_rad_s: float | None,
                  estop_hold_s: float, max_cycle_gap: int):
-        self.STATE = protocol.enum("DRIVE_STATUS", "STATE")
-        self.MODE = protocol.enum("SYNC", "DRIVE_MODE")
-        self.RUNNING = protocol.enum("HEARTBEAT", "STATE").RUNNING
         self.watchdog_timeout_s = watchdog_timeout_s
         self.max_cycle_gap = max_cycle_gap
         self.heartbeat_timeout_s = heartbeat_timeout_s
@@ -115,8 +116,8 @@ class LoadingDrive:
     @property
     def state(self) -> int:
         if self.faults:
-            return self.STATE.FAULT
-        return self.STATE.ENABLED if self.enabled else self.STATE.DISABLED
+            return DriveState.FAULT
+        return DriveState.ENABLED if self.enabled else DriveState.DISABLED
 
     def _trip(self, fault: str) -> None:
         if fault not in self.faults:
@@ -127,9 +128,9 @@ class LoadingDrive:
         self.supervise(now, self.omega_m)           # a timeout before this SYNC still counts
         gap = None if self.last_cycle is None else (cycle - self.last_cycle) % CYCLE_MODULUS
         self.last_cycle, self.last_command_s = cycle, now
-        if self.state == self.STATE.ENABLED and gap is not None and gap > self.max_cycle_gap:
+        if self.state == DriveState.ENABLED and gap is not None and gap > self.max_cycle_gap:
             self._trip("FAULT_WATCHDOG")
-        if signals["DRIVE_MODE"] == self.MODE.FAULT_RESET:
+        if signals["DRIVE_MODE"] == DriveMode.FAULT_RESET:
             self.enabled, self.command_v, self.bad_command = False, 0.0, False
             self.faults.discard("FAULT_WATCHDOG")    # this SYNC is valid; disabled, no timeouts
             if now - self.last_estop_s >= self.estop_hold_s:
@@ -156,7 +157,7 @@ class LoadingDrive:
         self.bad_command = True
 
     def on_heartbeat(self, state: int, now: float) -> None:
-        self.last_heartbeat_s, self.daemon_running = now, state == self.RUNNING
+        self.last_heartbeat_s, self.daemon_running = now, state == DAEMON_RUNNING
 
     def on_estop(self, now: float) -> None:
         self.last_estop_s = now
@@ -180,7 +181,7 @@ class LoadingDrive:
 
     def status(self) -> dict:
         out = {name: int(name in self.faults) for name in LATCHED_FAULTS}
-        out["FAULT_BAD_CMD"] = int(self.bad_command)
+        out[BAD_COMMAND_FLAG] = int(self.bad_command)
         out["STATE"] = self.state
         return out
 
@@ -299,8 +300,8 @@ class Bench:
         self.plant.x[:] = 0.0
         self.receiver = Receiver(self.protocol)
         self.transmitter = Transmitter(self.protocol)
-        estop_repeat_s = self.protocol.database.get_message_by_name("ESTOP_ELSD").cycle_time / 1e3
-        self.drive = LoadingDrive(self.protocol, config.watchdog_timeout_s, config.heartbeat_timeout_s,
+        estop_repeat_s = protocol_values.cycle_time_s(self.protocol, "ESTOP_ELSD")
+        self.drive = LoadingDrive(config.watchdog_timeout_s, config.heartbeat_timeout_s,
                                   params.overspeed_rad_s if config.limits else None,
                                   ESTOP_HOLD_REPEATS * estop_repeat_s, config.max_cycle_gap)
         self.sensor = TorqueSensor(self.protocol, config.noise_std_nm, config.noise_seed,
@@ -352,7 +353,7 @@ class Bench:
             self.actuator.on_command(record.counter, record.signals)
         elif record.name == "HEARTBEAT":
             self.drive.on_heartbeat(record.signals["STATE"], now)
-        elif record.name.startswith("ESTOP_"):
+        elif record.name in ESTOP_FRAMES:
             self.drive.on_estop(now)
             self.actuator.on_estop(self.plant.x[X_THETA_A])
 
@@ -460,9 +461,9 @@ class Bench:
                 "enable_refused": self.drive.counts["enable_refused"],
                 "fault_resets": self.drive.counts["fault_resets"],
                 "trips": {f.lower(): self.drive.counts[f.lower()] for f in LATCHED_FAULTS},
-                "final_state": self.drive.STATE(self.drive.state).name,
+                "final_state": DriveState(self.drive.state).name,
                 "final_faults": sorted(self.drive.faults)
-                + (["FAULT_BAD_CMD"] if self.drive.bad_command else []),
+                + ([BAD_COMMAND_FLAG] if self.drive.bad_command else []),
             },
             "actuator": {
                 "source": self.config.actuator_source,

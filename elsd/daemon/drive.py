@@ -20,13 +20,18 @@ from typing import Protocol
 import can
 
 from elsd.protocol import Receiver, Transmitter, default_protocol
+from elsd.protocol import values as protocol_values
 
 NEVER = -(1 << 62)          # cycle number of a value never received
-_DRIVE_MODE = default_protocol().enum("SYNC", "DRIVE_MODE")      # els.dbc's VAL_ table
-DRIVE_MODE_VOLTAGE, DRIVE_MODE_FAULT_RESET = int(_DRIVE_MODE.VOLTAGE), int(_DRIVE_MODE.FAULT_RESET)
-DRIVE_FAULT_FLAGS = ("FAULT_WATCHDOG", "FAULT_ESTOP", "FAULT_OVERCURRENT", "FAULT_OVERSPEED",
-                     "FAULT_BAD_CMD")
-ESTOP_FRAMES = ("ESTOP_LOAD_DRIVE", "ESTOP_TORQUE_SENSOR", "ESTOP_ACTUATOR")
+# From els.dbc (elsd/protocol/values.py): plain ints and names, compared every period
+DRIVE_MODE_VOLTAGE = int(protocol_values.DriveMode.VOLTAGE)
+DRIVE_MODE_FAULT_RESET = int(protocol_values.DriveMode.FAULT_RESET)
+DRIVE_FAULT_FLAGS = protocol_values.DRIVE_FAULT_FLAGS
+DAEMON_NODE_ID = int(protocol_values.Node[protocol_values.DAEMON_NODE])    # ESTOP_ELSD.SOURCE_NODE
+ESTOP_OWN = protocol_values.ESTOP_FRAME[protocol_values.DAEMON_NODE]
+ESTOP_FRAMES = tuple(frame for node, frame in protocol_values.ESTOP_FRAME.items()   # the bench's
+                     if node != protocol_values.DAEMON_NODE)
+CYCLE_MASK = protocol_values.CYCLE_MODULUS - 1
 # A flood of frames must not hold the loop: at most this many are taken per period (a period
 # normally brings the three answers and, every 100 ms, a heartbeat or e-stop from a node).
 MAX_FRAMES_PER_READ = 64
@@ -125,7 +130,7 @@ class ElsCanDrive:
         self._sync = {"CYCLE": 0, "DRIVE_MODE": 0, "DRIVE_ENABLE": 0, "U_D": 0.0}
         self._act = {"COUNTER": 0, "ACT_ENABLE": 0, "THETA_A_REF": 0.0, "OMEGA_A_REF": 0.0}
         self._heartbeat = {"STATE": 0}
-        self._estop = {"SOURCE_NODE": 1, "REASON": 0}
+        self._estop = {"SOURCE_NODE": DAEMON_NODE_ID, "REASON": 0}
         self._prepared: tuple | None = None     # (arguments, frame) from prepare_sync
         self._act_frame: tuple | None = None    # (cycle, frame) from actuator_command
         self._fault_bits = tuple((name, 1 << i) for i, name in enumerate(DRIVE_FAULT_FLAGS))
@@ -160,7 +165,7 @@ class ElsCanDrive:
 
     def _sync_signals(self, cycle: int, u_d_v: float, enable: bool, reset: bool) -> dict:
         s = self._sync
-        s["CYCLE"] = cycle & 0xFFFF
+        s["CYCLE"] = cycle & CYCLE_MASK
         s["DRIVE_MODE"] = DRIVE_MODE_FAULT_RESET if reset else DRIVE_MODE_VOLTAGE
         s["DRIVE_ENABLE"] = 1 if enable else 0
         s["U_D"] = u_d_v
@@ -185,7 +190,7 @@ class ElsCanDrive:
 
     def estop(self, reason: int) -> None:
         self._estop["REASON"] = reason
-        self._send("ESTOP_ELSD", self._estop)
+        self._send(ESTOP_OWN, self._estop)
 
     def _send(self, name: str, signals: dict) -> None:
         try:

@@ -47,15 +47,16 @@ from elsd.daemon.state import (
     ARM_STEADY_CYCLES, ARM_TIMEOUT_S, DRIVE_DISABLED, DRIVE_FAULTED, Command, Event, Fault, Limits, State,
     Transition, drive_output, ramp_command, supervise, transition,
 )
+from elsd.protocol import values as protocol_values
 from elsd.rt import LoopStats
 from elsd.sim.scenario import SIG_DDT_REF, SIG_DT_REF, SIG_OMEGA_REF, SIG_T_REF, SIG_THETA_REF
 
-HEARTBEAT_PERIOD_S = 0.1
+HEARTBEAT_PERIOD_S = protocol_values.HEARTBEAT_PERIOD_S   # els.dbc GenMsgCycleTime
 ARM_MOVE_RATE_RAD_S = 0.25     # ARMED: the actuator's way to the start position, rad/s
 ARM_POSITION_TOL_RAD = 0.05    # ... and how close it must be before the drive enables
 ARM_MAX_WAY_RAD = 10.0         # ... and the longest way it is given time for
 NEVER_ENABLED = 1 << 62
-ESTOP_REPEAT_S = 0.1
+ESTOP_REPEAT_S = protocol_values.ESTOP_REPEAT_S
 # FAULT, Response.UNLOAD: the drive disables once the torque reference is at zero and the motor
 # is at rest: a motor coasting at w_m twists the shaft by up to (w_m/N) sqrt(K_s N^2 J_d)
 # = w_m x 1.87 N.m.s/rad (K_s = 1000 N.m/rad, N = 35, N^2 J_d = 4.29 kg.m^2), ~4 N.m at 2 rad/s;

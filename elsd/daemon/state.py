@@ -25,19 +25,15 @@ import enum
 import math
 from dataclasses import dataclass
 
-from elsd.protocol import default_protocol
+from elsd.protocol import values as protocol_values
 
 ARM_TIMEOUT_S = 2.0     # the nodes must answer steadily and the drive be ready this long after `start`
 ARM_STEADY_CYCLES = 20  # periods in a row with every answer in time before the drive enables
 
 
-class State(enum.IntEnum):
-    """Values are HEARTBEAT.STATE in elsd/data/els.dbc."""
-    IDLE = 0
-    ARMED = 1
-    RUNNING = 2
-    STOPPING = 3
-    FAULT = 4
+# The daemon's states are HEARTBEAT.STATE's VAL_ table in els.dbc (IDLE, ARMED, RUNNING,
+# STOPPING, FAULT): an IntEnum built from the DBC at import.
+State = protocol_values.State
 
 
 class Event(enum.Enum):
@@ -164,7 +160,7 @@ class Fault(enum.Enum):
         self.text = text
         self.response = response
         self.estop_reason_name = estop_reason_name
-        self.estop_reason = int(default_protocol().enum("ESTOP_ELSD", "REASON")[estop_reason_name])
+        self.estop_reason = int(protocol_values.EstopReason[estop_reason_name])
 
     @property
     def ramp(self) -> bool:
@@ -222,7 +218,7 @@ class Limits:
 
 # DRIVE_STATUS.STATE values, from els.dbc's VAL_ table (plain ints: the loop compares them
 # every period)
-_DRIVE_STATE = default_protocol().enum("DRIVE_STATUS", "STATE")
+_DRIVE_STATE = protocol_values.DriveState
 DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULTED = (int(_DRIVE_STATE.DISABLED), int(_DRIVE_STATE.ENABLED),
                                                 int(_DRIVE_STATE.FAULT))
 
