@@ -58,7 +58,7 @@ class _SubcommandParser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     import elsd
-    from elsd.control import COMPENSATIONS, OBSERVERS
+    from elsd.control import COMPENSATIONS, CONTROLLERS, OBSERVERS
     from elsd.gains import RISK_MEASURES
     from elsd.sim.scenario import DEFAULT_TUNING_SCENARIO, SCENARIOS
     from elsd.tune.robust import DEFAULT_RISK, DEFAULT_SET, SCENARIO_SETS
@@ -69,7 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 parser_class=_SubcommandParser)
 
     tune = sub.add_parser("tune", help="tune STSMC or PID gains offline and write a gain file")
-    tune.add_argument("--controller", choices=("stsmc", "pid"), required=True)
+    tune.add_argument("--controller", choices=tuple(CONTROLLERS), required=True)
     tune.add_argument("--method", choices=("gwo", "zn"), default="gwo")
     tune.add_argument("--scenario", choices=sorted(SCENARIOS), default=None,
                       metavar="NAME", help=f"tuning scenario (default {DEFAULT_TUNING_SCENARIO}; "
@@ -195,11 +195,10 @@ def cmd_campaign(args) -> int:
 
 
 def cmd_tune(args) -> int:
-    from elsd.control import ControlOptions
+    from elsd.control import CONTROLLERS, ControlOptions
     from elsd.gains import RISK_MEASURES
     from elsd.sim.engine import SimSetup
     from elsd.sim.scenario import DEFAULT_TUNING_SCENARIO, get_scenario
-    from elsd.gains import CONTROLLER_GAINS
     from elsd.output_paths import check_output_file
     from elsd.tune.robust import DEFAULT_RISK, SCENARIO_SETS
     from elsd.tune.tuner import (compare_with_shipped, output_paths, tune_gwo, tune_robust, tune_zn,
@@ -236,7 +235,7 @@ def cmd_tune(args) -> int:
               f"(thesis: 58.5, 1.93 s)")
     else:
         thesis, overrides = args.bounds
-        bounds = {s.name: s.thesis for s in CONTROLLER_GAINS[args.controller]} if thesis else {}
+        bounds = {s.name: s.thesis for s in CONTROLLERS[args.controller].gains} if thesis else {}
         bounds |= overrides
         try:
             tuning_bounds(args.controller, bounds)

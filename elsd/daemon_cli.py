@@ -10,6 +10,7 @@ from plant_emulator.params import ConfigError
 
 
 def add_commands(sub) -> None:
+    from elsd.control import CONTROLLERS
     from elsd.daemon.service import DEFAULT_PROFILE
 
     run = sub.add_parser("run", help="run the control daemon against the bench on the CAN bus",
@@ -37,7 +38,7 @@ def add_commands(sub) -> None:
                       help="test length (default 5 s)")
     demo.add_argument("--profile", default=DEFAULT_PROFILE, metavar="NAME",
                       help=f"test profile (default {DEFAULT_PROFILE})")
-    demo.add_argument("--controller", choices=("stsmc", "pid"), default="stsmc")
+    demo.add_argument("--controller", choices=tuple(CONTROLLERS), default="stsmc")
     demo.add_argument("--out", type=Path, default=None, metavar="DIR",
                       help="output folder (default runs/demo-<UTC time>)")
     demo.set_defaults(handler=cmd_demo)

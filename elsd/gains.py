@@ -1,9 +1,10 @@
 """Gain files: the YAML a tuning run writes and the control daemon loads (schema els-gains/1).
 
-`CONTROLLER_GAINS` is the one definition of each controller's gains: name, SI unit, the tuning
-bounds the optimizer searches by default (the project's), the thesis' Table 4.4 bounds
-(`elsd tune --bounds thesis`) and the wider admissible range a loaded file must respect, wide
-enough for Ziegler-Nichols results (the thesis' ZN Kp = 35.1 V/(N*m) is outside Table 4.4). A file is validated completely before anything is returned or written.
+Each controller's gains (name, SI unit, the tuning bounds the optimizer searches by default,
+the thesis' Table 4.4 bounds for `elsd tune --bounds thesis`, and the wider admissible range a
+loaded file must respect) are its spec's (elsd/control/spec.py, declared in the law's module);
+`CONTROLLER_GAINS` is the registry's view of them. A file is validated completely before
+anything is returned or written.
 """
 from __future__ import annotations
 
@@ -20,47 +21,16 @@ from pathlib import Path
 
 import yaml
 
-from elsd.control import COMPENSATIONS, OBSERVERS, ControlOptions, DEFAULT_OBSERVER_BANDWIDTH_HZ
+from elsd.control import (
+    COMPENSATIONS, CONTROLLERS, OBSERVERS, ControlOptions, DEFAULT_OBSERVER_BANDWIDTH_HZ, GainSpec,
+)
 from plant_emulator.params import ConfigError, read_yaml
 
 SCHEMA = "els-gains/1"
 
 
-@dataclass(frozen=True)
-class GainSpec:
-    """One controller gain.
-
-    tuning: (lower, upper) the optimizer searches by default, the project's box.
-    thesis: (lower, upper) of thesis Table 4.4, searched with `elsd tune --bounds thesis`.
-    admissible: (lower, upper) a gain file may hold whatever method produced it; contains both.
-    """
-
-    name: str
-    unit: str
-    tuning: tuple[float, float]
-    thesis: tuple[float, float]
-    admissible: tuple[float, float]
-
-
-# The project's box is Table 4.4's except the STSMC's q: q <= 10 1/s caps the error dynamics on
-# the surface (de/dt = -q e) and the optimum lies on that bound (IAE 1.8 on rated-sine-1hz);
-# up to 1000 1/s GWO finds q = 360-500 1/s and IAE 1.1-1.3 (docs/model.md, "Tuning").
-# STSMC: q, Y1, Y2 must stay positive (q > 0 makes e decay on s = 0, Y1, Y2 > 0 make s converge),
-# so admissible keeps Table 4.4's lower bound and allows 10x its upper bound, except q: up to the
-# project's bound, since the loader must accept what the tuner writes.
-# PID: admissible starts at 0 so that a hand-written P, PI or PD controller loads.
-CONTROLLER_GAINS: dict[str, tuple[GainSpec, ...]] = {
-    "stsmc": (
-        GainSpec("q", "1/s", (1e-4, 1000.0), (1e-4, 10.0), (1e-4, 1000.0)),
-        GainSpec("Y1", "V/(N*m/s)^0.5", (1e-4, 15.0), (1e-4, 15.0), (1e-4, 150.0)),
-        GainSpec("Y2", "V/s", (1e-4, 30.0), (1e-4, 30.0), (1e-4, 300.0)),
-    ),
-    "pid": (
-        GainSpec("Kp", "V/(N*m)", (1e-4, 25.0), (1e-4, 25.0), (0.0, 1e3)),
-        GainSpec("Ki", "V/(N*m*s)", (1e-4, 15.0), (1e-4, 15.0), (0.0, 1e4)),
-        GainSpec("Kd", "V*s/(N*m)", (1e-4, 10.0), (1e-4, 10.0), (0.0, 100.0)),
-    ),
-}
+# controller name -> its gains, from the registry (elsd.control.CONTROLLERS)
+CONTROLLER_GAINS: dict[str, tuple[GainSpec, ...]] = {name: spec.gains for name, spec in CONTROLLERS.items()}
 COST_METRICS = ("iae", "ise", "itae")
 # risk measures of a robust tune over a set of runs (elsd/tune/robust.py computes them)
 RISK_MEASURES = ("worst", "mean+2std")

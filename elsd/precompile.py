@@ -20,7 +20,7 @@ import numba
 def compile_all() -> float:
     """Call each kernel once with the argument types production uses; return the seconds taken."""
     start = time.perf_counter()
-    from elsd.control import GAIN_NAMES, Controller
+    from elsd.control import CONTROLLERS, Controller
     from elsd.gains import default_gain_path, load_gain_file
     from elsd.sim.engine import SimSetup, simulate_batch, simulate_fast
     from elsd.sim.scenario import DEFAULT_TUNING_SCENARIO, get_scenario
@@ -32,12 +32,12 @@ def compile_all() -> float:
     plant.advance(0.0, 0.0, 0.0, 0.0, 1e-3)
     _ = plant.torque
     setup = SimSetup(get_scenario(DEFAULT_TUNING_SCENARIO).with_(duration_s=0.01), params)
-    for name in ("stsmc", "pid"):
-        gains = load_gain_file(default_gain_path(f"{name}_gwo")).gains
+    for name, spec in CONTROLLERS.items():
+        gains = load_gain_file(default_gain_path(spec.default_gain_file)).gains
         ctrl = Controller(name, gains, params.loading_model(), params.U_d_max, 1e-3)
         ctrl.step(0.0, 0.0, 0.0, 0.0)
         simulate_fast(setup, name, gains)
-        simulate_batch(setup, name, [[gains[g] for g in GAIN_NAMES[name]]])
+        simulate_batch(setup, name, [spec.gain_values(gains)])
     simulate_fast(setup, None)
     return time.perf_counter() - start
 

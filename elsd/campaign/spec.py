@@ -67,7 +67,7 @@ class Distribution:
 class ControllerEntry:
     label: str
     controller: str
-    gains: tuple[float, ...]       # in GAIN_NAMES order
+    gains: tuple[float, ...]       # in the controller spec's gain order
     options: ControlOptions
     source: str                    # the gain file
 
@@ -218,7 +218,7 @@ def _keys(where: str, field: str, block, required: tuple, optional: tuple = ()) 
 
 
 def _controllers(where: str, base: Path, value, fail) -> tuple[ControllerEntry, ...]:
-    from elsd.control import GAIN_NAMES
+    from elsd.control import controller_spec
 
     if not isinstance(value, list) or not value:
         fail("controllers", f"must be a non-empty list of {{shipped: NAME}} or {{gains: FILE}}, got {value!r}")
@@ -243,7 +243,7 @@ def _controllers(where: str, base: Path, value, fail) -> tuple[ControllerEntry, 
         label = typed_value(where, f"{field}.label", "str", block.get("label", label))
         if not label or any(c in label for c in ",\n"):
             fail(f"{field}.label", f"must be a non-empty name without commas, got {label!r}")
-        out.append(ControllerEntry(label, gf.controller, tuple(gf.gains[n] for n in GAIN_NAMES[gf.controller]),
+        out.append(ControllerEntry(label, gf.controller, tuple(controller_spec(gf.controller).gain_values(gf.gains)),
                                    gf.options, str(file)))
     labels = [c.label for c in out]
     if len(set(labels)) != len(labels):

@@ -7,6 +7,10 @@ Each law (STSMC, PID) may be extended by two switches (`ControlOptions`, from th
 `compensation: motion` adds the feed-forward of the actuator's motion (elsd/control/motion.py),
 `observer: eso` subtracts the extended-state observer's estimate of what is left
 (elsd/control/observer.py). Both off, the command is the law's, bit for bit.
+
+The laws are registered in `CONTROLLERS` (name -> `ControllerSpec`, elsd/control/spec.py): the
+one place that lists them. A new law is a module with its kernel and SPEC, added to CONTROLLERS
+and to controller_step's dispatch below.
 """
 from __future__ import annotations
 
@@ -27,20 +31,23 @@ from elsd.control.observer import (
     DEFAULT_BANDWIDTH_HZ as DEFAULT_OBSERVER_BANDWIDTH_HZ, N_ESO_COEF, eso_coefficients, eso_reset,
     eso_update,
 )
-from elsd.control.pid import N_COEF as PID_N_COEF, N_STATE as PID_N_STATE, pid_coefficients, pid_step
-from elsd.control.stsmc import (
-    N_COEF as STSMC_N_COEF, N_STATE as STSMC_N_STATE, stsmc_coefficients, stsmc_step,
-)
+from elsd.control import pid, stsmc
+from elsd.control.pid import pid_step
+from elsd.control.spec import ControllerSpec, GainSpec
+from elsd.control.stsmc import stsmc_step
 
-KIND_STSMC, KIND_PID = 0, 1
-KINDS = {"stsmc": KIND_STSMC, "pid": KIND_PID}
-GAIN_NAMES = {"stsmc": ("q", "Y1", "Y2"), "pid": ("Kp", "Ki", "Kd")}
+# The registry: every control law, by name (controller.type, a gain file's `controller`).
+CONTROLLERS: dict[str, ControllerSpec] = {spec.name: spec for spec in (stsmc.SPEC, pid.SPEC)}
+# controller_step's dispatch codes (plain ints: numba freezes them into the kernel)
+KIND_STSMC, KIND_PID = stsmc.SPEC.kind, pid.SPEC.kind
+if len({spec.kind for spec in CONTROLLERS.values()}) != len(CONTROLLERS):
+    raise ImportError("two registered control laws share a kind")
 COMPENSATIONS = ("none", "motion")
 OBSERVERS = ("none", "eso")
 DEFAULT_DIFF_BANDWIDTH_HZ = 250.0      # by measurement: tests/bench_differentiator.py, docs/model.md §8
 
 # Coefficient vector: the law's block, then the extension's.
-LAW_N_COEF = max(PID_N_COEF, STSMC_N_COEF)
+LAW_N_COEF = max(spec.n_coef for spec in CONTROLLERS.values())
 (C_MOTION, C_OBSERVER, C_FF_ACC, C_FF_VEL, C_K1, C_DT, C_UMAX) = range(LAW_N_COEF, LAW_N_COEF + 7)
 C_ACT = LAW_N_COEF + 7
 C_WSVF = C_ACT + N_ACTUATOR_COEF
@@ -57,7 +64,7 @@ KAPPA_MIN, KAPPA_MAX = -0.5, 1.0
 # State vector: the law's block (its differentiator's T' estimate at index 1 for both laws), then
 # the observer's estimate (T, T', d), the observer inputs computed one and two periods ago, the
 # actuator-integrator estimate, the encoder-speed differentiator, the extension's init flag.
-LAW_N_STATE = max(PID_N_STATE, STSMC_N_STATE)
+LAW_N_STATE = max(spec.n_state for spec in CONTROLLERS.values())
 S_LAW_DT = 1
 S_ESO = LAW_N_STATE
 S_V1, S_V2, S_ACT_I = S_ESO + 3, S_ESO + 4, S_ESO + 5
@@ -155,16 +162,22 @@ def controller_step(kind, state, coef, torque, t_ref, dt_ref, ddt_ref,
     return u
 
 
+def controller_spec(controller: str) -> ControllerSpec:
+    """The registered law `controller`; ValueError naming the registered ones."""
+    try:
+        return CONTROLLERS[controller]
+    except (KeyError, TypeError):
+        raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}") from None
+
+
 def coefficients(controller: str, gains, loading_model, u_max: float, dt: float,
                  diff_bandwidth_hz: float = DEFAULT_DIFF_BANDWIDTH_HZ,
                  options: ControlOptions = ControlOptions(), actuator=None) -> np.ndarray:
-    """Pack gains (mapping or sequence in GAIN_NAMES order) and the options into the kernels'
-    coefficient vector. actuator: `motion.actuator_model(params)`, needed by the motion model."""
-    values = [gains[n] for n in GAIN_NAMES[controller]] if hasattr(gains, "keys") else list(gains)
-    if controller == "stsmc":
-        law = stsmc_coefficients(*values, loading_model, u_max, dt, diff_bandwidth_hz)
-    else:
-        law = pid_coefficients(*values, u_max, dt, diff_bandwidth_hz)
+    """Pack gains (mapping, or sequence in the spec's gain order) and the options into the
+    kernels' coefficient vector. actuator: `motion.actuator_model(params)`, needed by the motion
+    model."""
+    spec = controller_spec(controller)
+    law = spec.pack(spec.gain_values(gains), loading_model, u_max, dt, diff_bandwidth_hz)
     if options.observer not in OBSERVERS:
         raise ValueError(f"observer must be one of {', '.join(OBSERVERS)}, got {options.observer!r}")
     motion = options.motion
@@ -193,10 +206,9 @@ class Controller:
     def __init__(self, controller: str, gains, loading_model, u_max: float, dt: float,
                  diff_bandwidth_hz: float = DEFAULT_DIFF_BANDWIDTH_HZ,
                  options: ControlOptions = ControlOptions(), actuator=None):
-        if controller not in KINDS:
-            raise ValueError(f"controller must be one of {sorted(KINDS)}, got {controller!r}")
+        self.spec = controller_spec(controller)
         self.name = controller
-        self.kind = KINDS[controller]
+        self.kind = self.spec.kind
         self.coef = coefficients(controller, gains, loading_model, u_max, dt, diff_bandwidth_hz,
                                  options, actuator)
         self.state = np.zeros(N_STATE)
@@ -213,6 +225,15 @@ class Controller:
     def reset(self) -> None:
         self.state[:] = 0.0
 
+    def retune(self, new_coef: np.ndarray, error: float, dt_ref: float) -> None:
+        """Switch to new_coef between two steps, in place, bumplessly as the law's spec says.
 
-__all__ = ["COMPENSATIONS", "ControlOptions", "Controller", "DEFAULT_OBSERVER_BANDWIDTH_HZ",
-           "KINDS", "OBSERVERS", "actuator_model", "coefficients", "controller_step"]
+        error, dt_ref: e = T_ref - T and T_ref' of the last sample stepped on."""
+        if self.spec.retune is not None:
+            self.spec.retune(self.state, self.coef, new_coef, error, dt_ref)
+        self.coef[:] = new_coef
+
+
+__all__ = ["COMPENSATIONS", "CONTROLLERS", "ControlOptions", "Controller", "ControllerSpec",
+           "DEFAULT_OBSERVER_BANDWIDTH_HZ", "GainSpec", "OBSERVERS", "actuator_model", "coefficients",
+           "controller_spec", "controller_step"]

@@ -14,6 +14,12 @@ U_equ that gives s' = +K1 v + ..., i.e. s s' > 0 (divergence). docs/model.md has
 Discrete time at the control period dt, command held between samples; the super-twisting
 integral is forward Euler and clamped to the command limit (anti-windup); T' comes from the
 state-variable-filter differentiator, the reference derivatives from the reference generator.
+
+Bumpless retune: none. The super-twisting integral and the differentiator state are kept as they
+are: the integral is the controller's estimate of the lumped disturbance, and shifting it to hide
+a step would corrupt that estimate; the switching term is discontinuous by design anyway. So u
+may step once by the change of U_equ (through q) and of Y1 |s|^(1/2) at the current s; no state
+is reset, nothing re-converges from zero.
 """
 from __future__ import annotations
 
@@ -25,6 +31,7 @@ from numba import njit
 from elsd.control.differentiator import (
     N_COEF as SVF_N_COEF, N_STATE as SVF_N_STATE, svf_coefficients, svf_reset, svf_update,
 )
+from elsd.control.spec import ControllerSpec, GainSpec
 
 # coefficient vector
 C_Q, C_Y1, C_Y2, C_K1, C_K2, C_K3, C_UMAX, C_DT, C_SVF = range(9)
@@ -57,3 +64,24 @@ def stsmc_coefficients(q, Y1, Y2, loading_model, u_max, dt, diff_bandwidth_hz):
     K1, K2, K3 = loading_model[:3]
     return np.array([q, Y1, Y2, K1, K2, K3, u_max, dt,
                      *svf_coefficients(diff_bandwidth_hz, dt)], dtype=np.float64)
+
+
+def _pack(gains, loading_model, u_max, dt, diff_bandwidth_hz):
+    return stsmc_coefficients(*gains, loading_model, u_max, dt, diff_bandwidth_hz)
+
+
+# Gains: the project's tuning box is Table 4.4's except q: q <= 10 1/s caps the error dynamics
+# on the surface (de/dt = -q e) and the optimum lies on that bound (IAE 1.8 on rated-sine-1hz);
+# up to 1000 1/s GWO finds q = 360-500 1/s and IAE 1.1-1.3 (docs/model.md, "Tuning").
+# q, Y1, Y2 must stay positive (q > 0 makes e decay on s = 0, Y1, Y2 > 0 make s converge), so
+# admissible keeps Table 4.4's lower bound and allows 10x its upper bound, except q: up to the
+# project's bound, since the loader must accept what the tuner writes.
+SPEC = ControllerSpec(
+    name="stsmc", kind=0,
+    gains=(
+        GainSpec("q", "1/s", (1e-4, 1000.0), (1e-4, 10.0), (1e-4, 1000.0)),
+        GainSpec("Y1", "V/(N*m/s)^0.5", (1e-4, 15.0), (1e-4, 15.0), (1e-4, 150.0)),
+        GainSpec("Y2", "V/s", (1e-4, 30.0), (1e-4, 30.0), (1e-4, 300.0)),
+    ),
+    n_coef=N_COEF, n_state=N_STATE, step=stsmc_step, pack=_pack, default_gain_file="stsmc_gwo",
+)

@@ -17,7 +17,7 @@ from importlib import resources
 from pathlib import Path
 
 
-from elsd.control import COMPENSATIONS, OBSERVERS, ControlOptions
+from elsd.control import COMPENSATIONS, CONTROLLERS, OBSERVERS, ControlOptions
 from elsd.gains import GainFile, OBSERVER_BANDWIDTH_MAX_PERIODS, OBSERVER_BANDWIDTH_MIN_HZ, default_gain_path, load_gain_file
 from plant_emulator.params import (
     TORQUE_MARGIN, ConfigError, PlantParams, load_params, read_yaml, typed_value,
@@ -26,9 +26,6 @@ from plant_emulator.params import (
 SCHEMA = "elsd-config/1"
 DEFAULT_PATH = Path(resources.files("elsd").joinpath("data", "elsd.yaml"))
 BUS_INTERFACES = ("unix", "socketcan", "remote", "virtual")
-CONTROLLERS = ("stsmc", "pid")
-# The shipped gain file each controller runs with unless controller.gain_file names another.
-DEFAULT_GAINS = {"stsmc": "stsmc_gwo", "pid": "pid_gwo"}
 MIN_PERIOD_S, MAX_PERIOD_S = 2e-4, 5e-3   # 5 kHz .. 200 Hz, PeriodicClock's range
 MAX_TIME_SCALE = 20.0                     # slow motion: 200 Hz then ticks every 0.1 s
 SOCKET_PATH_MAX = 107                     # sun_path is 108 bytes with the terminating NUL
@@ -206,7 +203,8 @@ def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
                                     f"benches only (a vcan*, unix or virtual bus), not "
                                     f"{v['bus.interface']} {v['bus.channel']}: real drives run in real time")
     controller = v["controller.type"]
-    gain_path = (default_gain_path(DEFAULT_GAINS[controller]) if v["controller.gain_file"] is None
+    # the shipped gain file of the controller's spec unless controller.gain_file names another
+    gain_path = (default_gain_path(CONTROLLERS[controller].default_gain_file) if v["controller.gain_file"] is None
                  else _input_path(base, v["controller.gain_file"]))
     try:
         gain_file = load_gain_file(gain_path, expect_controller=controller)

@@ -4,17 +4,9 @@
 is strict) and builds the new coefficient vector, so the loop only copies numbers.
 `swap` runs in the loop between two controller steps, in place, without allocating.
 
-What bumpless means for each controller:
-- PID, u = Kp e + I + Kd (T_ref' - T'_est): the integrator I is shifted by
-  (Kp - Kp') e + (Kd - Kd') e' at the last sample, so the new law evaluated on the last sample
-  gives the command the old one gave: u is continuous, and from there on it moves only with
-  the error and the new Ki. With Ki' = 0 the shifted I stays as a constant offset.
-- STSMC, u = U_equ(q) + Y1 |s|^(1/2) sgn(s) + integral(Y2 sgn(s)): the super-twisting
-  integral and the differentiator state are kept as they are. The integral is the controller's
-  estimate of the lumped disturbance; shifting it to hide a step would corrupt that estimate,
-  and the switching term is discontinuous by design anyway. So u may step once by the change of
-  U_equ (through q) and of Y1 |s|^(1/2) at the current s; no state is reset, nothing re-converges
-  from zero.
+What bumpless means is the law's own (its spec's `retune`, elsd/control/spec.py): the PID
+shifts its integrator so that u is continuous (elsd/control/pid.py), the STSMC keeps its state
+as it is (elsd/control/stsmc.py). Besides:
 - The switches (compensation, observer, its bandwidth), either law: the observer's estimate
   (T, T', d), its record of the commands applied and the actuator-integrator estimate run in
   every period whatever the switches say, so they are kept as they are and are valid under the
@@ -31,13 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from elsd.control import Controller, coefficients
-from elsd.control import pid
 from elsd.gains import GainFile, load_gain_file
 from plant_emulator.params import ConfigError
-
-# The differentiator holds (x1, x2 = dT/dt estimate, previous input) from S_DIFF on; x2 is the
-# estimate the last step used.
-_PID_SVF_RATE = pid.S_DIFF + 1
 
 
 @dataclass(frozen=True)
@@ -71,9 +58,4 @@ def swap(ctrl: Controller, new_coef: np.ndarray, error: float, dt_ref: float) ->
     """Replace ctrl's coefficients by new_coef, bumplessly (module docstring).
 
     error, dt_ref: e = T_ref - T and T_ref' of the last sample the controller stepped on."""
-    if ctrl.name == "pid":
-        error_rate = dt_ref - ctrl.state[_PID_SVF_RATE]
-        old = ctrl.coef
-        ctrl.state[pid.S_INT] += ((old[pid.C_KP] - new_coef[pid.C_KP]) * error
-                                  + (old[pid.C_KD] - new_coef[pid.C_KD]) * error_rate)
-    ctrl.coef[:] = new_coef
+    ctrl.retune(new_coef, error, dt_ref)

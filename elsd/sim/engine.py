@@ -195,10 +195,10 @@ class SimSetup:
                             options=self.options, actuator=actuator_model(m))
 
     def kind(self, controller: str | None) -> int:
-        from elsd.control import KINDS
+        from elsd.control import controller_spec
         if controller is None or not self.scenario.loading_enabled:
             return KIND_OPEN_LOOP
-        return KINDS[controller]
+        return controller_spec(controller).kind
 
 
 class Batch(NamedTuple):
@@ -209,7 +209,7 @@ class Batch(NamedTuple):
 
 def simulate_batch(setup: SimSetup, controller: str, gains_batch: np.ndarray,
                    metric: str = "iae", sig: np.ndarray | None = None) -> Batch:
-    """Cost and trip of each gain vector (rows of gains_batch, in GAIN_NAMES order)."""
+    """Cost and trip of each gain vector (rows of gains_batch, in the controller spec's gain order)."""
     sig = setup.signals() if sig is None else sig
     coefs = np.stack([setup.coefficients(controller, g) for g in np.atleast_2d(gains_batch)])
     return Batch(*_batch(setup.kind(controller), coefs, setup.params.vector(), setup.scenario.flags,

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 
 import elsd
-from elsd.control import GAIN_NAMES, ControlOptions
+from elsd.control import ControlOptions, controller_spec
 from elsd.experiments.output import plot_convergence, write_csv
-from elsd.gains import (CONTROLLER_GAINS, DEFAULT_GAIN_FILES, GainFile, default_gain_path, load_gain_file,
+from elsd.gains import (DEFAULT_GAIN_FILES, GainFile, default_gain_path, load_gain_file,
                         write_gain_file)
 from elsd.sim.engine import SimSetup, simulate_batch, simulate_fast
 from elsd.sim.scenario import get_scenario
@@ -41,7 +41,7 @@ class TuneResult:
 
 
 def tuning_bounds(controller: str, overrides: dict[str, tuple[float, float]] | None = None):
-    specs = CONTROLLER_GAINS[controller]
+    specs = controller_spec(controller).gains
     bounds = {s.name: s.tuning for s in specs}
     for name, (lo, hi) in (overrides or {}).items():
         if name not in bounds:
@@ -51,7 +51,7 @@ def tuning_bounds(controller: str, overrides: dict[str, tuple[float, float]] | N
             raise ValueError(f"--bounds: {name} = {lo:g}:{hi:g} must satisfy "
                              f"{adm[0]:g} <= lower < upper <= {adm[1]:g}")
         bounds[name] = (lo, hi)
-    names = GAIN_NAMES[controller]
+    names = [s.name for s in specs]
     return np.array([bounds[n][0] for n in names]), np.array([bounds[n][1] for n in names])
 
 
@@ -83,8 +83,9 @@ def _gwo_log(cost, controller, agents, iterations, seed, bounds, progress):
     lb, ub = tuning_bounds(controller, bounds)
     result = gwo.minimize(lambda u: cost(10.0 ** u), np.log10(lb), np.log10(ub), agents=agents,
                           iterations=iterations, seed=seed, callback=progress)
-    gains = dict(zip(GAIN_NAMES[controller], 10.0 ** np.asarray(result.x)))
-    notes = "bounds " + ", ".join(f"{n}=[{lo:g}, {hi:g}]" for n, lo, hi in zip(GAIN_NAMES[controller], lb, ub))
+    names = controller_spec(controller).gain_names
+    gains = dict(zip(names, 10.0 ** np.asarray(result.x)))
+    notes = "bounds " + ", ".join(f"{n}=[{lo:g}, {hi:g}]" for n, lo, hi in zip(names, lb, ub))
     return gains, result, notes
 
 
@@ -125,7 +126,7 @@ def gain_file_cost(gf: GainFile, params: PlantParams) -> float:
         return simulate_fast(setup, gf.controller, gf.gains, gf.cost_metric).cost
     cost = RobustCost(params, gf.controller, gf.robust.set, gf.robust.risk, gf.cost_metric, gf.period_s,
                       gf.options)
-    return float(cost([gf.gains[n] for n in GAIN_NAMES[gf.controller]])[0])
+    return float(cost(controller_spec(gf.controller).gain_values(gf.gains))[0])
 
 
 def tune_zn(setup: SimSetup, metric: str = "iae") -> TuneResult:
@@ -216,7 +217,7 @@ def compare_with_shipped(result: TuneResult, setup: SimSetup) -> str:
     else:                   # the shipped gains with their own switches, through this run's set
         cost = RobustCost(setup.params, gf.controller, gf.robust.set, gf.robust.risk, gf.cost_metric,
                           setup.dt, shipped.options)
-        theirs = float(cost([shipped.gains[n] for n in GAIN_NAMES[gf.controller]])[0])
+        theirs = float(cost(controller_spec(gf.controller).gain_values(shipped.gains))[0])
         theirs = theirs if cost.feasible(theirs) else math.inf
     ours = gf.cost_value
     metric = gf.cost_metric.upper()
