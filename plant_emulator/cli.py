@@ -59,7 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--mode", choices=MODES,
                         help="real-time: plant on the monotonic clock; lock-step: one period per "
                              "SYNC, deterministic")
-    parser.add_argument("--bus-interface", choices=INTERFACES, help="CAN interface (bus.interface)")
+    parser.add_argument("--bus-interface", choices=INTERFACES, metavar="NAME",
+                        help="CAN interface (bus.interface): any of python-can's, e.g. unix, "
+                             "socketcan, virtual, remote")
     parser.add_argument("--bus-channel", metavar="CHANNEL",
                         help="CAN channel (bus.channel): @name or a socket path for unix, vcan0, "
                              "ws://127.0.0.1:54701/ ...")

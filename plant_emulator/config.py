@@ -16,7 +16,7 @@ from importlib import resources
 from pathlib import Path
 
 
-from elsd.bus import INTERFACES
+from elsd.bus import interface_problem
 from plant_emulator.params import ConfigError, PlantParams, load_params, read_yaml, typed_value
 
 SCHEMA = "plant-emulator/1"
@@ -87,7 +87,7 @@ def _non_empty(v):
 # The defaults are in the shipped emulator.yaml, not here.
 _FIELDS: tuple[tuple[str, str, object], ...] = (
     ("schema", "str", _one_of(SCHEMA)),
-    ("bus.interface", "str", _one_of(*INTERFACES)),
+    ("bus.interface", "str", interface_problem),            # python-can's registry
     ("bus.channel", "str", _non_empty),
     ("mode", "str", _one_of(*MODES)),
     ("period_s", "float", _between(MIN_PERIOD_S, MAX_PERIOD_S, " s")),

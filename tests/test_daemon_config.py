@@ -89,7 +89,7 @@ def test_gain_file_is_relative_to_the_configuration_file(tmp_path):
     ({"bogus": 1}, "'bogus'"),
     ({"bus": {"speed": 1}}, "'bus.speed'"),
     ({"bus": "can0"}, "field bus:"),
-    ({"bus": {"interface": "slcan"}}, "field bus.interface"),
+    ({"bus": {"interface": "socketcann"}}, "field bus.interface"),
     ({"bus": {"channel": ""}}, "field bus.channel"),
     ({"bus": {"bitrate": "1M"}}, "field bus.bitrate"),
     ({"period_s": 0.0001}, "field period_s"),

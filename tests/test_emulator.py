@@ -503,7 +503,7 @@ PARAMS_PATH = str(Path(DEFAULT_PATH).with_name("els_params.yaml"))
     ({"period_s": "1ms"}, "field period_s: must be a number"),
     ({"plant": {"limits": 1}}, "field plant.limits: must be true or false"),
     ({"torque_sensor": {"noise_seed": 1.5}}, "field torque_sensor.noise_seed: must be a whole number"),
-    ({"bus": {"interface": "slcan"}}, "field bus.interface: must be one of"),
+    ({"bus": {"interface": "socketcann"}}, "field bus.interface: must be one of"),
     ({"mode": "fast"}, "field mode: must be one of"),
     ({"period_s": 0.1}, "field period_s: must be in"),
     ({"drive": {"watchdog_timeout_s": 0.0}}, "field drive.watchdog_timeout_s: must be in"),

@@ -258,8 +258,8 @@ def test_no_traffic_can_leave_the_machine(hub):
 
 
 def test_open_bus_rejects_a_bad_configuration_naming_the_field():
-    with pytest.raises(ValueError, match=r"els\.yaml: interface = 'slcan', allowed"):
-        open_bus({"interface": "slcan", "channel": "x"}, "els.yaml")
+    with pytest.raises(ValueError, match=r"els\.yaml: interface = 'socketcann', allowed"):
+        open_bus({"interface": "socketcann", "channel": "x"}, "els.yaml")
     with pytest.raises(ValueError, match="channel = None"):
         open_bus({"interface": "unix"})
     with pytest.raises(ValueError, match="unknown field.*bitrat"):

@@ -1,21 +1,38 @@
 """Which CAN bus a process uses is configuration: open_bus({interface, channel, bitrate?}).
 
+An interface is any name python-can's interface registry knows (can.interfaces.VALID_INTERFACES:
+its own backends and those installed as `can.interface` entry points), opened by can.Bus, e.g.
+
     socketcan  channel can0 / vcan0      the bench PC, a laptop with vcan, the QEMU guest
     unix       channel @els or a path    loopback-only hub (python -m elsd.bus.hub), hosts
-                                         without kernel CAN; the default for host tests
+                                         without kernel CAN; the default for host tests; our
+                                         entry point (pyproject.toml: elsd.bus.unixbus)
     remote     channel ws://127.0.0.1:54701/   python-can-remote server bound to loopback
     virtual    channel any name          python-can's in-process bus (one process only)
+
+except those in REFUSED. A bitrate is passed on to the interface (the unix hub ignores it: it
+passes frames on as fast as it gets them).
 """
 from __future__ import annotations
 
 from collections.abc import Mapping
 
 import can
+import can.interfaces
 
-from elsd.bus.unixbus import UnixSocketBus
-
-INTERFACES = ("socketcan", "unix", "remote", "virtual")
+# Registered with python-can but never opened by this project, and why.
+REFUSED = {"udp_multicast": "it sends every frame onto the IP network"}
+INTERFACES = tuple(sorted(can.interfaces.VALID_INTERFACES - set(REFUSED)))
 KEYS = ("interface", "channel", "bitrate", "receive_own_messages")
+
+
+def interface_problem(interface: object) -> str | None:
+    """None if `interface` may be opened, else what is wrong, listing the valid names."""
+    if isinstance(interface, str) and interface in REFUSED:
+        return f"{interface!r} is refused: {REFUSED[interface]}"
+    if interface not in INTERFACES:
+        return f"must be one of {', '.join(INTERFACES)}, got {interface!r}"
+    return None
 
 
 def open_bus(config: Mapping[str, object], source: str = "bus configuration",
@@ -28,15 +45,11 @@ def open_bus(config: Mapping[str, object], source: str = "bus configuration",
         raise ValueError(f"{source}: unknown field(s) {', '.join(unknown)}; allowed: "
                          f"{', '.join(KEYS)}")
     interface = config.get("interface")
-    if interface not in INTERFACES:
+    if interface_problem(interface) is not None:
         raise ValueError(f"{source}: interface = {interface!r}, allowed: {', '.join(INTERFACES)}")
     channel = config.get("channel")
     if not isinstance(channel, str) or not channel:
         raise ValueError(f"{source}: channel = {channel!r}, must be a non-empty string "
                          f"(e.g. can0, @els, ws://127.0.0.1:54701/)")
     options = {k: config[k] for k in ("bitrate", "receive_own_messages") if k in config}
-    if interface == "unix":
-        # No bitrate on a socket: the hub passes frames on as fast as it gets them.
-        options.pop("bitrate", None)
-        return UnixSocketBus(channel, can_filters=can_filters, **options)
     return can.Bus(interface=interface, channel=channel, can_filters=can_filters, **options)

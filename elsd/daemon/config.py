@@ -17,6 +17,7 @@ from importlib import resources
 from pathlib import Path
 
 
+from elsd.bus import interface_problem
 from elsd.control import COMPENSATIONS, CONTROLLERS, OBSERVERS, ControlOptions
 from elsd.gains import GainFile, OBSERVER_BANDWIDTH_MAX_PERIODS, OBSERVER_BANDWIDTH_MIN_HZ, default_gain_path, load_gain_file
 from plant_emulator.params import (
@@ -25,7 +26,6 @@ from plant_emulator.params import (
 
 SCHEMA = "elsd-config/1"
 DEFAULT_PATH = Path(resources.files("elsd").joinpath("data", "elsd.yaml"))
-BUS_INTERFACES = ("unix", "socketcan", "remote", "virtual")
 MIN_PERIOD_S, MAX_PERIOD_S = 2e-4, 5e-3   # 5 kHz .. 200 Hz, PeriodicClock's range
 MAX_TIME_SCALE = 20.0                     # slow motion: 200 Hz then ticks every 0.1 s
 SOCKET_PATH_MAX = 107                     # sun_path is 108 bytes with the terminating NUL
@@ -142,7 +142,7 @@ def _one_of(*choices):
 
 _FIELDS: tuple[tuple[str, str, object, object], ...] = (
     ("schema", "str", SCHEMA, _one_of(SCHEMA)),
-    ("bus.interface", "str", "unix", _one_of(*BUS_INTERFACES)),
+    ("bus.interface", "str", "unix", interface_problem),        # python-can's registry
     ("bus.channel", "str", "@els", None),
     ("bus.bitrate", "int", 1_000_000, _between(10_000, 1_000_000, " bit/s")),
     ("period_s", "float", 1e-3, _between(MIN_PERIOD_S, MAX_PERIOD_S, " s")),
