@@ -6,7 +6,8 @@
 schema: elsd-config/1
 
 bus:
-  interface: unix          # unix (loopback hub, python -m elsd.bus.hub) | socketcan | remote | virtual
+  interface: unix          # any python-can interface: unix (loopback hub, python -m elsd.bus.hub)
+                           # | socketcan | remote | virtual | ...
   channel: "@els"          # unix: @name (abstract socket) or a socket path; socketcan: vcan0, can0;
                            # remote: ws://127.0.0.1:54701/
   bitrate: 1000000         # bit/s of the physical bus, recorded in summary.json; the interface

@@ -6,8 +6,8 @@
 schema: plant-emulator/1
 
 bus:
-  interface: unix          # unix (loopback hub: python -m elsd.bus.hub --path @els) | socketcan
-                           # | remote | virtual (one process only)
+  interface: unix          # any python-can interface: unix (loopback hub: python -m elsd.bus.hub
+                           # --path @els) | socketcan | remote | virtual (one process only) | ...
   channel: "@els"          # unix: @name (abstract socket) or a socket path; socketcan: vcan0, can0;
                            # remote: ws://127.0.0.1:54701/
 
