@@ -134,12 +134,24 @@ class Protocol:
         specs = [_resolve(message, source) for message in database.messages]
         return cls(database, source, {s.name: s for s in specs}, {s.frame_id: s for s in specs})
 
-    def enum(self, message: str, signal: str) -> type[enum.IntEnum]:
-        """The VAL_ table of `message.signal` as an IntEnum, e.g. enum("HEARTBEAT", "STATE")."""
-        choices = self.database.get_message_by_name(message).get_signal_by_name(signal).choices
+    def enum(self, message: str, signal: str, required: tuple[str, ...] = (),
+             name: str | None = None, module: str | None = None) -> type[enum.IntEnum]:
+        """The VAL_ table of `message.signal` as an IntEnum, e.g. enum("HEARTBEAT", "STATE");
+        every name in `required` must be in it. name, module: the class's (default
+        MESSAGE_SIGNAL, not picklable)."""
+        where = f"{self.source}: {message}.{signal}"
+        try:
+            choices = self.database.get_message_by_name(message).get_signal_by_name(signal).choices
+        except KeyError:
+            raise ProtocolError(f"{where}: no such signal") from None
         if not choices:
-            raise ProtocolError(f"{self.source}: {message}.{signal} has no VAL_ table")
-        return enum.IntEnum(f"{message}_{signal}", {str(n): int(v) for v, n in choices.items()})
+            raise ProtocolError(f"{where} has no VAL_ table")
+        table = {str(n): int(v) for v, n in choices.items()}
+        missing = [n for n in required if n not in table]
+        if missing:
+            raise ProtocolError(f"{where}: VAL_ table lacks {', '.join(missing)} (has {', '.join(table)})")
+        name = name or f"{message}_{signal}"
+        return enum.IntEnum(name, table, module=module, qualname=name if module else None)
 
 
 @cache

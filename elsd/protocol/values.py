@@ -16,19 +16,9 @@ from elsd.protocol.codec import Protocol, ProtocolError, default_protocol
 
 def value_table(protocol: Protocol, message: str, signal: str, required: tuple[str, ...],
                 name: str) -> type[enum.IntEnum]:
-    """The VAL_ table of message.signal as an IntEnum called `name`; every name in `required`
-    (the ones the code uses) must be in it."""
-    where = f"{protocol.source}: {message}.{signal}"
-    try:
-        choices = protocol.database.get_message_by_name(message).get_signal_by_name(signal).choices
-    except KeyError:
-        raise ProtocolError(f"{where}: no such signal") from None
-    table = {str(label): int(value) for value, label in (choices or {}).items()}
-    missing = [n for n in required if n not in table]
-    if missing:
-        raise ProtocolError(f"{where}: VAL_ table lacks {', '.join(missing)} "
-                            f"(has {', '.join(table) or 'no VAL_ table'})")
-    return enum.IntEnum(name, table, module=__name__, qualname=name)
+    """The VAL_ table of message.signal as an IntEnum called `name` (picklable, from this
+    module); every name in `required` (the ones the code uses) must be in it."""
+    return protocol.enum(message, signal, required, name, __name__)
 
 
 def flag_signals(protocol: Protocol, message: str, prefix: str,
