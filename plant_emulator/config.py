@@ -16,7 +16,7 @@ from importlib import resources
 from pathlib import Path
 
 
-from elsd.bus import INTERFACES
+from elsd.bus import interface_problem
 from elsd.schema import ConfigError, Field, between, checked_fields, non_empty, one_of, read_mapping
 from plant_emulator.params import PlantParams, load_params
 
@@ -69,7 +69,7 @@ class EmulatorConfig:
 # The schema (elsd/schema.py); the defaults are in the shipped emulator.yaml, not here.
 _FIELDS: tuple[Field, ...] = (
     Field("schema", "str", one_of(SCHEMA)),
-    Field("bus.interface", "str", one_of(*INTERFACES)),
+    Field("bus.interface", "str", interface_problem),     # python-can's registry
     Field("bus.channel", "str", non_empty),
     Field("mode", "str", one_of(*MODES)),
     Field("period_s", "float", between(MIN_PERIOD_S, MAX_PERIOD_S, " s")),

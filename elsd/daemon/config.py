@@ -17,17 +17,14 @@ from importlib import resources
 from pathlib import Path
 
 
-from elsd.control import COMPENSATIONS, OBSERVERS, ControlOptions
+from elsd.bus import interface_problem
+from elsd.control import COMPENSATIONS, CONTROLLERS, OBSERVERS, ControlOptions
 from elsd.gains import GainFile, OBSERVER_BANDWIDTH_MAX_PERIODS, OBSERVER_BANDWIDTH_MIN_HZ, default_gain_path, load_gain_file
 from elsd.schema import ConfigError, Field, between, checked_fields, one_of, read_mapping
 from plant_emulator.params import TORQUE_MARGIN, PlantParams, load_params
 
 SCHEMA = "elsd-config/1"
 DEFAULT_PATH = Path(resources.files("elsd").joinpath("data", "elsd.yaml"))
-BUS_INTERFACES = ("unix", "socketcan", "remote", "virtual")
-CONTROLLERS = ("stsmc", "pid")
-# The shipped gain file each controller runs with unless controller.gain_file names another.
-DEFAULT_GAINS = {"stsmc": "stsmc_gwo", "pid": "pid_gwo"}
 MIN_PERIOD_S, MAX_PERIOD_S = 2e-4, 5e-3   # 5 kHz .. 200 Hz, PeriodicClock's range
 MAX_TIME_SCALE = 20.0                     # slow motion: 200 Hz then ticks every 0.1 s
 SOCKET_PATH_MAX = 107                     # sun_path is 108 bytes with the terminating NUL
@@ -131,7 +128,7 @@ def emulated_bus(interface: str, channel: str) -> bool:
 # The schema (elsd/schema.py): every field with its default.
 _FIELDS: tuple[Field, ...] = (
     Field("schema", "str", one_of(SCHEMA), SCHEMA),
-    Field("bus.interface", "str", one_of(*BUS_INTERFACES), "unix"),
+    Field("bus.interface", "str", interface_problem, "unix"),   # python-can's registry
     Field("bus.channel", "str", None, "@els"),
     Field("bus.bitrate", "int", between(10_000, 1_000_000, " bit/s"), 1_000_000),
     Field("period_s", "float", between(MIN_PERIOD_S, MAX_PERIOD_S, " s"), 1e-3),
@@ -187,7 +184,8 @@ def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
                                     f"benches only (a vcan*, unix or virtual bus), not "
                                     f"{v['bus.interface']} {v['bus.channel']}: real drives run in real time")
     controller = v["controller.type"]
-    gain_path = (default_gain_path(DEFAULT_GAINS[controller]) if v["controller.gain_file"] is None
+    # the shipped gain file of the controller's spec unless controller.gain_file names another
+    gain_path = (default_gain_path(CONTROLLERS[controller].default_gain_file) if v["controller.gain_file"] is None
                  else _input_path(base, v["controller.gain_file"]))
     try:
         gain_file = load_gain_file(gain_path, expect_controller=controller)
