@@ -6,7 +6,9 @@ and what a 1 kHz loop sees while both consumers run.
     python tests/bench_telemetry.py --switch-interval-us 100 --consumer-fifo 10
 
 1. Producer calls, timed one by one with perf_counter_ns (the timer's own cost is printed and
-   included): SampleRing.push of the loop's 12-channel row, CanLog.record of a frame.
+   included): SampleRing.push of the loop's 12-channel row (a private ring, and the shared-
+   memory ring the daemon's loop publishes into, read by the recorder child), CanLog.record
+   of a frame.
 2. Consumer work per batch: one telemetry batch (drain + send_columns to an .rrd, 50 ms of
    rows at 1 kHz and at 5 kHz) and one CAN-log batch (100 ms of frames at 1 kHz, 5 per period).
 3. A 1 kHz loop (the daemon's clock: sleep, then spin the last 150 µs) pushing a row and
@@ -31,6 +33,7 @@ import rerun as rr
 
 from elsd import telemetry
 from elsd.canlog import CanLog
+from elsd.daemon import recorder
 from elsd.daemon.loop import ROW_FIELDS
 from elsd.rt import LoopStats, PeriodicClock, gc_suspended, prepare_realtime
 from elsd.telemetry import SampleRing, Telemetry
@@ -65,6 +68,27 @@ def bench_push(n: int) -> np.ndarray:
             t0 = clock()
             ring.push(row)
             out[i] = clock() - t0
+    return out
+
+
+def bench_shared_push(n: int) -> np.ndarray:
+    """The daemon loop's publish: push into the recorder's shared-memory row ring (what the
+    recorder child consumes is marked consumed here, untimed)."""
+    layout = recorder.Layout(len(ROW_FIELDS), 4096, 1)
+    with tempfile.TemporaryDirectory() as folder:
+        buffer, header, rows = layout.map(Path(folder) / "ring", create=True)
+        rows[:] = np.nan
+        ring = recorder.RowRing(header, rows)
+        row = np.arange(len(ROW_FIELDS), dtype=np.float64)
+        clock = time.perf_counter_ns
+        out = np.empty(n, dtype=np.int64)
+        with gc_suspended():
+            for i in range(n):
+                if i % 2048 == 0:
+                    header[recorder.ROWS_CONSUMED] = header[recorder.ROWS_PUBLISHED]
+                t0 = clock()
+                ring.push(row)
+                out[i] = clock() - t0
     return out
 
 
@@ -208,6 +232,7 @@ def main() -> None:
         print("\n1. producer calls (each timed alone; includes the timer)")
         print(f"   timer alone          {percentiles_us(timer_overhead_ns(args.calls))}")
         print(f"   SampleRing.push      {percentiles_us(bench_push(args.calls))}")
+        print(f"   shared ring push     {percentiles_us(bench_shared_push(args.calls))}")
         print(f"   CanLog.record        {percentiles_us(bench_record(args.calls, folder))}")
 
         print("\n2. consumer work per batch")
