@@ -45,6 +45,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from elsd.rings import SampleRing
+
 log = logging.getLogger("elsd.telemetry")
 
 APPLICATION_ID = "elsd"
@@ -69,80 +71,6 @@ LOOP_VIEWS = (
     ("Actuator angle: reference and measured [rad]", ("theta_ref_rad", "theta_a_rad")),
     ("Loop timing: wake-up lateness and compute time [µs]", ("late_us", "compute_us")),
 )
-
-
-class SampleRing:
-    """Preallocated single-producer / single-consumer ring of float64 rows, one column per
-    channel. The producer (the loop thread) calls `push`; the consumer (the telemetry thread)
-    calls `drain`.
-
-    Memory ordering. Each counter has one writer: `_published` (rows ever written) only the
-    producer, `_consumed` (rows ever drained) only the consumer. The producer copies the row
-    into slot `_published % capacity`, then stores `_published + 1`; the consumer reads
-    `_published`, copies the slots below it, then stores `_consumed`. Under CPython's GIL
-    threads switch only between bytecodes, an int attribute store is a single atomic
-    reference swap, and every GIL hand-over is a full memory barrier; the row copy completes
-    (in program order) before the index store, so a consumer that sees the new `_published`
-    also sees the row. The producer never writes a slot in [_consumed, _published), and the
-    consumer stores `_consumed` only after its copy, so no slot is overwritten while it is
-    being copied. This reasoning needs the GIL: it does not hold on a free-threaded build.
-
-    Full ring: `push` drops the new row and counts it in `dropped`; the loop never waits.
-    """
-
-    def __init__(self, channels: tuple[str, ...], capacity: int) -> None:
-        if capacity < 2:
-            raise ValueError(f"SampleRing capacity must be at least 2 rows, got {capacity}")
-        if len(set(channels)) != len(channels):
-            raise ValueError(f"SampleRing channels must be distinct, got {channels}")
-        self.channels = tuple(channels)
-        self.capacity = capacity
-        # np.full writes every page now: with np.zeros the first push into each untouched
-        # 4 KiB page would take a page fault on the hot path (unless memory is mlock'ed).
-        self._rows = np.full((capacity, len(self.channels)), np.nan)
-        self._published = 0
-        self._consumed = 0
-        self.dropped = 0
-
-    def push(self, row) -> bool:
-        """Copy one row (an array or sequence of len(channels) floats) into the ring. O(1),
-        never blocks, allocates no Python object that outlives the call (numpy's temporary
-        view is freed at once; ~0.15 µs for a 12-float numpy row). False: the ring was full
-        and the row was dropped."""
-        published = self._published
-        if published - self._consumed == self.capacity:
-            self.dropped += 1
-            return False
-        self._rows[published % self.capacity] = row
-        self._published = published + 1
-        return True
-
-    def drain(self) -> np.ndarray:
-        """A copy of every row published since the last drain, oldest first, as a contiguous
-        (n, len(channels)) array; n may be 0. Consumer side only."""
-        consumed, published = self._consumed, self._published
-        start, end = consumed % self.capacity, published % self.capacity
-        if published == consumed:
-            rows = self._rows[:0].copy()
-        elif start < end:
-            rows = self._rows[start:end].copy()
-        else:                                   # wraps (or the ring is exactly full)
-            rows = np.concatenate((self._rows[start:], self._rows[:end]))
-        self._consumed = published
-        return rows
-
-    def newest(self) -> np.ndarray | None:
-        """A copy of the most recently published row, or None before the first push. Any
-        thread; the copy is one numpy call under the GIL, so it is never torn."""
-        published = self._published
-        if published == 0:
-            return None
-        return self._rows[(published - 1) % self.capacity].copy()
-
-    @property
-    def published(self) -> int:
-        """Rows accepted since construction (drained or not)."""
-        return self._published
 
 
 def loop_blueprint() -> rrb.Blueprint:

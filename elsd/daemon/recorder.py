@@ -1,26 +1,22 @@
-"""The run's recordings in their own processes: the loop hands telemetry rows and CAN frames
-over through shared memory; one child process feeds the rows to `elsd.telemetry.Telemetry` (the
-.rrd, a live viewer: rerun), another the frames to `elsd.canlog.CanLog` (candump -L: python-can
-only). Two children, so that the CAN log imports nothing of rerun: a missing or broken rerun, or
-a crash inside it, costs the telemetry and never the CAN log.
+"""The run's recordings in their own processes: the loop pushes telemetry rows and records CAN
+frames into rings in one shared memory segment (elsd/rings.py); one child process drains the
+rows into `elsd.telemetry.Telemetry` (the .rrd, a live viewer: rerun), another the frames into
+`elsd.canlog.CanLog` (candump -L: python-can only). Two children, so that the CAN log imports
+nothing of rerun: a missing or broken rerun, or a crash inside it, costs the telemetry and
+never the CAN log. Processes and not threads of the daemon because both writers are Python and
+hold the GIL for milliseconds (docs/performance.md, "Codec, transports, telemetry"); what the
+loop pays is one row copy and one frame record per frame.
 
-Why processes and not threads of the daemon: both writers are Python and hold the GIL while
-they work. Measured here (2026-12-13): one telemetry drain of 50 rows (rerun's send_columns)
-takes ~2.4 ms and kept another thread of the same process off the CPU for up to 5 ms with
-sys.setswitchinterval at 50 us: the loop woke 2.7 ms late and the drive's watchdog tripped on
-the CYCLE gap. The CAN log formats ~3.8 us per frame, ~2 ms of GIL every 100 ms at 1 kHz: with
-the loop woken inside such a burst, up to a switch interval late. In a child process they take
-what they like; what the loop pays is one row copy and ~0.2 us per frame.
+The segment (multiprocessing.shared_memory, named elsd-recorder-<pid>-<ns>): a header of
+int64 slots written by the children (rows and frames written: in the file and flushed;
+telemetry and CAN log ready), then the SampleRing of rows, then the FrameRing of frames. The
+telemetry child hands the ring itself to Telemetry, whose thread drains it into rerun; the CAN
+log child drains its ring every POLL_S into the CanLog writer. A full ring drops the new entry
+and counts it: the loop never waits.
 
-Shared memory: a file in /dev/shm mapped by the three processes. A header of int64 counters,
-then a ring of float64 rows, then a ring of 24-byte frame records (timestamp f64, CAN ID with
-the SocketCAN EFF/RTR/ERR flags u32, DLC u8, is_rx u8, data 8 bytes). One producer (the loop)
-and one consumer (its child) per ring; each counter has one writer. The producer writes the
-entry, then `published`; the consumer reads `published`, copies the entries, then writes
-`consumed`, and `written` once its file holds them (written and flushed). That order is kept by
-x86-64 (stores are not reordered with stores, loads not with loads); a weakly ordered CPU could
-let the consumer see an entry a moment before it is complete, which would garble one sample or
-log line, never the loop. A full ring drops the new entry and counts it: the loop never waits.
+Who removes the segment: the daemon at close(); after a SIGKILLed daemon its last child. No
+resource tracker is involved (`open_segment`): it would unlink the segment at the exit of
+whichever process registered it, the children included.
 
 Events (state transitions) go to the telemetry child as JSON lines on its stdin, from the
 daemon's main thread. At the end of stdin (close(), or the daemon died) each child drains its
@@ -33,103 +29,76 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import mmap
 import os
 import signal
-import struct
 import subprocess
 import sys
-import tempfile
 import time
 import traceback
+from multiprocessing import resource_tracker
+from multiprocessing.shared_memory import SharedMemory
 from pathlib import Path
 
-import can
-import numpy as np
+from elsd.rings import FrameRing, SampleRing
 
-HEADER = 10    # int64: rows published, consumed, dropped; frames published, consumed, dropped;
-               # rows, frames written (in the file and flushed); telemetry, CAN log ready
-(ROWS_PUBLISHED, ROWS_CONSUMED, ROWS_DROPPED, FRAMES_PUBLISHED, FRAMES_CONSUMED, FRAMES_DROPPED,
- ROWS_WRITTEN, FRAMES_WRITTEN, TELEMETRY_READY, CAN_LOG_READY) = range(HEADER)
+HEADER = 4     # int64: rows, frames written (in the file and flushed); telemetry, CAN log ready
+ROWS_WRITTEN, FRAMES_WRITTEN, TELEMETRY_READY, CAN_LOG_READY = range(HEADER)
 READY_SLOT = {"telemetry": TELEMETRY_READY, "can_log": CAN_LOG_READY}
-FRAME = struct.Struct("<dIBB2x8s")
-CAN_EFF_FLAG, CAN_RTR_FLAG, CAN_ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
-POLL_S = 0.01                   # the child copies new entries this often
+POLL_S = 0.01                   # the children publish their counters (and drain frames) this often
 CLOSE_TIMEOUT_S = 30.0
+SHM_DIR = Path("/dev/shm")      # where Linux shows a POSIX shared memory segment
+
+
+@contextlib.contextmanager
+def _untracked():
+    """Python 3.11/3.12 register every SharedMemory, attached ones included, with a resource
+    tracker process started on first use, which unlinks what is still registered when the
+    process that registered it exits (and warns of a 'leak'): a recorder child's exit would
+    remove the daemon's segment, and each process would gain a tracker child. 3.13 has
+    track=False for this; before it, registration is skipped while a segment is opened or
+    unlinked (nothing else in these processes uses a tracker)."""
+    if sys.version_info >= (3, 13):
+        yield {"track": False}
+        return
+    saved = resource_tracker.register, resource_tracker.unregister
+    resource_tracker.register = resource_tracker.unregister = lambda name, rtype: None
+    try:
+        yield {}
+    finally:
+        resource_tracker.register, resource_tracker.unregister = saved
+
+
+def open_segment(name: str, size: int | None = None) -> SharedMemory:
+    """Create the segment `name` of `size` bytes, or (size None) attach to it; untracked."""
+    with _untracked() as track:
+        return SharedMemory(name, create=size is not None, size=size or 0, **track)
+
+
+def remove_segment(segment: SharedMemory) -> None:
+    """Unmap (if no view is left) and unlink the segment; it may be gone already."""
+    with contextlib.suppress(BufferError):
+        segment.close()
+    with _untracked(), contextlib.suppress(FileNotFoundError):
+        segment.unlink()
 
 
 class Layout:
-    """Where the header, rows and frames sit in the shared file."""
+    """Where the header, the rows and the frames sit in the segment."""
 
     def __init__(self, channels: int, row_capacity: int, frame_capacity: int):
         self.channels = channels
         self.row_capacity = row_capacity
         self.frame_capacity = frame_capacity
         self.rows_offset = 8 * HEADER
-        self.frames_offset = self.rows_offset + 8 * row_capacity * channels
-        self.size = self.frames_offset + FRAME.size * frame_capacity
+        self.frames_offset = self.rows_offset + SampleRing.nbytes(channels, row_capacity)
+        self.size = self.frames_offset + FrameRing.nbytes(frame_capacity)
 
-    def map(self, path: Path, create: bool):
-        fd = os.open(path, os.O_RDWR | (os.O_CREAT | os.O_EXCL if create else 0), 0o600)
-        try:
-            if create:
-                os.ftruncate(fd, self.size)
-            buffer = mmap.mmap(fd, self.size)
-        finally:
-            os.close(fd)
-        header = np.frombuffer(buffer, dtype=np.int64, count=HEADER)
-        rows = np.frombuffer(buffer, dtype=np.float64, count=self.row_capacity * self.channels,
-                             offset=self.rows_offset).reshape(self.row_capacity, self.channels)
-        return buffer, header, rows
-
-
-class RowRing:
-    """Producer side for telemetry rows, with SampleRing's push(): O(1), never blocks."""
-
-    def __init__(self, header, rows):
-        self._header = header
-        self._rows = rows
-        self.capacity = len(rows)
-        self._published = 0
-
-    def push(self, row) -> bool:
-        header, published = self._header, self._published
-        if published - header[ROWS_CONSUMED] >= self.capacity:
-            header[ROWS_DROPPED] += 1
-            return False
-        self._rows[published % self.capacity] = row
-        self._published = published + 1
-        header[ROWS_PUBLISHED] = published + 1
-        return True
-
-
-class FrameRing:
-    """Producer side for CAN frames, with CanLog's record(): O(1), never blocks."""
-
-    def __init__(self, header, buffer, offset: int, capacity: int):
-        self._header = header
-        self._buffer = buffer
-        self._offset = offset
-        self.capacity = capacity
-        self._published = 0
-        self._pack = FRAME.pack_into
-
-    def record(self, msg: can.Message) -> None:
-        header, published = self._header, self._published
-        if published - header[FRAMES_CONSUMED] >= self.capacity:
-            header[FRAMES_DROPPED] += 1
-            return
-        can_id = msg.arbitration_id
-        if msg.is_extended_id:
-            can_id |= CAN_EFF_FLAG
-        if msg.is_remote_frame:
-            can_id |= CAN_RTR_FLAG
-        if msg.is_error_frame:
-            can_id |= CAN_ERR_FLAG
-        self._pack(self._buffer, self._offset + FRAME.size * (published % self.capacity),
-                   msg.timestamp, can_id, msg.dlc, 1 if msg.is_rx else 0, msg.data or b"")
-        self._published = published + 1
-        header[FRAMES_PUBLISHED] = published + 1
+    def rings(self, channels: tuple[str, ...], segment: SharedMemory, attach: bool):
+        """The header (int64 slots), the SampleRing and the FrameRing in `segment`."""
+        header = segment.buf[:8 * HEADER].cast("q")
+        rows = SampleRing(channels, self.row_capacity, segment.buf, self.rows_offset, attach)
+        frames = FrameRing(self.frame_capacity, segment.buf, self.frames_offset, attach)
+        return header, rows, frames
 
 
 class Writer:
@@ -220,16 +189,14 @@ class Recorder:
     def __init__(self, channels: tuple[str, ...], row_capacity: int, frame_capacity: int,
                  rrd: Path | None, can_log: Path | None, can_channel: str, recording_id: str,
                  spawn: bool = False, connect: str | None = None, log_path: Path | None = None):
-        shm_dir = "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
-        self.path = Path(shm_dir) / f"elsd-recorder-{os.getpid()}-{time.monotonic_ns()}"
-        self.layout = Layout(len(channels), row_capacity if rrd else 1, frame_capacity if can_log else 1)
-        self._buffer, self._header, rows = self.layout.map(self.path, create=True)
-        rows[:] = np.nan                  # fault every page in now, not on the hot path
-        self._buffer[self.layout.frames_offset:] = bytes(self.layout.size - self.layout.frames_offset)
-        self.ring = RowRing(self._header, rows) if rrd else None
-        self.canlog = FrameRing(self._header, self._buffer, self.layout.frames_offset,
-                                self.layout.frame_capacity) if can_log else None
-        common = ["--shm", str(self.path), "--channels", ",".join(channels),
+        self.layout = Layout(len(channels), row_capacity if rrd else 2, frame_capacity if can_log else 2)
+        self._segment = open_segment(f"elsd-recorder-{os.getpid()}-{time.monotonic_ns()}",
+                                     self.layout.size)
+        self.path = SHM_DIR / self._segment.name
+        self._header, self._rows, self._frames = self.layout.rings(channels, self._segment, attach=False)
+        self.ring = self._rows if rrd else None
+        self.canlog = self._frames if can_log else None
+        common = ["--shm", self._segment.name, "--channels", ",".join(channels),
                   "--rows", str(self.layout.row_capacity), "--frames", str(self.layout.frame_capacity)]
         module = [sys.executable, "-m", "elsd.daemon.recorder"]
         self.writers: dict[str, Writer] = {}
@@ -246,6 +213,7 @@ class Recorder:
                             "--can-channel", can_channel], can_log, log_path)
         self._closed = False
         self._final_header = None
+        self._final_rings = None
 
     def wait_ready(self, timeout_s: float) -> list[str]:
         """Wait until each child has its writer open (its imports done, its file created) or has
@@ -298,12 +266,12 @@ class Recorder:
         in the file (written and flushed) and the difference, lost (dropped rows and frames
         included); `complete`, and the drops at the daemon's side of the rings."""
         h = self._header if self._header is not None else self._final_header
+        rings = self._final_rings or self._ring_counts()
         out: dict = {}
         for kind, writer in self.writers.items():
             unit = UNITS[kind]
-            published, dropped, saved = (
-                (h[ROWS_PUBLISHED], h[ROWS_DROPPED], h[ROWS_WRITTEN]) if kind == "telemetry"
-                else (h[FRAMES_PUBLISHED], h[FRAMES_DROPPED], h[FRAMES_WRITTEN]))
+            (published, dropped), saved = ((rings["rows"], h[ROWS_WRITTEN]) if kind == "telemetry"
+                                           else (rings["frames"], h[FRAMES_WRITTEN]))
             offered = published + dropped
             # while the child runs, what is in flight is not lost: only the drops are
             lost = dropped if writer.state == "running" else offered - saved
@@ -313,8 +281,12 @@ class Recorder:
                          f"{unit}_offered": int(offered), f"{unit}_saved": int(saved),
                          f"{unit}_lost": int(lost), "death": writer.death,
                          **(writer.counters or {})}
-        out["dropped_at_daemon"] = {"rows": int(h[ROWS_DROPPED]), "frames": int(h[FRAMES_DROPPED])}
+        out["dropped_at_daemon"] = {"rows": rings["rows"][1], "frames": rings["frames"][1]}
         return out
+
+    def _ring_counts(self) -> dict:
+        return {"rows": (self._rows.published, self._rows.dropped),
+                "frames": (self._frames.published, self._frames.dropped)}
 
     def complete_files(self) -> set[str]:
         """The writers whose file exists and is complete (or, while running, is being written)."""
@@ -349,20 +321,22 @@ class Recorder:
                 writer.died(exit_reason(writer.process.returncode, report), cycle)
                 dead.append(writer)
         self._closed = True
-        self._final_header = self._header.copy()
+        self._final_header = tuple(self._header)
+        self._final_rings = self._ring_counts()
         self.ring = self.canlog = None
+        self._header.release()
         self._header = None
-        with contextlib.suppress(BufferError):
-            self._buffer.close()
-        with contextlib.suppress(FileNotFoundError):
-            self.path.unlink()
+        self._rows.detach()        # the loop may still hold the row ring: it goes on privately
+        self._frames.detach()
+        remove_segment(self._segment)
         return dead
 
 
-def _open_shared(args) -> tuple:
+def _attach(args) -> tuple:
+    """The child's view of the daemon's segment: (segment, header, SampleRing, FrameRing)."""
     channels = tuple(args.channels.split(","))
-    layout = Layout(len(channels), args.rows, args.frames)
-    return (channels, layout, *layout.map(args.shm, create=False))
+    segment = open_segment(args.shm)
+    return (segment, *Layout(len(channels), args.rows, args.frames).rings(channels, segment, attach=True))
 
 
 def _serve(drain, on_line=None) -> None:
@@ -388,79 +362,60 @@ def _serve(drain, on_line=None) -> None:
 
 
 def telemetry_main(args) -> dict:
-    from elsd.telemetry import SampleRing, Telemetry   # rerun: in this child only
+    from elsd.telemetry import Telemetry               # rerun: in this child only
 
-    channels, layout, buffer, header, rows = _open_shared(args)
-    local = SampleRing(channels, args.rows)
-    telemetry = Telemetry(local, args.rrd, recording_id=args.recording_id, spawn=args.spawn,
-                          connect=args.connect)
+    segment, header, rows, frames = _attach(args)
+    telemetry = Telemetry(rows, args.rrd, recording_id=args.recording_id, spawn=args.spawn,
+                          connect=args.connect)        # its thread drains the shared ring
     header[TELEMETRY_READY] = 1
-    done = int(header[ROWS_CONSUMED])
 
-    def drain() -> bool:
-        nonlocal done
-        up = int(header[ROWS_PUBLISHED])
-        while done < up:
-            if not local.push(rows[done % args.rows]):
-                break               # the telemetry thread is behind: retry on the next poll
-            done += 1
-        header[ROWS_CONSUMED] = done
+    def publish_written() -> bool:
         header[ROWS_WRITTEN] = telemetry.samples_flushed
-        return done == int(header[ROWS_PUBLISHED])
+        return True                 # what is left in the ring, close() drains
 
     def post(line: str) -> None:
         with contextlib.suppress(ValueError, KeyError):
             event = json.loads(line)
             telemetry.post_event(event["text"], event["level"], cycle=event["cycle"], t_s=event["t_s"])
 
-    _serve(drain, post)
+    _serve(publish_written, post)
     telemetry.close()
     header[ROWS_WRITTEN] = telemetry.samples_flushed
-    stats = telemetry.stats() | {"samples_dropped": int(header[ROWS_DROPPED]) + local.dropped}
-    _release(args.shm, buffer, header, rows)
+    stats = telemetry.stats()
+    _release(segment, header, rows, frames)
     return stats
 
 
 def can_log_main(args) -> dict:
     from elsd.canlog import CanLog                     # python-can only: no rerun here
 
-    _, layout, buffer, header, rows = _open_shared(args)
+    segment, header, rows, frames = _attach(args)
     canlog = CanLog(args.can_log, channel=args.can_channel)
     header[CAN_LOG_READY] = 1
-    done = int(header[FRAMES_CONSUMED])
 
     def drain() -> bool:
-        nonlocal done
-        up = int(header[FRAMES_PUBLISHED])
-        while done < up:
-            stamp, can_id, dlc, rx, data = FRAME.unpack_from(
-                buffer, layout.frames_offset + FRAME.size * (done % args.frames))
-            remote = bool(can_id & CAN_RTR_FLAG)
-            canlog.record(can.Message(
-                timestamp=stamp, arbitration_id=can_id & 0x1FFFFFFF,
-                is_extended_id=bool(can_id & CAN_EFF_FLAG), is_remote_frame=remote,
-                is_error_frame=bool(can_id & CAN_ERR_FLAG), dlc=dlc,
-                data=None if remote else data[:dlc], is_rx=bool(rx), check=False))
-            done += 1
-        header[FRAMES_CONSUMED] = done
+        for msg in frames.drain():
+            canlog.record(msg)
         header[FRAMES_WRITTEN] = canlog.frames_flushed
-        return done == int(header[FRAMES_PUBLISHED])
+        return frames.consumed == frames.published
 
     _serve(drain)
     canlog.close()
     header[FRAMES_WRITTEN] = canlog.frames_flushed
-    stats = canlog.stats() | {"frames_dropped": int(header[FRAMES_DROPPED]) + canlog.frames_dropped}
-    _release(args.shm, buffer, header, rows)
+    stats = canlog.stats() | {"frames_dropped": frames.dropped + canlog.frames_dropped}
+    _release(segment, header, rows, frames)
     return stats
 
 
-def _release(shm: Path, buffer, header, rows) -> None:
-    del header, rows
-    with contextlib.suppress(BufferError):
-        buffer.close()
-    if os.getppid() != DAEMON_PID:     # the daemon died (SIGKILL), so it cannot remove it
-        with contextlib.suppress(FileNotFoundError):
-            shm.unlink()
+def _release(segment: SharedMemory, header, rows: SampleRing, frames: FrameRing) -> None:
+    """Let go of the segment; remove it if the daemon died (SIGKILL), since it cannot."""
+    header.release()
+    rows.detach()
+    frames.detach()
+    if os.getppid() != DAEMON_PID:
+        remove_segment(segment)
+    else:
+        segment.close()
 
 
 DAEMON_PID = os.getppid()   # in a child: the daemon that started it
@@ -471,7 +426,7 @@ def child_main(argv: list[str] | None = None) -> int:
     last line on stdout: the counters, or {"failure": ...} (with the traceback on stderr)."""
     parser = argparse.ArgumentParser(description="elsd run's recorder (started by the daemon)")
     parser.add_argument("kind", choices=("telemetry", "can-log"))
-    parser.add_argument("--shm", type=Path, required=True)
+    parser.add_argument("--shm", required=True, help="the shared memory segment's name")
     parser.add_argument("--channels", required=True)
     parser.add_argument("--rows", type=int, required=True)
     parser.add_argument("--frames", type=int, required=True)
@@ -486,10 +441,19 @@ def child_main(argv: list[str] | None = None) -> int:
         stats = telemetry_main(args) if args.kind == "telemetry" else can_log_main(args)
     except Exception as exc:
         traceback.print_exc()
-        print(json.dumps({"failure": f"{type(exc).__name__}: {exc}"}), flush=True)
+        _last_line({"failure": f"{type(exc).__name__}: {exc}"})
         return 1
-    print(json.dumps(stats), flush=True)
+    _last_line(stats)
     return 0
+
+
+def _last_line(report: dict) -> None:
+    try:
+        print(json.dumps(report), flush=True)
+    except BrokenPipeError:
+        # the daemon died (its end of the pipe is closed): nobody reads the report; stdout to
+        # /dev/null, so that the flush at exit does not fail again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
 
 
 if __name__ == "__main__":
