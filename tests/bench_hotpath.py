@@ -16,16 +16,14 @@ import argparse
 import os
 import platform
 import socket
-import tempfile
 import time
-from pathlib import Path
 
 import can
 
 from elsd.bus.unixbus import RECORD, UnixSocketBus
-from elsd.daemon import recorder
 from elsd.daemon.drive import ElsCanDrive, Measurement
 from elsd.protocol import Transmitter
+from elsd.rings import FrameRing
 
 ANSWERS = (
     ("TORQUE", {"T_S": 10.0, "SENSOR_FAULT": 0, "OVERRANGE": 0}),
@@ -59,34 +57,31 @@ def main() -> None:
     nodes, daemon_end = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
     nodes.setblocking(False)
     bus = PairBus(daemon_end)
-    layout = recorder.Layout(channels=12, row_capacity=1024, frame_capacity=1 << 16)
-    with tempfile.TemporaryDirectory() as folder:
-        buffer, header, _ = layout.map(Path(folder) / "ring", create=True)   # unmapped at exit
-        ring = recorder.FrameRing(header, buffer, layout.frames_offset, layout.frame_capacity)
-        drive = ElsCanDrive(bus, recorder=ring.record, spin=True)
-        tx = Transmitter()
-        m = Measurement()
-        read_ns, sync_ns = [], []
-        for k in range(args.periods):
-            header[recorder.FRAMES_CONSUMED] = header[recorder.FRAMES_PUBLISHED]   # the child's part
-            for name, signals in ANSWERS:
-                msg = tx.encode(name, signals | {"COUNTER": k & 0x0F})
-                nodes.send(RECORD.pack(msg.arbitration_id, msg.dlc, 0, 0, 0, bytes(msg.data), 0.0))
-            t0 = time.perf_counter_ns()
-            idle = drive.read(m, k, 0)
-            read_ns.append(time.perf_counter_ns() - t0 - idle)
-            if not m.answered(k):
-                raise SystemExit(f"period {k}: the answers were not all taken")
-            drive.actuator_command(k + 1, 0.1, 0.0, True)
-            drive.prepare_sync(k + 1, 1.0, True, False)
-            t0 = time.perf_counter_ns()
-            drive.sync(k + 1, 1.0, True, False)
-            sync_ns.append(time.perf_counter_ns() - t0)
-            while True:                               # the nodes take ACT_CMD and SYNC
-                try:
-                    nodes.recv(64)
-                except BlockingIOError:
-                    break
+    ring = FrameRing(1 << 16)      # the CAN-log ring's code, in a private buffer
+    drive = ElsCanDrive(bus, recorder=ring.record, spin=True)
+    tx = Transmitter()
+    m = Measurement()
+    read_ns, sync_ns = [], []
+    for k in range(args.periods):
+        ring.drain()                                          # the child's part
+        for name, signals in ANSWERS:
+            msg = tx.encode(name, signals | {"COUNTER": k & 0x0F})
+            nodes.send(RECORD.pack(msg.arbitration_id, msg.dlc, 0, 0, 0, bytes(msg.data), 0.0))
+        t0 = time.perf_counter_ns()
+        idle = drive.read(m, k, 0)
+        read_ns.append(time.perf_counter_ns() - t0 - idle)
+        if not m.answered(k):
+            raise SystemExit(f"period {k}: the answers were not all taken")
+        drive.actuator_command(k + 1, 0.1, 0.0, True)
+        drive.prepare_sync(k + 1, 1.0, True, False)
+        t0 = time.perf_counter_ns()
+        drive.sync(k + 1, 1.0, True, False)
+        sync_ns.append(time.perf_counter_ns() - t0)
+        while True:                               # the nodes take ACT_CMD and SYNC
+            try:
+                nodes.recv(64)
+            except BlockingIOError:
+                break
     bus.shutdown()
     nodes.close()
     print(f"read, 3 answers:   {percentiles(read_ns)}")

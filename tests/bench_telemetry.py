@@ -72,23 +72,23 @@ def bench_push(n: int) -> np.ndarray:
 
 
 def bench_shared_push(n: int) -> np.ndarray:
-    """The daemon loop's publish: push into the recorder's shared-memory row ring (what the
-    recorder child consumes is marked consumed here, untimed)."""
-    layout = recorder.Layout(len(ROW_FIELDS), 4096, 1)
-    with tempfile.TemporaryDirectory() as folder:
-        buffer, header, rows = layout.map(Path(folder) / "ring", create=True)
-        rows[:] = np.nan
-        ring = recorder.RowRing(header, rows)
-        row = np.arange(len(ROW_FIELDS), dtype=np.float64)
-        clock = time.perf_counter_ns
-        out = np.empty(n, dtype=np.int64)
-        with gc_suspended():
-            for i in range(n):
-                if i % 2048 == 0:
-                    header[recorder.ROWS_CONSUMED] = header[recorder.ROWS_PUBLISHED]
-                t0 = clock()
-                ring.push(row)
-                out[i] = clock() - t0
+    """The daemon loop's publish: push into the SampleRing in the recorder's shared memory
+    segment (what the recorder child consumes is drained here, untimed)."""
+    size = SampleRing.nbytes(len(ROW_FIELDS), 4096)
+    segment = recorder.open_segment(f"elsd-bench-{os.getpid()}-{time.monotonic_ns()}", size)
+    ring = SampleRing(ROW_FIELDS, 4096, segment.buf)
+    row = np.arange(len(ROW_FIELDS), dtype=np.float64)
+    clock = time.perf_counter_ns
+    out = np.empty(n, dtype=np.int64)
+    with gc_suspended():
+        for i in range(n):
+            if i % 2048 == 0:
+                ring.drain()                # untimed: keep the ring from filling
+            t0 = clock()
+            ring.push(row)
+            out[i] = clock() - t0
+    ring.detach()
+    recorder.remove_segment(segment)
     return out
 
 
