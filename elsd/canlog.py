@@ -6,8 +6,10 @@ that python-can (`can.LogReader`, `python -m can.player`) and can-utils (`canpla
 `log2asc`) read. The trailing R/T is the direction (python-can's `is_rx`); can-utils 2020.11
 `log2asc` turns it into Rx/Tx and `canplayer` ignores it.
 
-The loop hands frames over with `CanLog.record` (a deque append, ~0.02 µs); a writer thread
-formats them with python-can's `CanutilsLogWriter` and writes them every FLUSH_PERIOD_S.
+Frames are handed over with `CanLog.record` (a deque append); a writer thread formats them
+with python-can's `CanutilsLogWriter` and writes them every FLUSH_PERIOD_S. In the daemon the
+CAN log's recorder child records what it drains from the loop's shared FrameRing
+(elsd/daemon/recorder.py); what these cost: docs/performance.md.
 """
 from __future__ import annotations
 

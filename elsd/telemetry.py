@@ -1,36 +1,26 @@
-"""Telemetry off the hot path: a preallocated ring of float64 rows that the control loop writes,
-and a thread that drains it every 50 ms into a rerun recording — always an .rrd file (in 1 s
-batches), and optionally a live viewer (every drain).
+"""Telemetry: a thread that drains a SampleRing (elsd/rings.py) every DRAIN_PERIOD_S into a rerun
+recording — always an .rrd file (in FILE_BATCH_S batches), and optionally a live viewer (every
+drain). In the daemon the ring is the shared one the loop pushes into and this runs in the
+telemetry recorder child (elsd/daemon/recorder.py); the loop itself never calls rerun.
 
-The loop touches only `SampleRing.push` (one row copy and one int store, never a wait) and, for
-rare events, `Telemetry.post_event` (a deque append). Everything that can be slow — encoding,
-disk, a viewer — happens on other threads.
+How the data reach rerun: each batch is sent with `send_columns`, one call per channel,
+indexed by two timelines, `cycle` (sequence: the loop cycle) and `time` (duration: the row's
+`t_s`); the GIL is handed over between the calls. Events (state transitions) go to a text log
+entity, `events`, in the same batches.
 
-Rerun 0.41 facts the design rests on (measured on the 2-core development machine, 2026-12-13;
-tests/bench_telemetry.py):
+The file and the viewer get separate `RecordingStream`s with one recording id. A tee of sinks
+on one stream is unsafe for the file when the viewer is not there: with the gRPC peer refusing
+or not answering, finalizing the tee blocks (for 5 s or for good) and leaves the .rrd without
+its footer; once the SDK's queues are full `send_columns` blocks; and rerun's atexit shutdown
+waits on the gRPC flush, so the process does not exit (rerun-io/rerun#12620). So the file
+stream is fed by the telemetry thread and the viewer stream lives on its own thread, fed
+through a bounded queue that drops the oldest batches when the viewer is slow; nothing waits
+on that thread longer than VIEWER_CLOSE_WAIT_S.
 
-- `rr.log(path, rr.Scalars(x))` costs ~33 µs, so the loop never calls rerun; the telemetry
-  thread sends each drained batch with `send_columns`, one call per channel, indexed by two
-  timelines: `cycle` (sequence: the loop cycle) and `time` (duration: the row's `t_s`). A
-  call costs ~0.1-0.2 ms whatever its length up to a few hundred rows, so a 50 ms batch of 10
-  channels takes ~1-2 ms; one `send_record_batch` of all channels costs the same. In the .rrd
-  a sample takes ~50 bytes in 50-row chunks (1 kHz), ~31 in 250-row chunks (5 kHz).
-- A tee of sinks on one stream (`RecordingStream.set_sinks(rr.FileSink(..), rr.GrpcSink(..))`)
-  is unsafe for the file when the viewer is not there: with the gRPC peer refusing or not
-  answering, finalizing the tee (disconnect, `finalize_deferred_sinks`) blocks for 5 s or
-  indefinitely and the .rrd is left without its footer (`rerun rrd verify`: "Missing RRD
-  footer"); once the SDK's bounded queues are full (a few minutes of data) `send_columns`
-  blocks; and rerun's atexit shutdown waits on the gRPC flush, so the process does not exit
-  (rerun-io/rerun#12620). So the file and the viewer get separate `RecordingStream`s with one
-  recording id: the file stream is fed by the telemetry thread; the viewer stream lives on its
-  own thread, fed through a bounded queue that drops the oldest batches when the viewer is
-  slow. The viewer thread may block for good; nothing waits on it longer than
-  `VIEWER_CLOSE_WAIT_S`.
-- A recording stream's memory grows with the number of chunks it has written, more than with
-  their size (rerun-io/rerun#12623, open): at 1 kHz, one `send_columns` per channel every
-  50 ms drain grew the process by 66.5 kB/s, in 1 s batches by 10.0 kB/s
-  (tests/bench_rrd_memory.py, 2026-12-13). So the file gets the drained rows every
-  FILE_BATCH_S; the live viewer still gets every drain.
+The file gets the drained rows every FILE_BATCH_S, not every drain, because a recording
+stream's memory grows with the number of chunks it has written more than with their size
+(rerun-io/rerun#12623). What each of these costs: docs/performance.md, "Codec, transports,
+telemetry".
 """
 from __future__ import annotations
 
@@ -194,9 +184,8 @@ class _LiveViewer:
 class Telemetry:
     """Drains a SampleRing every DRAIN_PERIOD_S on a background thread into a rerun recording:
     the .rrd file at `path` always (what was drained, every `file_batch_s`), and a live viewer,
-    every drain, if `spawn` (start one, if the `rerun`
-    binary is on PATH) or `connect` (a viewer's address, e.g.
-    "rerun+http://127.0.0.1:9876/proxy") is set. Neither a missing nor a stalled viewer can
+    every drain, if `spawn` (start one, if the `rerun` binary is on PATH) or `connect` (a
+    viewer's address, e.g. "rerun+http://127.0.0.1:9876/proxy") is set. Neither a missing nor a stalled viewer can
     hold up the ring, the file or `close()` for more than VIEWER_CLOSE_WAIT_S.
 
     Entities: loop/<channel> (Scalars) for every ring channel but `cycle` and `t_s`, which are
@@ -204,11 +193,11 @@ class Telemetry:
 
     Use as a context manager, or call `close()` on every exit path (orderly and fault).
 
-    Threads and the GIL: create it before the loop thread goes real-time (threads inherit
-    their creator's scheduling policy and CPU affinity). Its thread shares the GIL with the
-    loop: a batch takes ~1-2 ms of GIL time, handed back after each ~0.1-0.2 ms send_columns
-    call; what that costs the loop's wake-up is measured by tests/bench_telemetry.py
-    (section 3). The daemon runs it in a recorder process of its own (elsd/daemon/recorder.py).
+    Threads and the GIL: in one process with a real-time loop, create it before the loop
+    thread goes real-time (threads inherit their creator's scheduling policy and CPU affinity);
+    its thread shares the GIL with the loop for milliseconds per batch (tests/bench_telemetry.py
+    measures what that costs the loop's wake-up), which is why the daemon runs it in a
+    recorder process of its own (elsd/daemon/recorder.py).
     """
 
     def __init__(self, ring: SampleRing, path: str | Path, *, recording_id: str,
