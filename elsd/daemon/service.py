@@ -521,8 +521,8 @@ class BusUnavailable(RuntimeError):
 
 RECORDER_READY_S = 120.0   # the loop starts once the recorders have their files open (or died):
                            # seconds on the host, up to a minute to import rerun in the TCG guest
-RING_S = 2.0               # the shared rings hold this long of rows and frames (the recorder
-                           # drains them every 10 ms)
+RING_S = 2.0               # the shared rings hold this long of rows and frames (the recorders
+                           # drain them every 50 ms and 10 ms)
 MIN_FRAME_BITS = 50        # shortest classic frame: 47 bits with no data and no stuffing, + 3 IFS
 
 
