@@ -339,10 +339,11 @@ def _attach(args) -> tuple:
     return (segment, *Layout(len(channels), args.rows, args.frames).rings(channels, segment, attach=True))
 
 
-def _serve(drain, on_line=None) -> None:
-    """The child's life: every POLL_S, drain() copies the new entries out of the shared ring
-    (True: none left); each line on stdin goes to on_line. At the end of stdin (the daemon
-    closed it, or died) one last drain of everything, and back to the caller, who finalizes."""
+def _serve(poll, on_line=None) -> None:
+    """The child's life: every POLL_S, poll() publishes the child's counters (and drains the
+    ring, if the child drains it itself; True: nothing left in it); each line on stdin goes to
+    on_line. At the end of stdin (the daemon closed it, or died) polls until nothing is left,
+    and back to the caller, who finalizes."""
     import threading
 
     stdin_closed = threading.Event()
@@ -356,7 +357,7 @@ def _serve(drain, on_line=None) -> None:
     threading.Thread(target=read_stdin, daemon=True).start()
     while True:
         stopping = stdin_closed.is_set()
-        if drain() and stopping:
+        if poll() and stopping:
             return
         time.sleep(POLL_S)
 
