@@ -14,7 +14,7 @@ copies the entries below it, then writes `consumed`; the producer never writes a
 full barrier; a counter store is one memoryview item store). Between processes x86-64 keeps it
 (stores are not reordered with stores, loads not with loads); a weakly ordered CPU could let
 the consumer see an entry a moment before it is complete, which would garble one sample or log
-line, never the loop. Neither holds on a free-threaded build without the x86-64 argument.
+line, never the loop. On a free-threaded build the in-process case rests on x86-64 too.
 
 A full ring drops the new entry and counts it: the producer never waits.
 """
