@@ -88,17 +88,20 @@ def test_an_orderly_close_removes_the_segment_and_the_daemon_exits_without_warni
 
 
 def test_no_resource_tracker_runs_and_a_dead_child_leaves_the_segment_to_the_daemon(tmp_path):
+    before = set(own_children())            # other tests' processes may still be about
     rec = Recorder(ROW_FIELDS, 100, 100, rrd=None, can_log=tmp_path / "can.log", can_channel="vcan0",
                    recording_id="shm", log_path=tmp_path / "recorder.log")
-    assert rec.wait_ready(60) == []
-    child = rec.writers["can_log"].process.pid
-    assert own_children() == [child], "the recorder child and no resource tracker"
-    rec.canlog.record(can.Message(timestamp=1.0, arbitration_id=0x20, data=b"\x01", is_rx=False))
-    os.kill(child, signal.SIGKILL)
-    rec.writers["can_log"].process.wait()
-    assert rec.path.exists(), "a child's exit does not remove the daemon's segment"
-    rec.canlog.record(can.Message(timestamp=2.0, arbitration_id=0x20, data=b"\x02", is_rx=False))
-    rec.close()
+    try:
+        assert rec.wait_ready(60) == []
+        child = rec.writers["can_log"].process.pid
+        assert sorted(set(own_children()) - before) == [child], "the recorder child and no resource tracker"
+        rec.canlog.record(can.Message(timestamp=1.0, arbitration_id=0x20, data=b"\x01", is_rx=False))
+        os.kill(child, signal.SIGKILL)
+        rec.writers["can_log"].process.wait()
+        assert rec.path.exists(), "a child's exit does not remove the daemon's segment"
+        rec.canlog.record(can.Message(timestamp=2.0, arbitration_id=0x20, data=b"\x02", is_rx=False))
+    finally:
+        rec.close()
     assert not rec.path.exists()
     assert rec.stats()["can_log"]["frames_offered"] == 2
 
