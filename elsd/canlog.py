@@ -6,21 +6,22 @@ that python-can (`can.LogReader`, `python -m can.player`) and can-utils (`canpla
 `log2asc`) read. The trailing R/T is the direction (python-can's `is_rx`); can-utils 2020.11
 `log2asc` turns it into Rx/Tx and `canplayer` ignores it.
 
-Frames are handed over with `CanLog.record` (a deque append); a writer thread formats them
-with python-can's `CanutilsLogWriter` and writes them every FLUSH_PERIOD_S. In the daemon the
-CAN log's recorder child records what it drains from the loop's shared FrameRing
-(elsd/daemon/recorder.py); what these cost: docs/performance.md.
+Frames are handed over through a FrameRing (elsd/rings.py): `CanLog.record` in one process, or
+the daemon's loop into the shared ring that the CAN log's recorder child gives to CanLog
+(elsd/daemon/recorder.py). A writer thread drains the ring every FLUSH_PERIOD_S, formats the
+frames with python-can's `CanutilsLogWriter` and writes them; what these cost:
+docs/performance.md.
 """
 from __future__ import annotations
 
-import copy
 import logging
 import threading
 import time
-from collections import deque
 from pathlib import Path
 
 import can
+
+from elsd.rings import FrameRing
 
 log = logging.getLogger("elsd.canlog")
 
@@ -32,31 +33,30 @@ CLOSE_WAIT_S = 10.0
 
 class CanLog:
     """candump -L log at `path`, every frame under the interface name `channel` (whatever
-    the bus calls itself: a unix-bus socket path is not an interface name).
+    the bus calls itself: a unix-bus socket path is not an interface name), drained from
+    `frames` (a FrameRing another process fills) or, without it, from a ring of `capacity`
+    frames that `record` fills.
 
-    `record` keeps a reference to the Message, so a recorded Message must not be changed
-    afterwards: python-can buses return a new Message from every recv, and ElsCanDrive encodes
-    a new one for every send. Its timestamp is written as is (python-can's writer repeats the
-    previous timestamp for a missing or decreasing one), and its direction is `is_rx`: a
-    frame we sent must carry is_rx=False.
+    A frame's timestamp is written as is (python-can's writer repeats the previous timestamp
+    for a missing or decreasing one), and its direction is `is_rx`: a frame we sent must carry
+    is_rx=False.
 
     Not lost: every frame recorded before close() is written, on an orderly stop or a fault,
-    unless the ring of CAPACITY_FRAMES unwritten frames overflows (then the new frame is
-    dropped and counted) or the file cannot be written (`error`).
+    unless the ring of unwritten frames overflows (then the new frame is dropped and counted)
+    or the file cannot be written (`error`).
     """
 
     def __init__(self, path: str | Path, channel: str = "can0",
-                 capacity: int = CAPACITY_FRAMES) -> None:
+                 capacity: int = CAPACITY_FRAMES, frames: FrameRing | None = None) -> None:
         if not channel or any(c.isspace() for c in channel):
             raise ValueError(f"CAN log: channel must be an interface name without spaces, "
                              f"got {channel!r}")
         self.path = Path(path)
         self.channel = channel
-        self.capacity = capacity
-        self._frames: deque[can.Message] = deque()
+        self.frames = frames if frames is not None else FrameRing(capacity)
         self.frames_written = 0         # writer thread only
         self.frames_flushed = 0         # of those, handed to the OS (flushed): in the file
-        self.frames_dropped = 0         # record()'s thread, then close()
+        self._not_written = 0           # recorded after close, or left by a write error
         self.error: str | None = None
         self._closed = False
         self._close_lock = threading.Lock()
@@ -65,14 +65,19 @@ class CanLog:
         self._thread = threading.Thread(target=self._run, name="elsd-canlog", daemon=True)
         self._thread.start()
 
+    @property
+    def frames_dropped(self) -> int:
+        """Frames not written: refused by the full ring, recorded after close, or not
+        written because of a write error."""
+        return self.frames.dropped + self._not_written
+
     def record(self, msg: can.Message) -> None:
-        """Queue a frame for the log. O(1), never blocks, allocates nothing (the deque grows
-        in blocks of 64 entries). Call it from one thread (the loop's read and write) so the
-        drop count is exact; the append itself is thread-safe."""
-        if self._closed or len(self._frames) >= self.capacity:
-            self.frames_dropped += 1
+        """Copy a frame into the ring. O(1), never blocks; call it from one thread (the
+        loop's read and write)."""
+        if self._closed:
+            self._not_written += 1
             return
-        self._frames.append(msg)
+        self.frames.record(msg)
 
     def _run(self) -> None:
         while not self._stop.wait(FLUSH_PERIOD_S):
@@ -82,20 +87,19 @@ class CanLog:
     def _write_pending(self) -> None:
         if self.error is not None:
             return
-        frames, writer = self._frames, self._writer
+        writer, batch, done = self._writer, self.frames.drain(), 0
         try:
-            while frames:
-                # A copy carries our interface name without touching the caller's Message.
-                msg = copy.copy(frames[0])
+            for msg in batch:
                 msg.channel = self.channel
                 writer.on_message_received(msg)
-                frames.popleft()
+                done += 1
                 self.frames_written += 1
                 if self.frames_written % YIELD_EVERY_FRAMES == 0:
                     time.sleep(0)
             writer.file.flush()
             self.frames_flushed = self.frames_written
         except (OSError, ValueError) as exc:
+            self._not_written += len(batch) - done
             self.error = f"{self.path}: {exc}"
             log.error("CAN log: cannot write %s (%s); further frames are counted as dropped",
                       self.path, exc)
@@ -112,10 +116,9 @@ class CanLog:
             log.error("CAN log: writer still busy after %.0f s; %s may miss its last frames",
                       CLOSE_WAIT_S, self.path)
             return
-        # Frames appended after the writer's last pass (a record() that raced close()), or
+        # Frames recorded after the writer's last pass (a record() that raced close()), or
         # left behind by a write error, are not in the file.
-        self.frames_dropped += len(self._frames)
-        self._frames.clear()
+        self._not_written += self.frames.published - self.frames.consumed
         try:
             self._writer.stop()
         except OSError as exc:

@@ -1,5 +1,5 @@
 """Single-producer / single-consumer rings that never block the producer: `SampleRing` (the
-loop's telemetry rows, float64) and `FrameRing` (CAN frames as fixed 24-byte records). Each
+loop's telemetry rows, float64) and `FrameRing` (CAN frames as fixed 80-byte records). Each
 lives in a buffer: a private one (producer and consumer threads of one process) or a shared
 memory segment (the daemon's loop and a recorder child, elsd/daemon/recorder.py), the same
 code either way. A ring's region starts with three int64 counters, then its entries:
@@ -132,14 +132,16 @@ class SampleRing(_Ring):
         self._rows = self._rows.copy()
 
 
-# timestamp f64, CAN ID with the SocketCAN EFF/RTR/ERR flags u32, DLC u8, is_rx u8, data 8 bytes
-FRAME = struct.Struct("<dIBB2x8s")
+# timestamp f64, CAN ID with the SocketCAN EFF/RTR/ERR flags u32, DLC u8, is_rx u8, CAN FD
+# flags u8 (FD, BRS, ESI), data 64 bytes (a CAN FD frame's most)
+FRAME = struct.Struct("<dIBBBx64s")
 CAN_EFF_FLAG, CAN_RTR_FLAG, CAN_ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
+FD, FD_BRS, FD_ESI = 1, 2, 4
 
 
 class FrameRing(_Ring):
-    """A ring of classic CAN frames (what the daemon sends and receives) for the CAN log. The
-    producer (the loop) calls `record`, the consumer (the CAN log's recorder) `drain`."""
+    """A ring of CAN frames (classic and FD) for the CAN log. The producer (the loop) calls
+    `record`, the consumer (the CAN log's writer thread) `drain`."""
 
     def __init__(self, capacity: int, buffer=None, offset: int = 0, attach: bool = False) -> None:
         super().__init__(capacity, buffer, offset, FRAME.size, attach)
@@ -167,8 +169,10 @@ class FrameRing(_Ring):
             can_id |= CAN_RTR_FLAG
         if msg.is_error_frame:
             can_id |= CAN_ERR_FLAG
+        fd = (FD if msg.is_fd else 0) | (FD_BRS if msg.bitrate_switch else 0) | (
+            FD_ESI if msg.error_state_indicator else 0)
         self._pack(self._records, self._offset + FRAME.size * (published % self.capacity),
-                   msg.timestamp, can_id, msg.dlc, 1 if msg.is_rx else 0, msg.data or b"")
+                   msg.timestamp, can_id, msg.dlc, 1 if msg.is_rx else 0, fd, msg.data or b"")
         counters[PUBLISHED] = published + 1
 
     def drain(self) -> list[can.Message]:
@@ -177,14 +181,16 @@ class FrameRing(_Ring):
         consumed, published = counters[CONSUMED], counters[PUBLISHED]
         frames = []
         for k in range(consumed, published):
-            stamp, can_id, dlc, rx, data = FRAME.unpack_from(
+            stamp, can_id, dlc, rx, fd, data = FRAME.unpack_from(
                 self._records, self._offset + FRAME.size * (k % self.capacity))
             remote = bool(can_id & CAN_RTR_FLAG)
             frames.append(can.Message(
                 timestamp=stamp, arbitration_id=can_id & 0x1FFFFFFF,
                 is_extended_id=bool(can_id & CAN_EFF_FLAG), is_remote_frame=remote,
                 is_error_frame=bool(can_id & CAN_ERR_FLAG), dlc=dlc,
-                data=None if remote else data[:dlc], is_rx=bool(rx), check=False))
+                data=None if remote else data[:dlc], is_rx=bool(rx), is_fd=bool(fd & FD),
+                bitrate_switch=bool(fd & FD_BRS), error_state_indicator=bool(fd & FD_ESI),
+                check=False))
         counters[CONSUMED] = published
         return frames
 

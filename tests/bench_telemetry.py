@@ -148,7 +148,7 @@ def bench_canlog_batch(frames_per_batch: int, batches: int, folder: Path) -> np.
     out = np.empty(batches, dtype=np.int64)
     for b in range(batches):
         for k in range(frames_per_batch):
-            canlog._frames.append(frame(b * frames_per_batch + k))
+            canlog.record(frame(b * frames_per_batch + k))
         t0 = time.perf_counter_ns()
         canlog._write_pending()
         out[b] = time.perf_counter_ns() - t0

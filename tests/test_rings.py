@@ -102,3 +102,12 @@ def test_a_ring_needs_two_entries():
 def test_rows_start_as_nan_so_every_page_is_written_before_the_loop_runs():
     ring = SampleRing(CHANNELS, 4, bytearray(SampleRing.nbytes(len(CHANNELS), 4)))
     assert np.isnan(ring._rows).all()
+
+
+def test_a_frame_ring_hands_a_can_fd_frame_over_with_its_flags_and_64_bytes():
+    ring = FrameRing(4)
+    sent = can.Message(timestamp=2.0, arbitration_id=0x456, is_extended_id=False, is_fd=True,
+                       bitrate_switch=True, error_state_indicator=True, data=bytes(range(64)), is_rx=False)
+    ring.record(sent)
+    [received] = ring.drain()
+    assert sent.equals(received, timestamp_delta=0.0) and received.error_state_indicator

@@ -9,10 +9,10 @@ loop pays is one row copy and one frame record per frame.
 
 The segment (multiprocessing.shared_memory, named elsd-recorder-<pid>-<ns>): a header of
 int64 slots written by the children (rows and frames written: in the file and flushed;
-telemetry and CAN log ready), then the SampleRing of rows, then the FrameRing of frames. The
-telemetry child hands the ring itself to Telemetry, whose thread drains it into rerun; the CAN
-log child drains its ring every POLL_S into the CanLog writer. A full ring drops the new entry
-and counts it: the loop never waits.
+telemetry and CAN log ready), then the SampleRing of rows, then the FrameRing of frames. Each
+child hands its ring itself to its writer (Telemetry, CanLog), whose thread drains it into the
+file: one ring per record, no copy in between. A full ring drops the new entry and counts it:
+the loop never waits.
 
 Who removes the segment: the daemon at close(); after a SIGKILLed daemon its last child. No
 resource tracker is involved (`open_segment`): it would unlink the segment at the exit of
@@ -44,7 +44,7 @@ from elsd.rings import FrameRing, SampleRing
 HEADER = 4     # int64: rows, frames written (in the file and flushed); telemetry, CAN log ready
 ROWS_WRITTEN, FRAMES_WRITTEN, TELEMETRY_READY, CAN_LOG_READY = range(HEADER)
 READY_SLOT = {"telemetry": TELEMETRY_READY, "can_log": CAN_LOG_READY}
-POLL_S = 0.01                   # the children publish their counters (and drain frames) this often
+POLL_S = 0.01                   # the children publish what their files hold this often
 CLOSE_TIMEOUT_S = 30.0
 SHM_DIR = Path("/dev/shm")      # where Linux shows a POSIX shared memory segment
 
@@ -339,11 +339,10 @@ def _attach(args) -> tuple:
     return (segment, *Layout(len(channels), args.rows, args.frames).rings(channels, segment, attach=True))
 
 
-def _serve(poll, on_line=None) -> None:
-    """The child's life: every POLL_S, poll() publishes the child's counters (and drains the
-    ring, if the child drains it itself; True: nothing left in it); each line on stdin goes to
-    on_line. At the end of stdin (the daemon closed it, or died) polls until nothing is left,
-    and back to the caller, who finalizes."""
+def _serve(publish_written, on_line=None) -> None:
+    """The child's life: every POLL_S, publish_written() puts the count of what the file holds
+    into the header; each line on stdin goes to on_line. At the end of stdin (the daemon closed
+    it, or died) back to the caller, who drains the rest and finalizes."""
     import threading
 
     stdin_closed = threading.Event()
@@ -355,11 +354,8 @@ def _serve(poll, on_line=None) -> None:
         stdin_closed.set()
 
     threading.Thread(target=read_stdin, daemon=True).start()
-    while True:
-        stopping = stdin_closed.is_set()
-        if poll() and stopping:
-            return
-        time.sleep(POLL_S)
+    while not stdin_closed.wait(POLL_S):
+        publish_written()
 
 
 def telemetry_main(args) -> dict:
@@ -370,9 +366,8 @@ def telemetry_main(args) -> dict:
                           connect=args.connect)        # its thread drains the shared ring
     header[TELEMETRY_READY] = 1
 
-    def publish_written() -> bool:
+    def publish_written() -> None:
         header[ROWS_WRITTEN] = telemetry.samples_flushed
-        return True                 # what is left in the ring, close() drains
 
     def post(line: str) -> None:
         with contextlib.suppress(ValueError, KeyError):
@@ -391,19 +386,16 @@ def can_log_main(args) -> dict:
     from elsd.canlog import CanLog                     # python-can only: no rerun here
 
     segment, header, rows, frames = _attach(args)
-    canlog = CanLog(args.can_log, channel=args.can_channel)
+    canlog = CanLog(args.can_log, channel=args.can_channel, frames=frames)   # drains the shared ring
     header[CAN_LOG_READY] = 1
 
-    def drain() -> bool:
-        for msg in frames.drain():
-            canlog.record(msg)
+    def publish_written() -> None:
         header[FRAMES_WRITTEN] = canlog.frames_flushed
-        return frames.consumed == frames.published
 
-    _serve(drain)
+    _serve(publish_written)
     canlog.close()
     header[FRAMES_WRITTEN] = canlog.frames_flushed
-    stats = canlog.stats() | {"frames_dropped": frames.dropped + canlog.frames_dropped}
+    stats = canlog.stats()
     _release(segment, header, rows, frames)
     return stats
 
