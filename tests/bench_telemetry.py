@@ -8,7 +8,7 @@ and what a 1 kHz loop sees while both consumers run.
 1. Producer calls, timed one by one with perf_counter_ns (the timer's own cost is printed and
    included): SampleRing.push of the loop's 12-channel row (a private ring, and the shared-
    memory ring the daemon's loop publishes into, read by the recorder child), CanLog.record
-   of a frame.
+   of a frame and the loop's frame record into the shared frame ring.
 2. Consumer work per batch: one telemetry batch (drain + send_columns to an .rrd, 50 ms of
    rows at 1 kHz and at 5 kHz) and one CAN-log batch (100 ms of frames at 1 kHz, 5 per period).
 3. A 1 kHz loop (the daemon's clock: sleep, then spin the last 150 µs) pushing a row and
@@ -35,6 +35,7 @@ from elsd import telemetry
 from elsd.canlog import CanLog
 from elsd.daemon import recorder
 from elsd.daemon.loop import ROW_FIELDS
+from elsd.rings import FrameRing
 from elsd.rt import LoopStats, PeriodicClock, gc_suspended, prepare_realtime
 from elsd.telemetry import SampleRing, Telemetry
 
@@ -86,6 +87,28 @@ def bench_shared_push(n: int) -> np.ndarray:
                 ring.drain()                # untimed: keep the ring from filling
             t0 = clock()
             ring.push(row)
+            out[i] = clock() - t0
+    ring.detach()
+    recorder.remove_segment(segment)
+    return out
+
+
+def bench_shared_record(n: int) -> np.ndarray:
+    """The daemon loop's frame record: into the FrameRing in a shared memory segment, as the
+    CAN log's recorder child reads it (drained here, untimed)."""
+    segment = recorder.open_segment(f"elsd-bench-{os.getpid()}-{time.monotonic_ns()}",
+                                    FrameRing.nbytes(4096))
+    ring = FrameRing(4096, segment.buf)
+    frames = [frame(k) for k in range(FRAMES_PER_PERIOD)]
+    clock = time.perf_counter_ns
+    out = np.empty(n, dtype=np.int64)
+    with gc_suspended():
+        for i in range(n):
+            if i % 2048 == 0:
+                ring.drain()
+            msg = frames[i % FRAMES_PER_PERIOD]
+            t0 = clock()
+            ring.record(msg)
             out[i] = clock() - t0
     ring.detach()
     recorder.remove_segment(segment)
@@ -234,6 +257,7 @@ def main() -> None:
         print(f"   SampleRing.push      {percentiles_us(bench_push(args.calls))}")
         print(f"   shared ring push     {percentiles_us(bench_shared_push(args.calls))}")
         print(f"   CanLog.record        {percentiles_us(bench_record(args.calls, folder))}")
+        print(f"   shared frame record  {percentiles_us(bench_shared_record(args.calls))}")
 
         print("\n2. consumer work per batch")
         for rows, label in ((50, "1 kHz"), (250, "5 kHz")):
