@@ -43,8 +43,9 @@ def closed_loop_run(tmp_path: Path, bus: BusUnderTest, period: float, duration: 
     have their own tests): torque timeout 20 periods, the drive's CYCLE-gap limit 15. A run that
     a longer stall ended on a timeout is run again, up to HOST_STALL_ATTEMPTS times (stalls of
     the daemon of 20, 76 and 151 ms were seen in repeated runs here, with and without the CPU
-    latency request). In real time, a completed run that stepped on stale samples is run again
-    too: it is not the closed loop the offline engine computes.
+    latency request). A completed run that stepped on stale samples is run again too (in
+    lock-step as well: the emulator's answer can miss the window when the host stalls it): it
+    is not the closed loop the offline engine computes.
     """
     for attempt in range(HOST_STALL_ATTEMPTS):
         folder = tmp_path / f"attempt{attempt}"
@@ -61,7 +62,7 @@ def closed_loop_run(tmp_path: Path, bus: BusUnderTest, period: float, duration: 
         if status != 0 and ended_by_a_timeout(summary):
             print(f"\nattempt {attempt}: the run ended on a timeout ({summary['fault']['reason']}), "
                   f"a stall of the host here; again")
-        elif status == 0 and mode == "real-time" and stale_periods(summary):
+        elif status == 0 and stale_periods(summary):
             print(f"\nattempt {attempt}: {stale_periods(summary)} periods stepped on stale samples "
                   f"(answers late: a stall of the host), which moves the IAE; again")
         else:
