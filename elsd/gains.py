@@ -9,7 +9,6 @@ anything is returned or written.
 from __future__ import annotations
 
 import contextlib
-import math
 import numbers
 import os
 import re
@@ -24,7 +23,7 @@ import yaml
 from elsd.control import (
     COMPENSATIONS, CONTROLLERS, OBSERVERS, ControlOptions, DEFAULT_OBSERVER_BANDWIDTH_HZ, GainSpec,
 )
-from elsd.schema import ConfigError, quantity, read_yaml
+from elsd.schema import ConfigError, checked_keys, choice, quantity, read_yaml, text, typed_value
 
 SCHEMA = "els-gains/1"
 
@@ -204,15 +203,14 @@ def _parse(doc: object, where: str, expect_controller: str | None) -> GainFile:
         raise ConfigError(f"{where}: top level must be a mapping, got {type(doc).__name__}")
     if doc.get("schema") != SCHEMA:
         raise ConfigError(f"{where}: field 'schema' must be '{SCHEMA}', got {doc.get('schema')!r}")
-    _check_keys(where, doc, "", _REQUIRED_KEYS, _OPTIONAL_KEYS)
+    checked_keys(where, "", doc, _REQUIRED_KEYS, _OPTIONAL_KEYS)
 
-    controller = _choice(where, "controller", doc["controller"], tuple(CONTROLLER_GAINS))
+    controller = choice(where, "controller", doc["controller"], tuple(CONTROLLER_GAINS))
     if expect_controller is not None and controller != expect_controller:
         raise ConfigError(f"{where}: field 'controller' must be '{expect_controller}' here, "
                           f"got '{controller}'")
     specs = CONTROLLER_GAINS[controller]
-    block = _mapping(where, "gains", doc["gains"])
-    _check_keys(where, block, "gains.", tuple(spec.name for spec in specs))
+    block = checked_keys(where, "gains", doc["gains"], tuple(spec.name for spec in specs))
     gains = {}
     for spec in specs:
         field = f"gains.{spec.name}"
@@ -223,13 +221,12 @@ def _parse(doc: object, where: str, expect_controller: str | None) -> GainFile:
                               f"[{lower:g}, {upper:g}] {spec.unit}")
         gains[spec.name] = value
 
-    period_s = _real(where, "period_s", doc["period_s"])
+    period_s = typed_value(where, "period_s", "float", doc["period_s"], quote=True)
     if not period_s > 0.0:
         raise ConfigError(f"{where}: field 'period_s' must be > 0 s, got {period_s:g}")
-    cost = _mapping(where, "cost", doc["cost"])
-    _check_keys(where, cost, "cost.", ("metric", "value"))
-    cost_metric = _choice(where, "cost.metric", cost["metric"], COST_METRICS)
-    cost_value = _real(where, "cost.value", cost["value"])
+    cost = checked_keys(where, "cost", doc["cost"], ("metric", "value"))
+    cost_metric = choice(where, "cost.metric", cost["metric"], COST_METRICS)
+    cost_value = typed_value(where, "cost.value", "float", cost["value"], quote=True)
     if not cost_value >= 0.0:
         raise ConfigError(f"{where}: field 'cost.value' must be >= 0 (an integral of |e| or e^2), "
                           f"got {cost_value:g}")
@@ -243,16 +240,16 @@ def _parse(doc: object, where: str, expect_controller: str | None) -> GainFile:
     notes = doc.get("notes")
     if notes is not None and not isinstance(notes, str):
         raise ConfigError(f"{where}: field 'notes' must be a string, got {notes!r}")
-    scenario = _text(where, "scenario", doc["scenario"])
+    scenario = text(where, "scenario", doc["scenario"])
     robust = _robust(where, doc["robust"], scenario) if "robust" in doc else None
-    compensation = _choice(where, "compensation", doc.get("compensation", "none"), COMPENSATIONS)
-    observer = _choice(where, "observer", doc.get("observer", "none"), OBSERVERS)
+    compensation = choice(where, "compensation", doc.get("compensation", "none"), COMPENSATIONS)
+    observer = choice(where, "observer", doc.get("observer", "none"), OBSERVERS)
     bandwidth = doc.get("observer_bandwidth_hz")
     if bandwidth is not None:
         if observer != "eso":
             raise ConfigError(f"{where}: field 'observer_bandwidth_hz' is allowed only with "
                               f"'observer: eso', got observer {observer!r}")
-        bandwidth = _real(where, "observer_bandwidth_hz", bandwidth)
+        bandwidth = typed_value(where, "observer_bandwidth_hz", "float", bandwidth, quote=True)
         upper = OBSERVER_BANDWIDTH_MAX_PERIODS / period_s
         if not OBSERVER_BANDWIDTH_MIN_HZ <= bandwidth <= upper:
             raise ConfigError(f"{where}: field 'observer_bandwidth_hz' = {bandwidth:g} outside the "
@@ -267,8 +264,8 @@ def _parse(doc: object, where: str, expect_controller: str | None) -> GainFile:
         cost_value=cost_value,
         plant_params_sha256=digest,
         seed=None if seed is None else int(seed),
-        method=_choice(where, "method", doc["method"], METHODS),
-        package_version=_text(where, "package_version", doc["package_version"]),
+        method=choice(where, "method", doc["method"], METHODS),
+        package_version=text(where, "package_version", doc["package_version"]),
         created_utc=_utc_time(where, "created_utc", doc["created_utc"]),
         notes=notes,
         compensation=compensation,
@@ -279,9 +276,8 @@ def _parse(doc: object, where: str, expect_controller: str | None) -> GainFile:
 
 
 def _robust(where: str, value, scenario: str) -> RobustProvenance:
-    block = _mapping(where, "robust", value)
-    _check_keys(where, block, "robust.", _ROBUST_KEYS, ("executor",))
-    name = _text(where, "robust.set", block["set"])
+    block = checked_keys(where, "robust", value, _ROBUST_KEYS, ("executor",))
+    name = text(where, "robust.set", block["set"])
     if name != scenario:
         raise ConfigError(f"{where}: field 'robust.set' must equal field 'scenario' ({scenario!r}), got {name!r}")
     members = {}
@@ -289,54 +285,16 @@ def _robust(where: str, value, scenario: str) -> RobustProvenance:
         items = block[field]
         if not isinstance(items, list) or not items:
             raise ConfigError(f"{where}: field 'robust.{field}' must be a non-empty list of names, got {items!r}")
-        members[field] = tuple(_text(where, f"robust.{field}[{i}]", item) for i, item in enumerate(items))
-    margin = _real(where, "robust.k1_margin", block["k1_margin"])
+        members[field] = tuple(text(where, f"robust.{field}[{i}]", item) for i, item in enumerate(items))
+    margin = typed_value(where, "robust.k1_margin", "float", block["k1_margin"], quote=True)
     if not margin >= 1.0:
         raise ConfigError(f"{where}: field 'robust.k1_margin' must be >= 1, got {margin:g}")
     executor = block.get("executor")
     if executor is not None:
-        executor = _choice(where, "robust.executor", executor, EXECUTORS)
-    return RobustProvenance(set=name, risk=_choice(where, "robust.risk", block["risk"], RISK_MEASURES),
+        executor = choice(where, "robust.executor", executor, EXECUTORS)
+    return RobustProvenance(set=name, risk=choice(where, "robust.risk", block["risk"], RISK_MEASURES),
                             scenarios=members["scenarios"], corners=members["corners"], k1_margin=margin,
                             executor=executor)
-
-
-def _check_keys(where: str, block: dict, prefix: str, required: tuple[str, ...],
-                optional: tuple[str, ...] = ()) -> None:
-    allowed = required + optional
-    for key in block:
-        if key not in allowed:
-            raise ConfigError(f"{where}: unknown key '{prefix}{key}' (allowed: {', '.join(allowed)})")
-    for key in required:
-        if key not in block:
-            raise ConfigError(f"{where}: missing key '{prefix}{key}'")
-
-
-def _mapping(where: str, field: str, value) -> dict:
-    if not isinstance(value, dict):
-        raise ConfigError(f"{where}: field '{field}' must be a mapping, got {value!r}")
-    return value
-
-
-def _real(where: str, field: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ConfigError(f"{where}: field '{field}' must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ConfigError(f"{where}: field '{field}' must be finite, got {value}")
-    return value
-
-
-def _text(where: str, field: str, value) -> str:
-    if not isinstance(value, str) or not value:
-        raise ConfigError(f"{where}: field '{field}' must be a non-empty string, got {value!r}")
-    return value
-
-
-def _choice(where: str, field: str, value, allowed: tuple[str, ...]) -> str:
-    if not isinstance(value, str) or value not in allowed:
-        raise ConfigError(f"{where}: field '{field}' must be one of {', '.join(allowed)}, got {value!r}")
-    return value
 
 
 def _utc_time(where: str, field: str, value) -> str:

@@ -81,17 +81,23 @@ def read_mapping(file, where: str, what: str) -> dict:
 _KIND_NAMES = {"bool": "true or false", "int": "a whole number", "float": "a number", "str": "a string"}
 
 
-def typed_value(where: str, path: str, kind: str, value, unit: str = ""):
+def _field(path: str, quote: bool) -> str:
+    """How a message names a field: `field 'gains.Kp.value'` in the files whose entries are
+    quoted (gain, parameter files), `field drive.max_cycle_gap:` in the configurations."""
+    return f"field '{path}'" if quote else f"field {path}:"
+
+
+def typed_value(where: str, path: str, kind: str, value, unit: str = "", quote: bool = False):
     """Check one configuration value against its kind ("bool", "int", "float", "str"; a
     trailing "?" allows null) and return it normalized (float/int); ConfigError otherwise.
     YAML's booleans are not numbers, and a float must be finite. `unit`: the unit a number is
-    in, named when the value is not a number (`period_s: 1 ms` is refused, naming s)."""
+    in, named when the value is not a number (`period_s: 1 ms` is refused, naming s).
+    quote: name the field quoted (see _field)."""
+    name = _field(path, quote)
     nullable = kind.endswith("?")
     kind = kind.rstrip("?")
-    if value is None:
-        if nullable:
-            return None
-        raise ConfigError(f"{where}: field {path}: must not be null")
+    if value is None and nullable:
+        return None
     ok = {
         "bool": isinstance(value, bool),
         "int": isinstance(value, numbers.Integral) and not isinstance(value, bool),
@@ -100,14 +106,47 @@ def typed_value(where: str, path: str, kind: str, value, unit: str = ""):
     }[kind]
     if not ok:
         in_unit = f" (in {unit})" if unit else ""
-        raise ConfigError(f"{where}: field {path}: must be {_KIND_NAMES[kind]}{in_unit}"
+        raise ConfigError(f"{where}: {name} must be {_KIND_NAMES[kind]}{in_unit}"
                           f"{' or null' if nullable else ''}, got {value!r}")
     if kind == "float":
         value = float(value)
         if not math.isfinite(value):
-            raise ConfigError(f"{where}: field {path}: must be finite, got {value}")
+            raise ConfigError(f"{where}: {name} must be finite, got {value}")
     elif kind == "int":
         value = int(value)
+    return value
+
+
+def checked_keys(where: str, path: str, block, required: tuple[str, ...], optional: tuple[str, ...] = (),
+                 what: str = "", quote: bool = True) -> dict:
+    """A block of named entries (path "": the top level): a mapping, every key allowed, every
+    required key there; returned as given. what: how the mapping is described when it is not
+    one ("a mapping with value, unit")."""
+    if not isinstance(block, dict):
+        raise ConfigError(f"{where}: {_field(path, quote)} must be {what or 'a mapping'}, got {block!r}")
+    allowed = required + optional
+    prefix = f"{path}." if path else ""
+    for key in block:
+        if key not in allowed:
+            raise ConfigError(f"{where}: unknown key '{prefix}{key}' (allowed: {', '.join(allowed)})")
+    for key in required:
+        if key not in block:
+            raise ConfigError(f"{where}: missing key '{prefix}{key}'")
+    return block
+
+
+def choice(where: str, path: str, value, allowed: tuple[str, ...], quote: bool = True) -> str:
+    """A value that must be one of the names `allowed` (anything else, a bool too, is refused
+    naming them)."""
+    if not isinstance(value, str) or value not in allowed:
+        raise ConfigError(f"{where}: {_field(path, quote)} must be one of {', '.join(allowed)}, got {value!r}")
+    return value
+
+
+def text(where: str, path: str, value, quote: bool = True) -> str:
+    """A non-empty string."""
+    if not isinstance(value, str) or not value:
+        raise ConfigError(f"{where}: {_field(path, quote)} must be a non-empty string, got {value!r}")
     return value
 
 
@@ -122,23 +161,10 @@ def check_unit(where: str, path: str, written, unit: str) -> None:
 def quantity(where: str, path: str, entry, unit: str, extra_keys: tuple[str, ...] = ()) -> float:
     """A `{value: NUMBER, unit: TEXT, ...}` entry (a parameter, a gain): the keys checked, the
     unit checked against the field's, the value a finite number."""
-    allowed = ("value", "unit", *extra_keys)
-    if not isinstance(entry, dict):
-        raise ConfigError(f"{where}: field '{path}' must be a mapping with {', '.join(allowed)}, "
-                          f"got {entry!r}")
-    for key in entry:
-        if key not in allowed:
-            raise ConfigError(f"{where}: unknown key '{path}.{key}' (allowed: {', '.join(allowed)})")
-    if "value" not in entry:
-        raise ConfigError(f"{where}: missing key '{path}.value'")
+    checked_keys(where, path, entry, ("value",), ("unit", *extra_keys),
+                 what=f"a mapping with {', '.join(('value', 'unit', *extra_keys))}")
     check_unit(where, path, entry.get("unit"), unit)
-    value = entry["value"]
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ConfigError(f"{where}: field '{path}.value' must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ConfigError(f"{where}: field '{path}.value' must be finite, got {value}")
-    return value
+    return typed_value(where, f"{path}.value", "float", entry["value"], quote=True)
 
 
 class Field(NamedTuple):

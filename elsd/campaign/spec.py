@@ -23,7 +23,7 @@ from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
 from elsd.sim.corners import corners
 from elsd.scenario import SCENARIOS
 from plant_emulator.params import _SCHEMA as PARAM_SCHEMA
-from elsd.schema import ConfigError, read_yaml, typed_value
+from elsd.schema import ConfigError, checked_keys, choice, read_mapping, typed_value
 from plant_emulator.params import PlantParams, load_params
 
 SCHEMA = "els-campaign/1"
@@ -35,8 +35,8 @@ MAX_RUNS = 10**8
 # scenario), not the plant: it is not a campaign's uncertainty
 NOT_UNCERTAIN = ("rms", "f_low", "f_high", "seed")
 PARAM_BOUNDS = {name: (lo, hi) for _, name, _, lo, hi in PARAM_SCHEMA if name not in NOT_UNCERTAIN}
-_TOP = ("schema", "params", "period_s", "duration_s", "controllers", "scenarios", "delay_periods",
-        "plant", "batch_runs")
+_REQUIRED = ("schema", "controllers", "scenarios", "plant")
+_OPTIONAL = ("params", "period_s", "duration_s", "delay_periods", "batch_runs")
 
 
 @dataclass(frozen=True)
@@ -125,19 +125,11 @@ def load_spec(path: str | Path) -> CampaignSpec:
     """Read and validate a campaign spec; ConfigError naming the file, the field and the reason."""
     path = Path(path)
     where = str(path)
-    doc = read_yaml(path, where, "campaign spec")
-    if not isinstance(doc, dict):
-        raise ConfigError(f"{where}: top level must be a mapping, got {type(doc).__name__}")
+    doc = checked_keys(where, "", read_mapping(path, where, "campaign spec"), _REQUIRED, _OPTIONAL)
 
     def fail(field: str, problem: str):
         raise ConfigError(f"{where}: field {field}: {problem}")
 
-    for key in doc:
-        if key not in _TOP:
-            raise ConfigError(f"{where}: unknown key '{key}' (allowed: {', '.join(_TOP)})")
-    for key in ("schema", "controllers", "scenarios", "plant"):
-        if key not in doc:
-            raise ConfigError(f"{where}: missing key '{key}'")
     if doc["schema"] != SCHEMA:
         fail("schema", f"must be '{SCHEMA}', got {doc['schema']!r}")
     base = path.parent
@@ -206,18 +198,6 @@ def _list(where: str, field: str, value, kind: str) -> list:
     return [typed_value(where, f"{field}[{i}]", kind, v) for i, v in enumerate(value)]
 
 
-def _keys(where: str, field: str, block, required: tuple, optional: tuple = ()) -> dict:
-    if not isinstance(block, dict):
-        raise ConfigError(f"{where}: field {field}: must be a mapping, got {block!r}")
-    for key in block:
-        if key not in required + optional:
-            raise ConfigError(f"{where}: unknown key '{field}.{key}' (allowed: {', '.join(required + optional)})")
-    for key in required:
-        if key not in block:
-            raise ConfigError(f"{where}: missing key '{field}.{key}'")
-    return block
-
-
 def _controllers(where: str, base: Path, value, fail) -> tuple[ControllerEntry, ...]:
     from elsd.control import controller_spec
 
@@ -226,13 +206,11 @@ def _controllers(where: str, base: Path, value, fail) -> tuple[ControllerEntry, 
     out = []
     for i, item in enumerate(value):
         field = f"controllers[{i}]"
-        block = _keys(where, field, item, (), ("shipped", "gains", "label"))
+        block = checked_keys(where, field, item, (), ("shipped", "gains", "label"), quote=False)
         if ("shipped" in block) == ("gains" in block):
             fail(field, "needs exactly one of 'shipped' (a shipped gain file's name) or 'gains' (a path)")
         if "shipped" in block:
-            name = typed_value(where, f"{field}.shipped", "str", block["shipped"])
-            if name not in DEFAULT_GAIN_FILES:
-                fail(f"{field}.shipped", f"must be one of {', '.join(DEFAULT_GAIN_FILES)}, got {name!r}")
+            name = choice(where, f"{field}.shipped", block["shipped"], DEFAULT_GAIN_FILES, quote=False)
             file, label = default_gain_path(name), name
         else:
             file = _input(base, typed_value(where, f"{field}.gains", "str", block["gains"]))
@@ -262,7 +240,7 @@ def _parameter(where: str, field: str, name: str) -> tuple[float, float]:
 
 
 def _plant(where: str, value, params: PlantParams, fail) -> dict:
-    block = _keys(where, "plant", value, (), ("monte_carlo", "grid", "corners"))
+    block = checked_keys(where, "plant", value, (), ("monte_carlo", "grid", "corners"), quote=False)
     if len(block) != 1:
         fail("plant", "needs exactly one of monte_carlo, grid, corners")
     mode, body = next(iter(block.items()))
@@ -285,7 +263,7 @@ def _plant(where: str, value, params: PlantParams, fail) -> dict:
             axes.append((name, tuple(values)))
             samples *= len(values)
         return {"mode": "grid", "samples": samples, "seed": None, "grid": tuple(axes)}
-    body = _keys(where, "plant.monte_carlo", body, ("samples", "seed", "parameters"))
+    body = checked_keys(where, "plant.monte_carlo", body, ("samples", "seed", "parameters"), quote=False)
     samples = typed_value(where, "plant.monte_carlo.samples", "int", body["samples"])
     if not 1 <= samples <= MAX_RUNS:
         fail("plant.monte_carlo.samples", f"must be in [1, {MAX_RUNS}], got {samples}")
@@ -299,12 +277,11 @@ def _plant(where: str, value, params: PlantParams, fail) -> dict:
     for name, d in parameters.items():
         field = f"plant.monte_carlo.parameters.{name}"
         lo, hi = _parameter(where, field, name)
-        d = _keys(where, field, d, ("distribution",), tuple(itertools.chain(*DISTRIBUTIONS.values())))
-        kind = typed_value(where, f"{field}.distribution", "str", d["distribution"])
-        if kind not in DISTRIBUTIONS:
-            fail(f"{field}.distribution", f"must be one of {', '.join(DISTRIBUTIONS)}, got {kind!r}")
+        d = checked_keys(where, field, d, ("distribution",), tuple(itertools.chain(*DISTRIBUTIONS.values())),
+                         quote=False)
+        kind = choice(where, f"{field}.distribution", d["distribution"], tuple(DISTRIBUTIONS), quote=False)
         names = DISTRIBUTIONS[kind]
-        _keys(where, field, d, ("distribution",) + names)
+        checked_keys(where, field, d, ("distribution",) + names, quote=False)
         a, b = (typed_value(where, f"{field}.{n}", "float", d[n]) for n in names)
         if kind == "uniform" and not a < b:
             fail(f"{field}.high", f"must exceed low = {a:g}, got {b:g}")
