@@ -13,7 +13,8 @@ import argparse
 import math
 import numbers
 from collections.abc import Callable
-from typing import NamedTuple
+from pathlib import Path
+from typing import NamedTuple, NoReturn
 
 import yaml
 
@@ -167,6 +168,21 @@ def quantity(where: str, path: str, entry, unit: str, extra_keys: tuple[str, ...
     return typed_value(where, f"{path}.value", "float", entry["value"], quote=True)
 
 
+def refusal(where: str) -> Callable[[str, str], NoReturn]:
+    """The `fail(field, problem)` of one file: raises its one-line ConfigError (for the checks
+    across fields a schema cannot state, made after checked_fields)."""
+    def fail(field: str, problem: str) -> NoReturn:
+        raise ConfigError(f"{where}: field {field}: {problem}")
+    return fail
+
+
+def input_path(base: Path, written: str) -> Path:
+    """A file a configuration names: `~` expanded, a relative path taken from the folder of
+    the file that names it (`base`)."""
+    path = Path(written).expanduser()
+    return path if path.is_absolute() else base / path
+
+
 class Field(NamedTuple):
     """One field of a configuration schema. path: dotted ("drive.max_cycle_gap"); kind as
     typed_value takes it; check(value) returns None or what is wrong (a range check made by
@@ -207,7 +223,7 @@ def _checked(where: str, field: Field, value):
         return value
     problem = field.check(value)
     if problem:
-        raise ConfigError(f"{where}: field {field.path}: {problem}")
+        refusal(where)(field.path, problem)
     return value
 
 

@@ -17,7 +17,9 @@ from pathlib import Path
 
 
 from elsd.bus import interface_problem
-from elsd.schema import ConfigError, Field, between, checked_fields, non_empty, one_of, read_mapping
+from elsd.schema import (
+    ConfigError, Field, between, checked_fields, input_path, non_empty, one_of, read_mapping, refusal,
+)
 from plant_emulator.params import PlantParams, load_params
 
 SCHEMA = "plant-emulator/1"
@@ -115,8 +117,7 @@ def _values(file: Path) -> dict[str, object]:
 
 
 def _resolve(v: dict, where: str, base: Path) -> EmulatorConfig:
-    def fail(field: str, problem: str):
-        raise ConfigError(f"{where}: field {field}: {problem}")
+    fail = refusal(where)
 
     period, substep = v["period_s"], v["substep_s"]
     ratio = period / substep
@@ -129,10 +130,7 @@ def _resolve(v: dict, where: str, base: Path) -> EmulatorConfig:
     if not v["drive.watchdog_timeout_s"] > period:
         fail("drive.watchdog_timeout_s", f"must be longer than period_s = {period:g} s, "
                                          f"got {v['drive.watchdog_timeout_s']:g}")
-    params_path = None
-    if v["plant.params"] is not None:
-        params_path = Path(v["plant.params"]).expanduser()
-        params_path = params_path if params_path.is_absolute() else base / params_path
+    params_path = None if v["plant.params"] is None else input_path(base, v["plant.params"])
     try:
         params = load_params(params_path)
     except ConfigError as exc:

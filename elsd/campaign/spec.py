@@ -23,7 +23,9 @@ from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
 from elsd.sim.corners import corners
 from elsd.scenario import SCENARIOS
 from plant_emulator.params import _SCHEMA as PARAM_SCHEMA
-from elsd.schema import ConfigError, checked_keys, choice, read_mapping, typed_value
+from elsd.schema import (
+    ConfigError, checked_keys, choice, input_path, read_mapping, refusal, typed_value,
+)
 from plant_emulator.params import PlantParams, load_params
 
 SCHEMA = "els-campaign/1"
@@ -126,16 +128,13 @@ def load_spec(path: str | Path) -> CampaignSpec:
     path = Path(path)
     where = str(path)
     doc = checked_keys(where, "", read_mapping(path, where, "campaign spec"), _REQUIRED, _OPTIONAL)
-
-    def fail(field: str, problem: str):
-        raise ConfigError(f"{where}: field {field}: {problem}")
-
+    fail = refusal(where)
     if doc["schema"] != SCHEMA:
         fail("schema", f"must be '{SCHEMA}', got {doc['schema']!r}")
     base = path.parent
     params_path = typed_value(where, "params", "str?", doc.get("params"))
     try:
-        params = load_params(None if params_path is None else _input(base, params_path))
+        params = load_params(None if params_path is None else input_path(base, params_path))
     except ConfigError as exc:
         fail("params", str(exc))
     period = typed_value(where, "period_s", "float", doc.get("period_s", 1e-3))
@@ -187,11 +186,6 @@ def _range(spec: CampaignSpec, name: str) -> tuple[float, float]:
     return value, value
 
 
-def _input(base: Path, text: str) -> Path:
-    p = Path(text).expanduser()
-    return p if p.is_absolute() else base / p
-
-
 def _list(where: str, field: str, value, kind: str) -> list:
     if not isinstance(value, list) or not value:
         raise ConfigError(f"{where}: field {field}: must be a non-empty list, got {value!r}")
@@ -213,7 +207,7 @@ def _controllers(where: str, base: Path, value, fail) -> tuple[ControllerEntry, 
             name = choice(where, f"{field}.shipped", block["shipped"], DEFAULT_GAIN_FILES, quote=False)
             file, label = default_gain_path(name), name
         else:
-            file = _input(base, typed_value(where, f"{field}.gains", "str", block["gains"]))
+            file = input_path(base, typed_value(where, f"{field}.gains", "str", block["gains"]))
             label = file.stem
         try:
             gf = load_gain_file(file)

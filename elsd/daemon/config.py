@@ -20,7 +20,9 @@ from pathlib import Path
 from elsd.bus import interface_problem
 from elsd.control import COMPENSATIONS, CONTROLLERS, OBSERVERS, ControlOptions
 from elsd.gains import GainFile, OBSERVER_BANDWIDTH_MAX_PERIODS, OBSERVER_BANDWIDTH_MIN_HZ, default_gain_path, load_gain_file
-from elsd.schema import ConfigError, Field, between, checked_fields, one_of, read_mapping
+from elsd.schema import (
+    ConfigError, Field, between, checked_fields, input_path, one_of, read_mapping, refusal,
+)
 from plant_emulator.params import TORQUE_MARGIN, PlantParams, load_params
 
 SCHEMA = "elsd-config/1"
@@ -171,8 +173,7 @@ def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
     """Validate a parsed document and load the files it names; `base` anchors relative input paths."""
     v = _values(doc, where)
 
-    def fail(field: str, problem: str):
-        raise ConfigError(f"{where}: field {field}: {problem}")
+    fail = refusal(where)
 
     period = v["period_s"]
     if not v["realtime.spin_s"] < period:
@@ -186,7 +187,7 @@ def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
     controller = v["controller.type"]
     # the shipped gain file of the controller's spec unless controller.gain_file names another
     gain_path = (default_gain_path(CONTROLLERS[controller].default_gain_file) if v["controller.gain_file"] is None
-                 else _input_path(base, v["controller.gain_file"]))
+                 else input_path(base, v["controller.gain_file"]))
     try:
         gain_file = load_gain_file(gain_path, expect_controller=controller)
     except ConfigError as exc:
@@ -197,7 +198,7 @@ def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
         fail("controller.observer_bandwidth_hz",
              f"must be in [{OBSERVER_BANDWIDTH_MIN_HZ:g}, {OBSERVER_BANDWIDTH_MAX_PERIODS / period:g}] Hz "
              f"(at most {OBSERVER_BANDWIDTH_MAX_PERIODS:g} / period_s), got {bandwidth:g}")
-    params_path = None if v["plant_params"] is None else _input_path(base, v["plant_params"])
+    params_path = None if v["plant_params"] is None else input_path(base, v["plant_params"])
     try:
         params = load_params(params_path)
     except ConfigError as exc:
@@ -236,11 +237,6 @@ def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
         control_socket=socket_path,
         can_log=v["can_log"],
     )
-
-
-def _input_path(base: Path, text: str) -> Path:
-    path = Path(text).expanduser()
-    return path if path.is_absolute() else base / path
 
 
 def _values(doc: dict, where: str) -> dict[str, object]:
