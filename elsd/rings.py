@@ -25,6 +25,8 @@ import struct
 import can
 import numpy as np
 
+from elsd.canid import CAN_EFF_FLAG, CAN_EFF_MASK, CAN_ERR_FLAG, CAN_RTR_FLAG, id_word
+
 PUBLISHED, CONSUMED, DROPPED = range(3)
 COUNTERS_BYTES = 8 * 3
 
@@ -135,7 +137,6 @@ class SampleRing(_Ring):
 # timestamp f64, CAN ID with the SocketCAN EFF/RTR/ERR flags u32, DLC u8, is_rx u8, CAN FD
 # flags u8 (FD, BRS, ESI), data 64 bytes (a CAN FD frame's most)
 FRAME = struct.Struct("<dIBBBx64s")
-CAN_EFF_FLAG, CAN_RTR_FLAG, CAN_ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
 FD, FD_BRS, FD_ESI = 1, 2, 4
 
 
@@ -162,13 +163,7 @@ class FrameRing(_Ring):
         if published - counters[CONSUMED] >= self.capacity:
             counters[DROPPED] += 1
             return
-        can_id = msg.arbitration_id
-        if msg.is_extended_id:
-            can_id |= CAN_EFF_FLAG
-        if msg.is_remote_frame:
-            can_id |= CAN_RTR_FLAG
-        if msg.is_error_frame:
-            can_id |= CAN_ERR_FLAG
+        can_id = id_word(msg)
         fd = (FD if msg.is_fd else 0) | (FD_BRS if msg.bitrate_switch else 0) | (
             FD_ESI if msg.error_state_indicator else 0)
         self._pack(self._records, self._offset + FRAME.size * (published % self.capacity),
@@ -185,7 +180,7 @@ class FrameRing(_Ring):
                 self._records, self._offset + FRAME.size * (k % self.capacity))
             remote = bool(can_id & CAN_RTR_FLAG)
             frames.append(can.Message(
-                timestamp=stamp, arbitration_id=can_id & 0x1FFFFFFF,
+                timestamp=stamp, arbitration_id=can_id & CAN_EFF_MASK,
                 is_extended_id=bool(can_id & CAN_EFF_FLAG), is_remote_frame=remote,
                 is_error_frame=bool(can_id & CAN_ERR_FLAG), dlc=dlc,
                 data=None if remote else data[:dlc], is_rx=bool(rx), is_fd=bool(fd & FD),

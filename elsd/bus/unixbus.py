@@ -21,13 +21,13 @@ import struct
 
 import can
 
+from elsd.canid import CAN_EFF_FLAG, CAN_EFF_MASK, CAN_ERR_FLAG, CAN_RTR_FLAG, CAN_SFF_MASK, id_word
+
 RECORD = struct.Struct("<IBBBB8sd")      # 16-byte can_frame + f64 timestamp
 TIMESTAMP_OFFSET = 16
 FLAGS_OFFSET = 5
 FLAG_ECHO = 0x01                         # client -> hub: send this frame back to me too
 FLAG_OWN = 0x02                          # hub -> client: a frame this client sent
-CAN_EFF_FLAG, CAN_RTR_FLAG, CAN_ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
-CAN_EFF_MASK, CAN_SFF_MASK = 0x1FFFFFFF, 0x7FF
 
 
 def socket_address(channel: str) -> str:
@@ -69,13 +69,7 @@ class UnixSocketBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if msg.is_fd or len(msg.data) > 8 or msg.dlc > 8:
             raise can.CanOperationError("unix bus carries classic CAN frames only (DLC <= 8)")
-        can_id = msg.arbitration_id
-        if msg.is_extended_id:
-            can_id |= CAN_EFF_FLAG
-        if msg.is_remote_frame:
-            can_id |= CAN_RTR_FLAG
-        if msg.is_error_frame:
-            can_id |= CAN_ERR_FLAG
+        can_id = id_word(msg)
         record = RECORD.pack(can_id, msg.dlc, self._send_flags, 0, 0, bytes(msg.data), 0.0)
         try:
             try:
