@@ -15,44 +15,8 @@ import statistics
 import time
 import tracemalloc
 
-from elsd.control import Controller
-from elsd.daemon.loop import ControlLoop, Profile, Request, RunRecord
-from elsd.daemon.state import DRIVE_DISABLED, DRIVE_ENABLED, Limits, State
-from elsd.gains import default_gain_path, load_gain_file
-from elsd.rt import LoopStats
-from plant_emulator.params import load_params
-
-
-class InstantBench:
-    """A DBC bench that answers at once: no torque, an ideal actuator, a drive that enables only
-    while the HEARTBEAT says RUNNING."""
-
-    def __init__(self):
-        self.theta, self.answered, self.enabled, self.state = 0.0, -1, False, 0
-
-    def sync(self, cycle, u_d_v, enable, reset):
-        self.answered = cycle
-        self.enabled = enable and (self.enabled or self.state == State.RUNNING)
-
-    def prepare_sync(self, cycle, u_d_v, enable, reset):
-        pass
-
-    def actuator_command(self, cycle, theta_ref_rad, omega_ref_rad_s, enable):
-        if enable:
-            self.theta = theta_ref_rad
-
-    def heartbeat(self, state):
-        self.state = state
-
-    def estop(self, reason):
-        pass
-
-    def read(self, m, cycle, wait_until_ns):
-        if self.answered == cycle:
-            m.torque_nm, m.torque_cycle = 0.0, cycle
-            m.drive_state, m.drive_cycle = (DRIVE_ENABLED if self.enabled else DRIVE_DISABLED), cycle
-            m.theta_a_rad, m.omega_a_rad_s, m.act_cycle = self.theta, 0.0, cycle
-        return 0
+from elsd.daemon.state import State
+from tests.support.instant_bench import InstantBench, instant_loop
 
 
 def main() -> None:
@@ -60,14 +24,7 @@ def main() -> None:
     ap.add_argument("--periods", type=int, default=5000)
     ap.add_argument("--repeats", type=int, default=10)
     args = ap.parse_args()
-    params = load_params()
-    ctrl = Controller("stsmc", load_gain_file(default_gain_path("stsmc_gwo")).gains,
-                      params.loading_model(), params.U_d_max, 1e-3)
-    loop = ControlLoop(InstantBench(), ctrl, Limits(150.0, params.U_d_max, 3), 1e-3, 0.01, 0.5,
-                       "gains.yaml", params.N)
-    flat = [0.0] * (2000 + args.periods * (args.repeats + 1))
-    loop.commands.append(Request("start", RunRecord(Profile("flat", flat, flat, flat, flat, flat),
-                                                    LoopStats(1e-3), LoopStats(1e-3), [])))
+    loop, _ = instant_loop(InstantBench(), 2000 + args.periods * (args.repeats + 1))
     k = 1
     while k < 2000:                              # ARMED, then warm
         loop.step(k, 0)

@@ -16,6 +16,7 @@ from elsd.daemon.state import (
     DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULTED, DRIVE_NOT_READY, DRIVE_OFF, Command, DriveOutput,
     Fault, Response, State, drive_output,
 )
+from tests.support.instant_bench import InstantBench, instant_loop
 
 S, C = DriveState, Change
 # The lifecycle as docs and lifecycle.py describe it, written out: (state, change) -> state;
@@ -304,55 +305,9 @@ def test_the_fault_response_table_in_reliability_md_is_the_enums():
 
 # --- the loop over the adapter ----------------------------------------------------------
 
-class InstantBench(Port):
-    """Answers every SYNC at once: no torque, the drive in the state the SYNC asks for (it
-    enables only while the daemon's HEARTBEAT says RUNNING, as els.dbc requires), an ideal
-    actuator."""
-
-    def __init__(self):
-        super().__init__()
-        self.theta = 0.0
-        self.answered = -1
-        self.enabled = False
-
-    def sync(self, cycle, u_d_v, enable, reset):
-        super().sync(cycle, u_d_v, enable, reset)
-        self.answered = cycle
-        self.enabled = enable and (self.enabled or self.heartbeats[-1:] == [int(State.RUNNING)])
-
-    def actuator_command(self, cycle, theta_ref_rad, omega_ref_rad_s, enable):
-        if enable:
-            self.theta = theta_ref_rad
-
-    def prepare_sync(self, cycle, u_d_v, enable, reset):
-        pass                                    # (recording it would allocate)
-
-    def heartbeat(self, state):
-        self.heartbeats[:] = (state,)
-
-    def read(self, m, cycle, wait_until_ns):
-        if self.answered == cycle:
-            m.torque_nm, m.torque_cycle = 0.0, cycle
-            m.drive_state, m.drive_cycle = (DRIVE_ENABLED if self.enabled else DRIVE_DISABLED), cycle
-            m.theta_a_rad, m.omega_a_rad_s, m.act_cycle = self.theta, 0.0, cycle
-        return 0
-
-
 def bench_loop(samples: int):
-    from elsd.control import Controller
-    from elsd.daemon.loop import ControlLoop, Profile, Request, RunRecord
-    from elsd.daemon.state import Limits
-    from elsd.gains import default_gain_path, load_gain_file
-    from elsd.rt import LoopStats
-    from plant_emulator.params import load_params
-    params = load_params()
-    ctrl = Controller("stsmc", load_gain_file(default_gain_path("stsmc_gwo")).gains, params.loading_model(),
-                      params.U_d_max, 1e-3)
-    bench = InstantBench()
-    loop = ControlLoop(bench, ctrl, Limits(150.0, params.U_d_max, 3), 1e-3, 0.01, 0.5, "gains.yaml", params.N)
-    zeros = [0.0] * samples
-    run = RunRecord(Profile("flat", zeros, zeros, zeros, zeros, zeros), LoopStats(1e-3), LoopStats(1e-3), [])
-    loop.commands.append(Request("start", run))
+    bench = InstantBench(record=True)
+    loop, run = instant_loop(bench, samples)
     return loop, bench, run
 
 
