@@ -165,6 +165,19 @@ def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 
     return results
 
 
+def _runs(setup: SimSetup, controllers: Controllers) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The scenario's signals, their time axis and every controller's run on them, by label."""
+    sig = setup.signals()
+    t = np.arange(sig.shape[1]) * setup.dt
+    return sig, t, {label: simulate_fast(*configured(setup, item), sig=sig) for label, item in controllers.items()}
+
+
+def _traces(series: dict, t: np.ndarray, signal: str, name: str | None = None) -> dict:
+    """One run signal (torque, error, command) of every controller over the time axis t (a run
+    that tripped padded), keyed by name.format(label), or by the label's display name."""
+    return {(name.format(k) if name else display(k)): padded(getattr(r, signal), t.size) for k, r in series.items()}
+
+
 def compare(params: PlantParams, controllers: Controllers, scenario_set: str, out: Path,
             dt: float = 1e-3) -> dict:
     """Tables 5.5-5.8: IAE over 10 s and max |e| per controller and frequency, and the
@@ -173,21 +186,16 @@ def compare(params: PlantParams, controllers: Controllers, scenario_set: str, ou
     rows = []
     for f in FREQUENCIES:
         setup = SimSetup(get_scenario(f"{scenario_set}-sine-{f}hz"), params, dt)
-        entry, series = {}, {}
-        sig = setup.signals()
-        n, t, ref = sig.shape[1], np.arange(sig.shape[1]) * dt, sig[2]
-        for label, item in controllers.items():
-            run = simulate_fast(*configured(setup, item), sig=sig)
-            entry[label] = tracking(run, dt)
-            series[label] = run
+        sig, t, series = _runs(setup, controllers)
+        ref = sig[2]
+        entry = {label: tracking(run, dt) for label, run in series.items()}
         results[str(f)] = entry
         write_csv(out / f"compare_{f}hz.csv", {"t_s": t, "torque_ref_nm": ref,
-                  **{f"torque_{k}_nm": padded(r.torque, n) for k, r in series.items()},
-                  **{f"error_{k}_nm": padded(r.error, n) for k, r in series.items()},
-                  **{f"command_{k}_v": padded(r.command, n) for k, r in series.items()}})
-        plot(out / f"tracking_{f}hz.png", t, {"reference": ref, **{display(k): padded(r.torque, n) for k, r in series.items()}},
+                  **_traces(series, t, "torque", "torque_{}_nm"), **_traces(series, t, "error", "error_{}_nm"),
+                  **_traces(series, t, "command", "command_{}_v")})
+        plot(out / f"tracking_{f}hz.png", t, {"reference": ref, **_traces(series, t, "torque")},
              f"Loading torque tracking, {setup.scenario.description}", "torque [N.m]", t_max=2.0)
-        plot(out / f"error_{f}hz.png", t, {display(k): padded(r.error, n) for k, r in series.items()},
+        plot(out / f"error_{f}hz.png", t, _traces(series, t, "error"),
              f"Tracking error, {f} Hz", "error [N.m]", t_max=2.0)
         for label in controllers:
             e = entry[label]
@@ -218,12 +226,9 @@ def step(params: PlantParams, controllers: Controllers, scenario_set: str, out: 
          dt: float = 1e-3) -> dict:
     """Table 5.9: 100 N.m step, actuator held; rise time, settling time (2 %), overshoot."""
     setup = SimSetup(get_scenario(f"{scenario_set}-step"), params, dt)
-    results, rows, series = {}, [], {}
-    sig = setup.signals()
-    n = sig.shape[1]
-    t = np.arange(n) * dt
-    for label, item in controllers.items():
-        run = simulate_fast(*configured(setup, item), sig=sig)
+    results, rows = {}, []
+    _, t, series = _runs(setup, controllers)
+    for label, run in series.items():
         info = tripped(run)
         if info is None:
             info = step_info(run.t, run.torque, 100.0)
@@ -233,11 +238,10 @@ def step(params: PlantParams, controllers: Controllers, scenario_set: str, out: 
         else:
             rows.append([display(label), tripped_text(info), "-", "-"])
         results[label] = info
-        series[label] = run
-    write_csv(out / "step.csv", {"t_s": t, **{f"torque_{k}_nm": padded(r.torque, n) for k, r in series.items()}})
-    plot(out / "step.png", t, {"reference": np.full_like(t, 100.0), **{display(k): padded(r.torque, n) for k, r in series.items()}},
+    write_csv(out / "step.csv", {"t_s": t, **_traces(series, t, "torque", "torque_{}_nm")})
+    plot(out / "step.png", t, {"reference": np.full_like(t, 100.0), **_traces(series, t, "torque")},
          f"Step response, {setup.scenario.description}", "torque [N.m]")
-    plot(out / "step_error.png", t, {display(k): padded(r.error, n) for k, r in series.items()},
+    plot(out / "step_error.png", t, _traces(series, t, "error"),
          "Step response tracking error", "error [N.m]")
     (out / "results.md").write_text(f"# Step response ({scenario_set} set)\n\n" + markdown_table(
         ["controller", "rise time [s]", "settling time [s]", "overshoot [%]"], rows))
@@ -249,19 +253,14 @@ def random(params: PlantParams, controllers: Controllers, scenario_set: str, out
            dt: float = 1e-3) -> dict:
     """Fig. 5.17: band-limited random reference tracking."""
     setup = SimSetup(get_scenario(f"{scenario_set}-random"), params, dt)
-    results, rows, series = {}, [], {}
-    sig = setup.signals()
-    n = sig.shape[1]
-    t = np.arange(n) * dt
-    for label, item in controllers.items():
-        run = simulate_fast(*configured(setup, item), sig=sig)
+    results, rows = {}, []
+    sig, t, series = _runs(setup, controllers)
+    for label, run in series.items():
         e = results[label] = tracking(run, dt)
-        series[label] = run
         rows.append([display(label)]
                     + ([tripped_text(e), "-"] if "tripped" in e else [e["iae"], e["max_abs_error"]]))
-    write_csv(out / "random.csv", {"t_s": t, "torque_ref_nm": sig[2],
-              **{f"torque_{k}_nm": padded(r.torque, n) for k, r in series.items()}})
-    plot(out / "random.png", t, {"reference": sig[2], **{display(k): padded(r.torque, n) for k, r in series.items()}},
+    write_csv(out / "random.csv", {"t_s": t, "torque_ref_nm": sig[2], **_traces(series, t, "torque", "torque_{}_nm")})
+    plot(out / "random.png", t, {"reference": sig[2], **_traces(series, t, "torque")},
          f"Random reference tracking, {setup.scenario.description}", "torque [N.m]")
     (out / "results.md").write_text(f"# Random reference ({scenario_set} set)\n\n" + markdown_table(
         ["controller", "IAE [N.m.s]", "max |e| [N.m]"], rows))
