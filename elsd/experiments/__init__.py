@@ -157,10 +157,15 @@ def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 
                             "unknown disturbance [N.m]", "total [N.m]"], rows)
     closed_table = markdown_table(["frequency", "controller", "plant", "open-loop peak [N.m]",
                                    "closed-loop peak [N.m]", "suppression"], closed_rows)
-    (out / "results.md").write_text(
+    return _written(out, (
         f"# Extra torque ({scenario_set} set), peak |T|\n\nOpen loop (U_d = 0):\n\n{table}\n"
         f"Closed loop, T_ref = 0 (suppression = 1 - peak |T_closed| / peak |T_open| of the same "
-        f"plant; label+motion / +none: the gain file with compensation switched):\n\n{closed_table}")
+        f"plant; label+motion / +none: the gain file with compensation switched):\n\n{closed_table}"), results)
+
+
+def _written(out: Path, text: str, results: dict) -> dict:
+    """An experiment's report: results.md (text) and results.json (results) in out; results."""
+    (out / "results.md").write_text(text)
     write_json(out / "results.json", results)
     return results
 
@@ -217,9 +222,7 @@ def compare(params: PlantParams, controllers: Controllers, scenario_set: str, ou
     if supp_rows:
         text += "\nSuppression rate of GWO-STSMC (1 - IAE_STSMC / IAE_other):\n\n"
         text += markdown_table(["frequency", "vs ZN-PID", "vs GWO-PID"], supp_rows)
-    (out / "results.md").write_text(text)
-    write_json(out / "results.json", results)
-    return results
+    return _written(out, text, results)
 
 
 def step(params: PlantParams, controllers: Controllers, scenario_set: str, out: Path,
@@ -243,10 +246,8 @@ def step(params: PlantParams, controllers: Controllers, scenario_set: str, out: 
          f"Step response, {setup.scenario.description}", "torque [N.m]")
     plot(out / "step_error.png", t, _traces(series, t, "error"),
          "Step response tracking error", "error [N.m]")
-    (out / "results.md").write_text(f"# Step response ({scenario_set} set)\n\n" + markdown_table(
-        ["controller", "rise time [s]", "settling time [s]", "overshoot [%]"], rows))
-    write_json(out / "results.json", results)
-    return results
+    return _written(out, f"# Step response ({scenario_set} set)\n\n" + markdown_table(
+        ["controller", "rise time [s]", "settling time [s]", "overshoot [%]"], rows), results)
 
 
 def random(params: PlantParams, controllers: Controllers, scenario_set: str, out: Path,
@@ -262,10 +263,8 @@ def random(params: PlantParams, controllers: Controllers, scenario_set: str, out
     write_csv(out / "random.csv", {"t_s": t, "torque_ref_nm": sig[2], **_traces(series, t, "torque", "torque_{}_nm")})
     plot(out / "random.png", t, {"reference": sig[2], **_traces(series, t, "torque")},
          f"Random reference tracking, {setup.scenario.description}", "torque [N.m]")
-    (out / "results.md").write_text(f"# Random reference ({scenario_set} set)\n\n" + markdown_table(
-        ["controller", "IAE [N.m.s]", "max |e| [N.m]"], rows))
-    write_json(out / "results.json", results)
-    return results
+    return _written(out, f"# Random reference ({scenario_set} set)\n\n" + markdown_table(
+        ["controller", "IAE [N.m.s]", "max |e| [N.m]"], rows), results)
 
 
 BANDWIDTH_HZ = (0.5, 1, 2, 3, 5, 7, 10, 12, 15, 20, 25, 30)
@@ -366,9 +365,7 @@ def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, 
             + "\nNominal plant, per frequency (lag > 0: T behind T_ref):\n\n"
             + markdown_table(["controller", "f", "amplitude [rad]", "amplitude error", "phase lag [deg]",
                               "dual-ten"], point_rows))
-    (out / "results.md").write_text(text)
-    write_json(out / "results.json", results)
-    return results
+    return _written(out, text, results)
 
 
 def _bode(path: Path, results: dict, plants: dict) -> None:
