@@ -57,8 +57,8 @@ def timer_overhead_ns(n: int) -> np.ndarray:
     return out
 
 
-def bench_push(n: int) -> np.ndarray:
-    ring = SampleRing(ROW_FIELDS, 4096)
+def timed_pushes(ring: SampleRing, n: int) -> np.ndarray:
+    """n timed pushes of one row into ring (drained every 2048, untimed, so it never fills)."""
     row = np.arange(len(ROW_FIELDS), dtype=np.float64)
     clock = time.perf_counter_ns
     out = np.empty(n, dtype=np.int64)
@@ -72,22 +72,17 @@ def bench_push(n: int) -> np.ndarray:
     return out
 
 
+def bench_push(n: int) -> np.ndarray:
+    return timed_pushes(SampleRing(ROW_FIELDS, 4096), n)
+
+
 def bench_shared_push(n: int) -> np.ndarray:
     """The daemon loop's publish: push into the SampleRing in the recorder's shared memory
     segment (what the recorder child consumes is drained here, untimed)."""
     size = SampleRing.nbytes(len(ROW_FIELDS), 4096)
     segment = recorder.open_segment(f"elsd-bench-{os.getpid()}-{time.monotonic_ns()}", size)
     ring = SampleRing(ROW_FIELDS, 4096, segment.buf)
-    row = np.arange(len(ROW_FIELDS), dtype=np.float64)
-    clock = time.perf_counter_ns
-    out = np.empty(n, dtype=np.int64)
-    with gc_suspended():
-        for i in range(n):
-            if i % 2048 == 0:
-                ring.drain()                # untimed: keep the ring from filling
-            t0 = clock()
-            ring.push(row)
-            out[i] = clock() - t0
+    out = timed_pushes(ring, n)
     ring.detach()
     recorder.remove_segment(segment)
     return out
