@@ -11,7 +11,7 @@ here, 10 ms shipped). Each test prints its figures (pytest -s), docs/reliability
 
 A host stall of more than 3 periods (16 ms; measured here: up to 118 ms) trips the drive's
 CYCLE-gap watchdog, whatever the test does. When that ends a run before its fault is injected,
-the attempt proves nothing and is run again (with_retries, at most 3 attempts); a stall after
+the attempt proves nothing and is run again (retried, at most 3 attempts); a stall after
 the injection cannot change what the assertions check.
 """
 from __future__ import annotations
@@ -123,30 +123,45 @@ def check_not_preempted(summary: dict, injected_cycle: int) -> None:
         raise StalledBeforeTheFault(fault)
 
 
+def frozen_until_the_daemon_faults(rig: Rig, process) -> dict:
+    """Stop `process` (SIGSTOP) mid-run; the daemon must exit 1 while it is stopped; the process
+    resumed (SIGCONT), the daemon's summary (StalledBeforeTheFault if the run ended before)."""
+    cycle = running_cycle(rig)
+    process.send_signal(signal.SIGSTOP)
+    try:
+        assert rig.wait_exit(20) == 1
+    finally:
+        process.send_signal(signal.SIGCONT)
+    summary = rig.summary()
+    check_not_preempted(summary, cycle)
+    return summary
+
+
 ATTEMPTS = 3
 
 
-def with_retries(scenario, tmp_path: Path, bus) -> None:
-    """Run `scenario(folder, bus)`; again (in a fresh folder, on a fresh bus) if a host stall
-    ended the run before the fault was injected."""
-    for attempt in range(ATTEMPTS):
-        try:
-            scenario(tmp_path / f"attempt{attempt}",
-                     BusUnderTest({**bus.config, "channel": f"{bus.config['channel']}-{attempt}"}, bus.period_s))
-            return
-        except StalledBeforeTheFault as exc:
-            print(f"\nattempt {attempt}: the host stalled the loop before the fault ({exc}); again")
-    pytest.fail(f"the host stalled the loop before the fault in all {ATTEMPTS} attempts")
+def retried(scenario):
+    """The test that runs `scenario(folder, bus)` in a fresh folder; again (in a fresh folder,
+    on a fresh bus) if a host stall ended the run before the fault was injected."""
+    def test(tmp_path: Path, bus) -> None:
+        for attempt in range(ATTEMPTS):
+            folder = tmp_path / f"attempt{attempt}"
+            folder.mkdir()
+            try:
+                scenario(folder, BusUnderTest({**bus.config, "channel": f"{bus.config['channel']}-{attempt}"},
+                                              bus.period_s))
+                return
+            except StalledBeforeTheFault as exc:
+                print(f"\nattempt {attempt}: the host stalled the loop before the fault ({exc}); again")
+        pytest.fail(f"the host stalled the loop before the fault in all {ATTEMPTS} attempts")
+    test.__name__, test.__qualname__, test.__doc__ = scenario.__name__, scenario.__qualname__, scenario.__doc__
+    return test
 
 
 # --- the plant emulator fails ----------------------------------------------------------------
 
+@retried
 def test_emulator_killed_faults_the_daemon_on_the_torque_timeout_and_zeroes_the_command(tmp_path, bus):
-    with_retries(_emulator_killed_faults_the_daemon_on_the_torque_timeout_and_zeroes_the_command, tmp_path, bus)
-
-
-def _emulator_killed_faults_the_daemon_on_the_torque_timeout_and_zeroes_the_command(tmp_path, bus):
-    tmp_path.mkdir()
     with Rig(tmp_path, bus) as rig:
         start_running(rig)
         cycle = running_cycle(rig)
@@ -161,23 +176,12 @@ def _emulator_killed_faults_the_daemon_on_the_torque_timeout_and_zeroes_the_comm
     report("emulator SIGKILL", figures | {"periods_without_torque": missing})
 
 
+@retried
 def test_emulator_frozen_then_resumed_faults_the_daemon_and_leaves_the_drive_off(tmp_path, bus):
-    with_retries(_emulator_frozen_then_resumed_faults_the_daemon_and_leaves_the_drive_off, tmp_path, bus)
-
-
-def _emulator_frozen_then_resumed_faults_the_daemon_and_leaves_the_drive_off(tmp_path, bus):
-    tmp_path.mkdir()
     with Rig(tmp_path, bus) as rig:
         start_running(rig)
         emulator = rig.bench.emulator
-        cycle = running_cycle(rig)
-        emulator.send_signal(signal.SIGSTOP)
-        try:
-            assert rig.wait_exit(20) == 1
-        finally:
-            emulator.send_signal(signal.SIGCONT)
-        summary = rig.summary()
-        check_not_preempted(summary, cycle)
+        summary = frozen_until_the_daemon_faults(rig, emulator)
         figures = assert_safe_stop_recorded(rig, summary, "TORQUE_TIMEOUT")
         # resumed, the emulator works off what it missed (hub-stamped, so in bus time the
         # ramp and the disable arrived on time) and still answers a SYNC
@@ -214,12 +218,8 @@ def wait_gone(pid: int | None, timeout_s: float) -> None:
     assert pid is None or not Path(f"/proc/{pid}").exists(), "the recorder child finished"
 
 
+@retried
 def test_daemon_killed_the_emulators_watchdog_zeroes_the_drive_and_the_recordings_survive(tmp_path, bus):
-    with_retries(_daemon_killed_the_emulators_watchdog_zeroes_the_drive_and_the_recordings_survive, tmp_path, bus)
-
-
-def _daemon_killed_the_emulators_watchdog_zeroes_the_drive_and_the_recordings_survive(tmp_path, bus):
-    tmp_path.mkdir()
     with Rig(tmp_path, bus) as rig:
         start_running(rig)
         recorder = recorder_pid(rig.daemon.pid)
@@ -267,23 +267,11 @@ def test_a_daemon_killed_mid_run_leaves_a_summary_of_the_run_so_far(tmp_path, bu
 
 # --- the bus fails ---------------------------------------------------------------------------
 
+@retried
 def test_bus_silent_hub_frozen_both_sides_stop_the_drive(tmp_path, bus):
-    with_retries(_bus_silent_hub_frozen_both_sides_stop_the_drive, tmp_path, bus)
-
-
-def _bus_silent_hub_frozen_both_sides_stop_the_drive(tmp_path, bus):
-    tmp_path.mkdir()
     with Rig(tmp_path, bus) as rig:
         start_running(rig)
-        hub = rig.bench.hub
-        cycle = running_cycle(rig)
-        hub.send_signal(signal.SIGSTOP)
-        try:
-            assert rig.wait_exit(20) == 1
-        finally:
-            hub.send_signal(signal.SIGCONT)
-        summary = rig.summary()
-        check_not_preempted(summary, cycle)
+        summary = frozen_until_the_daemon_faults(rig, rig.bench.hub)
         time.sleep(0.3)
         stop_process(rig.bench.emulator)
         emu = json.loads(rig.bench.emulator_summary.read_text())
@@ -303,12 +291,8 @@ def _bus_silent_hub_frozen_both_sides_stop_the_drive(tmp_path, bus):
                                         "emulator_zero_after_s": rig.emulator_fields["drive"]["watchdog_timeout_s"]})
 
 
+@retried
 def test_bus_gone_hub_killed_faults_the_daemon_and_the_emulator_exits(tmp_path, bus):
-    with_retries(_bus_gone_hub_killed_faults_the_daemon_and_the_emulator_exits, tmp_path, bus)
-
-
-def _bus_gone_hub_killed_faults_the_daemon_and_the_emulator_exits(tmp_path, bus):
-    tmp_path.mkdir()
     with Rig(tmp_path, bus) as rig:
         start_running(rig)
         rig.sniffer.close()                 # a client of the hub too: it would die with it
@@ -474,13 +458,9 @@ def assert_bounded_by_the_torque_at_detection(name: str, before: list[float], af
     assert max(after[IN_FLIGHT:]) <= at_detection, (at_detection, after)
 
 
+@retried
 def test_after_an_overtorque_fault_the_torque_never_exceeds_its_value_at_detection(tmp_path, bus):
-    with_retries(_after_an_overtorque_fault_the_torque_never_exceeds_its_value_at_detection, tmp_path, bus)
-
-
-def _after_an_overtorque_fault_the_torque_never_exceeds_its_value_at_detection(tmp_path, bus):
     # the daemon's torque limit at 60 N.m (T_rated 40 N.m x 1.5), the rated sine asks for 100
-    tmp_path.mkdir()
     daemon_params = params_file(tmp_path / "daemon_params.yaml", T_rated=40.0)
     with Rig(tmp_path, bus) as rig:
         rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", "30",
@@ -491,13 +471,9 @@ def _after_an_overtorque_fault_the_torque_never_exceeds_its_value_at_detection(t
     assert_bounded_by_the_torque_at_detection("over-torque, |T| after", before, after)
 
 
+@retried
 def test_after_an_overspeed_fault_the_torque_never_exceeds_its_value_at_detection(tmp_path, bus):
-    with_retries(_after_an_overspeed_fault_the_torque_never_exceeds_its_value_at_detection, tmp_path, bus)
-
-
-def _after_an_overspeed_fault_the_torque_never_exceeds_its_value_at_detection(tmp_path, bus):
     # the emulator's drive trips at 1.2 x 50 = 60 rad/s; the rated sine needs ~110 at the motor
-    tmp_path.mkdir()
     emulator_params = params_file(tmp_path / "emulator_params.yaml", speed_max=50.0)
     with Rig(tmp_path, bus, emulator={"plant": {"params": str(emulator_params)}}) as rig:
         rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", "30")
