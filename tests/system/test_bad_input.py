@@ -122,11 +122,17 @@ UNREADABLE_PARAMS = UNREADABLE
 
 # --- elsd run, in-process ------------------------------------------------------------------
 
-def elsd_run(capsys, config: Path, out: Path) -> str:
-    status = elsd_cli.main(["run", "--config", str(config), "--out", str(out), "--autostart"])
+def refused(capsys, main, args: list[str], not_made: Path | None = None, why: str = "") -> str:
+    """What `main(args)` wrote on stderr; it must exit EXIT_BAD_INPUT without making `not_made`."""
+    status = main(args)
     assert status == EXIT_BAD_INPUT
-    assert not out.exists(), "no run folder for a configuration that does not load"
+    assert not_made is None or not not_made.exists(), why
     return capsys.readouterr().err
+
+
+def elsd_run(capsys, config: Path, out: Path) -> str:
+    return refused(capsys, elsd_cli.main, ["run", "--config", str(config), "--out", str(out), "--autostart"],
+                   out, "no run folder for a configuration that does not load")
 
 
 @pytest.mark.parametrize("doc, field", [c[1:] for c in DAEMON_MISTAKES], ids=[c[0] for c in DAEMON_MISTAKES])
@@ -167,10 +173,8 @@ def test_elsd_run_refuses_an_unreadable_parameter_file(tmp_path, capsys, case):
 # --- elsd tune, in-process -----------------------------------------------------------------
 
 def elsd_tune(capsys, params: Path, out: Path) -> str:
-    status = elsd_cli.main(["tune", "--controller", "stsmc", "--method", "gwo", "--agents", "2",
-                            "--iterations", "1", "--quiet", "--params", str(params), "--out", str(out)])
-    assert status == EXIT_BAD_INPUT
-    return capsys.readouterr().err
+    return refused(capsys, elsd_cli.main, ["tune", "--controller", "stsmc", "--method", "gwo", "--agents", "2",
+                                           "--iterations", "1", "--quiet", "--params", str(params), "--out", str(out)])
 
 
 def earlier_output(path: Path) -> tuple[bytes, int]:
@@ -202,10 +206,8 @@ def test_elsd_tune_refuses_an_unreadable_parameter_file(tmp_path, capsys, case):
 # --- plant-emulator, in-process ------------------------------------------------------------
 
 def emulator_run(capsys, config: Path, summary: Path) -> str:
-    status = emulator_cli.main(["--config", str(config), "--summary", str(summary), "--duration", "1"])
-    assert status == EXIT_BAD_INPUT
-    assert not summary.exists(), "no summary: nothing ran"
-    return capsys.readouterr().err
+    return refused(capsys, emulator_cli.main, ["--config", str(config), "--summary", str(summary), "--duration", "1"],
+                   summary, "no summary: nothing ran")
 
 
 @pytest.mark.parametrize("doc, field", [c[1:] for c in EMULATOR_MISTAKES], ids=[c[0] for c in EMULATOR_MISTAKES])
