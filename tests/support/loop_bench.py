@@ -129,3 +129,32 @@ def running(drive, cycles=100):
     k = run_cycles(loop, cycles)
     assert loop.state is State.RUNNING
     return loop, k
+
+
+class StepClock:
+    """The loop's periodic clock without the waiting: every wait_next is the next period, on
+    time; at_cycle(cycle), if given, runs at each (to queue a request mid-run)."""
+    period_ns = 1_000_000
+    skipped_last = 0
+
+    def __init__(self, at_cycle=None):
+        self.cycle = 1
+        self.next_deadline_ns = 0
+        self.at_cycle = at_cycle
+
+    def wait_next(self):
+        self.cycle += 1
+        if self.at_cycle is not None:
+            self.at_cycle(self.cycle)
+        return 0
+
+
+def start_in_fault(drive):
+    """A run faulted by an over-torque (|T| = 500 N*m), then a start request stepped: (loop,
+    the request)."""
+    loop, k = running(drive)
+    drive.torque_override = 500.0
+    k = run_cycles(loop, 50, k)
+    request = start(loop)
+    run_cycles(loop, 5, k)
+    return loop, request

@@ -17,7 +17,7 @@ import yaml
 
 from elsd.daemon.control_socket import ControlServer
 from elsd.daemon.state import State
-from tests.support.loop_bench import BenchDrive, run_cycles, running, start
+from tests.support.loop_bench import BenchDrive, start_in_fault
 
 EXIT_USAGE = 2
 
@@ -178,11 +178,6 @@ def test_tune_progress_into_a_file_has_no_carriage_returns(tmp_path):
 
 
 def test_start_refused_in_fault_says_how_the_fault_is_cleared():
-    drive = BenchDrive()
-    loop, k = running(drive)
-    drive.torque_override = 500.0
-    k = run_cycles(loop, 50, k)
-    request = start(loop)
-    run_cycles(loop, 5, k)
+    loop, request = start_in_fault(BenchDrive())
     assert loop.state is State.FAULT and request.reply["ok"] is False
     assert "restart" in request.reply["error"] and "docs/operations.md" in request.reply["error"]

@@ -17,7 +17,8 @@ from elsd.gains import default_gain_path
 from elsd.sim.engine import SimSetup, simulate_fast
 from elsd.scenario import get_scenario
 from tests.support.loop_bench import (
-    DT, GAINS, LIMITS, PARAMS, RAMP_S, BenchDrive, make_loop, profile, run_cycles, running, start,
+    DT, GAINS, LIMITS, PARAMS, RAMP_S, BenchDrive, StepClock, make_loop, profile, run_cycles, running, start,
+    start_in_fault,
 )
 
 def assert_safe_stop(loop, drive, fault: Fault, cycles=100, k=200):
@@ -226,32 +227,15 @@ def test_operator_estop_sends_estop_frames_and_disables_at_once():
 
 
 def test_fault_is_latched_and_start_is_refused():
-    drive = BenchDrive()
-    loop, k = running(drive)
-    drive.torque_override = 500.0
-    k = run_cycles(loop, 50, k)
-    request = start(loop)
-    run_cycles(loop, 5, k)
+    loop, request = start_in_fault(BenchDrive())
     assert loop.state is State.FAULT and request.reply["ok"] is False
 
 
 def test_exception_in_the_loop_leaves_the_drive_disabled():
-    class Clock:
-        period_ns = 1_000_000
-        skipped_last = 0
-
-        def __init__(self):
-            self.cycle = 1
-            self.next_deadline_ns = 0
-
-        def wait_next(self):
-            self.cycle += 1
-            return 0
-
     drive = BenchDrive()
     loop = make_loop(drive)
     start(loop)
-    clock = Clock()
+    clock = StepClock()
     drive_fails_after = 150
 
     original = drive.read
@@ -269,24 +253,14 @@ def test_exception_in_the_loop_leaves_the_drive_disabled():
 
 
 def test_shutdown_ramps_disables_and_ends_the_loop():
-    class Clock:
-        period_ns = 1_000_000
-        skipped_last = 0
-
-        def __init__(self):
-            self.cycle = 1
-            self.next_deadline_ns = 0
-
-        def wait_next(self):
-            self.cycle += 1
-            if self.cycle == 100:
-                loop.commands.append(Request("shutdown"))
-            return 0
+    def shutdown_at_100(cycle):
+        if cycle == 100:
+            loop.commands.append(Request("shutdown"))
 
     drive = BenchDrive()
     loop = make_loop(drive)
     start(loop, profile(duration_s=10.0))
-    loop.run_forever(Clock())
+    loop.run_forever(StepClock(shutdown_at_100))
     assert loop.state is State.IDLE and loop.runs[0].outcome == "stopped"
     assert drive.syncs[-1][1:3] == (0.0, False)
 
