@@ -14,12 +14,9 @@ Typical use by the daemon's loop thread::
             ...  # read -> update -> write
             stats.record(late_ns, time.monotonic_ns() - t0_ns, clock.skipped_last)
 
-Measured on the 2-core development machine (docs/performance.md, "The development machine",
-and tests/bench/bench_rt.py): plain `time.sleep` to absolute 1 kHz deadlines wakes late by p99
-~70 µs, max ~0.4 ms; sleeping to 150 µs before the deadline and spinning the rest, under SCHED_FIFO,
-wakes late by p99 ~0.2 µs. `time.sleep` already uses clock_nanosleep(CLOCK_MONOTONIC,
-TIMER_ABSTIME) in Python 3.11, and a ctypes clock_nanosleep to the absolute deadline
-measured the same within noise, so plain `time.sleep` it is.
+The clock sleeps to shortly before each absolute deadline with plain `time.sleep` (in Python
+3.11 it is clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME) already) and spins the rest; why,
+in figures: docs/performance.md, "The development machine", and tests/bench/bench_rt.py.
 """
 
 from __future__ import annotations

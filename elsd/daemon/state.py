@@ -4,7 +4,10 @@
                       \\--stop--> STOPPING
     IDLE, ARMED, RUNNING, STOPPING --fault--> FAULT   (latched until the daemon restarts)
 
-What each state means for the drive (the loop does it, `drive_output` says it):
+What each state means for the drive: `drive_output` says what it is commanded; the loop
+(elsd/daemon/loop.py) asks the drive adapter's lifecycle (elsd/daemon/lifecycle.py) to
+activate, enable, disable and deactivate it, and the lifecycle decides whether a SYNC goes
+out (from activate until the deactivating SYNC) and refuses an enable out of turn:
 - IDLE: no SYNC, drive disabled; HEARTBEAT only.
 - ARMED: SYNC with the drive disabled, the actuator at the profile's first sample; FAULT_RESET
   while the drive reports a latched fault (e.g. its watchdog after an earlier run: the
@@ -54,10 +57,6 @@ _TRANSITIONS: dict[State, dict[Event, State]] = {
     State.STOPPING: {Event.RAMP_DONE: State.IDLE, Event.FAULT: State.FAULT},
     State.FAULT: {},
 }
-
-# States in which SYNC runs and the drive may be enabled.
-SYNC_STATES = frozenset({State.ARMED, State.RUNNING, State.STOPPING, State.FAULT})
-
 
 def transition(state: State, event: Event) -> State | None:
     """The state `event` leads to from `state`, or None if it does not apply there.

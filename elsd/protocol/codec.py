@@ -8,9 +8,8 @@ only its payload.
 
 Packing: every signal in the DBC is little-endian (Intel), so a payload is one little-endian
 integer and a signal is `(u >> start) & mask`. The shifts, masks, scales and raw limits are
-taken from the DBC at load; nothing here repeats a layout. Measured (python
-tests/bench/bench_codec.py): 1.3-3.3 us to encode, 1.0-2.4 us to validate and decode a frame, against
-3.8-9.1 / 1.2-2.0 us for cantools' own encode / decode with no E2E at all.
+taken from the DBC at load; nothing here repeats a layout (what a frame costs, against
+cantools' own encode / decode: docs/performance.md, "Codec, transports, telemetry").
 
 Receive rules (docs/protocol.md): a frame is dropped, and counted by kind, when it is a
 remote/error/FD frame, has an ID not in the DBC, a wrong length, a bad CRC, the same counter as
