@@ -308,9 +308,10 @@ def test_close_is_idempotent(tmp_path):
 PUSH_NEVER_WAITS_S = 1.0
 
 
-def test_unreachable_viewer_stalls_neither_push_nor_the_rrd(tmp_path, caplog):
-    refused = free_port()
-    url = f"rerun+http://127.0.0.1:{refused.getsockname()[1]}/proxy"
+def pushed_past_a_viewer(tmp_path, caplog, viewer: socket.socket) -> tuple[Telemetry, SampleRing]:
+    """10,000 rows pushed in bursts of 500 with the telemetry streaming to the viewer at
+    `viewer`'s port, then closed: the pushes never waited for it, the close only its bound."""
+    url = f"rerun+http://127.0.0.1:{viewer.getsockname()[1]}/proxy"
     ring = SampleRing(ROW_FIELDS, 16384)
     tel = Telemetry(ring, tmp_path / "t.rrd", recording_id="run-1", connect=url)
     inside_push = push_run(ring, 10_000, burst=500)
@@ -318,11 +319,17 @@ def test_unreachable_viewer_stalls_neither_push_nor_the_rrd(tmp_path, caplog):
     with caplog.at_level(logging.WARNING, logger="elsd.telemetry"):
         tel.close()
     closing = time.perf_counter() - start
-    refused.close()
     # a push that waited for the viewer would take its timeouts (seconds) or forever; ~3 ms is
     # usual, and 1 s leaves room for a stall of the host (tests/bench/bench_telemetry.py times push)
     assert inside_push < PUSH_NEVER_WAITS_S, f"10,000 pushes took {inside_push * 1e3:.1f} ms"
     assert closing < telemetry.VIEWER_CLOSE_WAIT_S + 1.0
+    return tel, ring
+
+
+def test_unreachable_viewer_stalls_neither_push_nor_the_rrd(tmp_path, caplog):
+    refused = free_port()
+    _, ring = pushed_past_a_viewer(tmp_path, caplog, refused)
+    refused.close()
     assert ring.dropped == 0
     assert_complete_recording(tmp_path / "t.rrd", 10_000)
 
@@ -330,18 +337,7 @@ def test_unreachable_viewer_stalls_neither_push_nor_the_rrd(tmp_path, caplog):
 def test_viewer_that_accepts_but_never_answers_stalls_neither_push_nor_the_rrd(tmp_path, caplog):
     black_hole = free_port()
     black_hole.listen(16)               # the kernel completes the handshake; nobody answers
-    url = f"rerun+http://127.0.0.1:{black_hole.getsockname()[1]}/proxy"
-    ring = SampleRing(ROW_FIELDS, 16384)
-    tel = Telemetry(ring, tmp_path / "t.rrd", recording_id="run-1", connect=url)
-    inside_push = push_run(ring, 10_000, burst=500)
-    start = time.perf_counter()
-    with caplog.at_level(logging.WARNING, logger="elsd.telemetry"):
-        tel.close()
-    closing = time.perf_counter() - start
-    # a push that waited for the viewer would take its timeouts (seconds) or forever; ~3 ms is
-    # usual, and 1 s leaves room for a stall of the host (tests/bench/bench_telemetry.py times push)
-    assert inside_push < PUSH_NEVER_WAITS_S, f"10,000 pushes took {inside_push * 1e3:.1f} ms"
-    assert closing < telemetry.VIEWER_CLOSE_WAIT_S + 1.0
+    tel, _ = pushed_past_a_viewer(tmp_path, caplog, black_hole)
     assert tel.stats()["viewer"]["abandoned"]
     assert "abandoned" in caplog.text
     assert_complete_recording(tmp_path / "t.rrd", 10_000)
