@@ -369,20 +369,26 @@ def test_plant_emulator_refuses_a_duplicate_key_in_its_configuration(tmp_path, c
                            f"line {line_of(EMULATOR_DUPLICATE, 'drive:')}", "duplicate key", "drive")
 
 
+def params_refused_by(command: str, tmp_path: Path, capsys, params: Path) -> tuple[str, tuple[Path, ...]]:
+    """`command` (elsd run, plant-emulator, elsd tune) given the parameter file `params`: what it
+    wrote on stderr, and the configuration file that named `params` (none for elsd tune)."""
+    if command == "elsd run":
+        config = write_yaml(tmp_path / "elsd.yaml", {"plant_params": params.name})
+        return elsd_run(capsys, config, tmp_path / "run"), (config,)
+    if command == "plant-emulator":
+        config = write_yaml(tmp_path / "emulator.yaml", {"plant": {"params": params.name}})
+        return emulator_run(capsys, config, tmp_path / "summary.json"), (config,)
+    return elsd_tune(capsys, params, tmp_path / "gains.yaml"), ()
+
+
 @pytest.mark.parametrize("command", ["elsd run", "plant-emulator", "elsd tune"])
 def test_a_second_group_in_a_parameter_file_is_refused(tmp_path, capsys, command):
     text = params_text_with(PARAMS_DUPLICATE_GROUP)
     params = tmp_path / "params.yaml"
     params.write_text(text)
     names = (params, f"line {line_of(text, 'reducer:')}", "duplicate key", "reducer")
-    if command == "elsd run":
-        config = write_yaml(tmp_path / "elsd.yaml", {"plant_params": "params.yaml"})
-        assert_one_line_naming(elsd_run(capsys, config, tmp_path / "run"), config, *names)
-    elif command == "plant-emulator":
-        config = write_yaml(tmp_path / "emulator.yaml", {"plant": {"params": "params.yaml"}})
-        assert_one_line_naming(emulator_run(capsys, config, tmp_path / "summary.json"), config, *names)
-    else:
-        assert_one_line_naming(elsd_tune(capsys, params, tmp_path / "gains.yaml"), *names)
+    err, config = params_refused_by(command, tmp_path, capsys, params)
+    assert_one_line_naming(err, *config, *names)
 
 
 def test_a_duplicate_key_deep_in_a_gain_file_is_refused(tmp_path, capsys):
@@ -401,14 +407,8 @@ def test_a_parameter_in_another_unit_is_refused_naming_the_given_and_the_require
     # g*m^2 used to be read as kg*m^2: J_d a thousand times too large
     params = write_yaml(tmp_path / "params.yaml", edited(params_doc(), "loading_motor.J_d.unit", "g*m^2"))
     names = (params, "loading_motor.J_d.unit", "'g*m^2'", "'kg*m^2'")
-    if command == "elsd run":
-        config = write_yaml(tmp_path / "elsd.yaml", {"plant_params": "params.yaml"})
-        assert_one_line_naming(elsd_run(capsys, config, tmp_path / "run"), config, *names)
-    elif command == "plant-emulator":
-        config = write_yaml(tmp_path / "emulator.yaml", {"plant": {"params": "params.yaml"}})
-        assert_one_line_naming(emulator_run(capsys, config, tmp_path / "summary.json"), config, *names)
-    else:
-        assert_one_line_naming(elsd_tune(capsys, params, tmp_path / "gains.yaml"), *names)
+    err, config = params_refused_by(command, tmp_path, capsys, params)
+    assert_one_line_naming(err, *config, *names)
 
 
 def test_a_parameter_without_its_unit_is_refused_and_the_shipped_file_has_them_all(tmp_path):
