@@ -31,7 +31,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import random
 import subprocess
 import sys
@@ -50,7 +49,7 @@ from elsd.daemon.demo import daemon_config, python_module  # noqa: E402
 from elsd.gains import default_gain_path  # noqa: E402
 from elsd.protocol import default_protocol  # noqa: E402
 from plant_emulator.params import load_params  # noqa: E402
-from tests.bench.bench_soak import VerboseHubBench, hub_counts, steal_ticks, USER_HZ  # noqa: E402
+from tests.bench.bench_soak import VerboseHubBench, hub_counts, print_header, steal_ticks, USER_HZ  # noqa: E402
 from tests.support.receive_model import DROP_KINDS, ReceiveModel, with_crc  # noqa: E402
 from tests.support.rig import (EMULATOR_WATCHDOG_S, LOGIC_PERIOD_S, VM_STSMC_GAINS, can_log,  # noqa: E402
                                daemon_syncs)
@@ -107,10 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--keep", type=Path, default=None)
     args = parser.parse_args(argv)
-    print(f"# bench_fuzz {time.strftime('%Y-%m-%d %H:%M:%S %Z')} on {platform.node()}, "
-          f"{os.cpu_count()} CPUs, Linux {platform.release()}, Python {platform.python_version()}, "
-          f"load {os.getloadavg()[0]:.2f}", flush=True)
-    print(f"# command: {' '.join([sys.executable, *sys.argv])}", flush=True)
+    print_header("bench_fuzz")
     if args.keep:
         args.keep.mkdir(parents=True, exist_ok=True)
     out = Path(tempfile.mkdtemp(prefix="bench-fuzz-", dir=args.keep))

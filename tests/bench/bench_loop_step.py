@@ -13,10 +13,14 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+import sys
 import tracemalloc
+from pathlib import Path
 
-from elsd.daemon.state import State
-from tests.support.instant_bench import InstantBench, instant_loop
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))     # `tests` as a package
+
+from elsd.daemon.state import State  # noqa: E402
+from tests.support.instant_bench import InstantBench, instant_loop  # noqa: E402
 
 
 def main() -> None:

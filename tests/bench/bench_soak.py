@@ -122,6 +122,14 @@ def hub_counts(log: Path) -> list[dict]:
              "malformed": int(m[6])} for m in pattern.finditer(log.read_text(errors="replace"))]
 
 
+def print_header(name: str) -> None:
+    """The run's first lines: when, on what machine under what load, and the command."""
+    print(f"# {name} {time.strftime('%Y-%m-%d %H:%M:%S %Z')} on {platform.node()}, "
+          f"{os.cpu_count()} CPUs, Linux {platform.release()}, Python {platform.python_version()}, "
+          f"load {os.getloadavg()[0]:.2f}", flush=True)
+    print(f"# command: {' '.join([sys.executable, *sys.argv])}", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=10.0)
@@ -132,10 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--shipped-watchdogs", action="store_true")
     args = parser.parse_args(argv)
     seconds = args.minutes * 60.0
-    print(f"# bench_soak {time.strftime('%Y-%m-%d %H:%M:%S %Z')} on {platform.node()}, "
-          f"{os.cpu_count()} CPUs, Linux {platform.release()}, Python {platform.python_version()}, "
-          f"load {os.getloadavg()[0]:.2f}", flush=True)
-    print(f"# command: {' '.join([sys.executable, *sys.argv])}", flush=True)
+    print_header("bench_soak")
     if args.keep:
         args.keep.mkdir(parents=True, exist_ok=True)
     out = Path(tempfile.mkdtemp(prefix="bench-soak-", dir=args.keep))

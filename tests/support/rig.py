@@ -145,6 +145,12 @@ class Rig:
     def wait_state(self, state: str, timeout_s: float = 10.0) -> None:
         self.wait_for(lambda: self.state() == state, timeout_s, f"state {state}")
 
+    def start_running(self, duration_s: float = 30.0, settle_s: float = 0.3) -> None:
+        """The daemon started on PROFILE for duration_s, RUNNING, then settle_s more."""
+        self.start_daemon("--autostart", "--profile", PROFILE, "--duration", f"{duration_s:g}")
+        self.wait_state("RUNNING")
+        time.sleep(settle_s)
+
     def wait_exit(self, timeout_s: float) -> int:
         return self.daemon.wait(timeout_s)
 
@@ -185,3 +191,14 @@ def can_log(path: Path) -> list[tuple[str, object]]:
 
 def daemon_syncs(log) -> list[dict]:
     return [r.signals for d, r in log if d == "T" and r is not None and r.name == "SYNC"]
+
+
+def bad_torque_frames(tx) -> tuple[can.Message, can.Message, can.Message]:
+    """A valid TORQUE frame from Transmitter `tx`, the same with its CRC byte inverted, and the
+    same cut to 4 bytes: (valid, bad CRC, wrong length)."""
+    torque = tx.encode("TORQUE", {"COUNTER": 0, "OVERRANGE": 0, "SENSOR_FAULT": 0, "T_S": 1.0})
+    bad_crc = can.Message(arbitration_id=torque.arbitration_id, is_extended_id=False,
+                          data=bytes([torque.data[0] ^ 0xFF]) + bytes(torque.data[1:]))
+    short = can.Message(arbitration_id=torque.arbitration_id, is_extended_id=False,
+                        data=bytes(torque.data[:4]))
+    return torque, bad_crc, short

@@ -97,12 +97,6 @@ def report(name: str, figures: dict) -> None:
     print(f"\nFAULT {name}: {json.dumps(figures, sort_keys=True)}")
 
 
-def start_running(rig: Rig, duration_s: float = 30.0) -> None:
-    rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(duration_s))
-    rig.wait_state("RUNNING")
-    time.sleep(0.3)
-
-
 class StalledBeforeTheFault(Exception):
     """The host stalled the loop for more than 3 periods before the fault was injected: the
     drive's CYCLE-gap watchdog ended the run first, so this attempt says nothing about the fault."""
@@ -163,7 +157,7 @@ def retried(scenario):
 @retried
 def test_emulator_killed_faults_the_daemon_on_the_torque_timeout_and_zeroes_the_command(tmp_path, bus):
     with Rig(tmp_path, bus) as rig:
-        start_running(rig)
+        rig.start_running()
         cycle = running_cycle(rig)
         rig.bench.emulator.send_signal(signal.SIGKILL)
         rig.bench.emulator.wait()
@@ -179,7 +173,7 @@ def test_emulator_killed_faults_the_daemon_on_the_torque_timeout_and_zeroes_the_
 @retried
 def test_emulator_frozen_then_resumed_faults_the_daemon_and_leaves_the_drive_off(tmp_path, bus):
     with Rig(tmp_path, bus) as rig:
-        start_running(rig)
+        rig.start_running()
         emulator = rig.bench.emulator
         summary = frozen_until_the_daemon_faults(rig, emulator)
         figures = assert_safe_stop_recorded(rig, summary, "TORQUE_TIMEOUT")
@@ -221,7 +215,7 @@ def wait_gone(pid: int | None, timeout_s: float) -> None:
 @retried
 def test_daemon_killed_the_emulators_watchdog_zeroes_the_drive_and_the_recordings_survive(tmp_path, bus):
     with Rig(tmp_path, bus) as rig:
-        start_running(rig)
+        rig.start_running()
         recorder = recorder_pid(rig.daemon.pid)
         running_cycle(rig)
         rig.daemon.send_signal(signal.SIGKILL)
@@ -256,7 +250,7 @@ def test_daemon_killed_the_emulators_watchdog_zeroes_the_drive_and_the_recording
 
 def test_a_daemon_killed_mid_run_leaves_a_summary_of_the_run_so_far(tmp_path, bus):
     with Rig(tmp_path, bus) as rig:
-        start_running(rig)
+        rig.start_running()
         time.sleep(0.5)
         rig.daemon.send_signal(signal.SIGKILL)
         rig.daemon.wait()
@@ -270,7 +264,7 @@ def test_a_daemon_killed_mid_run_leaves_a_summary_of_the_run_so_far(tmp_path, bu
 @retried
 def test_bus_silent_hub_frozen_both_sides_stop_the_drive(tmp_path, bus):
     with Rig(tmp_path, bus) as rig:
-        start_running(rig)
+        rig.start_running()
         summary = frozen_until_the_daemon_faults(rig, rig.bench.hub)
         time.sleep(0.3)
         stop_process(rig.bench.emulator)
@@ -294,7 +288,7 @@ def test_bus_silent_hub_frozen_both_sides_stop_the_drive(tmp_path, bus):
 @retried
 def test_bus_gone_hub_killed_faults_the_daemon_and_the_emulator_exits(tmp_path, bus):
     with Rig(tmp_path, bus) as rig:
-        start_running(rig)
+        rig.start_running()
         rig.sniffer.close()                 # a client of the hub too: it would die with it
         rig.sniffer = None
         cycle = running_cycle(rig)
@@ -336,7 +330,7 @@ print(n)
 def test_bus_flooded_on_a_foreign_id_every_flood_frame_is_counted_and_the_command_stays_safe(tmp_path, bus):
     flood_s = 1.0
     with Rig(tmp_path, bus) as rig:
-        start_running(rig, duration_s=4.0)
+        rig.start_running(duration_s=4.0)
         result = subprocess.run([sys.executable, "-c", FLOODER, bus.config["channel"], str(FLOOD_ID),
                                  str(flood_s)], capture_output=True, text=True, timeout=60)
         flooded = int(result.stdout.strip())

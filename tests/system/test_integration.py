@@ -32,7 +32,7 @@ from elsd.scenario import get_scenario
 from plant_emulator.params import load_params
 from tests.support.buses import BusUnderTest
 from tests.support.rig import (EMULATOR_WATCHDOG_S, HOST_STALL_ATTEMPTS, LOGIC_PERIOD_S, PROFILE, RAMP_S,
-                                Rig, ended_by_a_timeout)
+                                Rig, bad_torque_frames, ended_by_a_timeout)
 
 
 def closed_loop_run(tmp_path: Path, bus: BusUnderTest, period: float, duration: float,
@@ -159,9 +159,7 @@ def test_slow_motion_runs_the_same_closed_loop_on_a_slower_clock(tmp_path):
 @pytest.mark.slow
 def test_killing_the_emulator_faults_the_daemon_and_zeroes_the_command(tmp_path, bus_under_test):
     with Rig(tmp_path, bus_under_test) as rig:
-        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", "30")
-        rig.wait_state("RUNNING")
-        time.sleep(0.5)
+        rig.start_running(settle_s=0.5)
         rig.bench.emulator.kill()
         rig.bench.emulator.wait()
         assert rig.wait_exit(20) == 1
@@ -183,9 +181,7 @@ def test_killing_the_emulator_faults_the_daemon_and_zeroes_the_command(tmp_path,
 @pytest.mark.slow
 def test_killing_the_daemon_trips_the_emulators_watchdog(tmp_path, bus_under_test):
     with Rig(tmp_path, bus_under_test) as rig:
-        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", "30")
-        rig.wait_state("RUNNING")
-        time.sleep(0.5)
+        rig.start_running(settle_s=0.5)
         rig.daemon.send_signal(signal.SIGKILL)
         rig.daemon.wait()
         time.sleep(4 * EMULATOR_WATCHDOG_S * bus_under_test.time_scale)   # 4x its watchdog
@@ -215,9 +211,7 @@ def test_killing_the_daemon_trips_the_emulators_watchdog(tmp_path, bus_under_tes
 @pytest.mark.slow
 def test_an_estop_frame_faults_the_daemon_and_disables_the_drive_at_once(tmp_path, bus_under_test):
     with Rig(tmp_path, bus_under_test) as rig:
-        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", "30")
-        rig.wait_state("RUNNING")
-        time.sleep(0.3)
+        rig.start_running(settle_s=0.3)
         rig.send(Transmitter().encode("ESTOP_ACTUATOR", {"SOURCE_NODE": 4, "REASON": 1}))
         assert rig.wait_exit(20) == 1
         summary = rig.summary()
@@ -232,8 +226,7 @@ def test_an_estop_frame_faults_the_daemon_and_disables_the_drive_at_once(tmp_pat
 @pytest.mark.slow
 def test_operator_estop_sends_the_estop_frame_and_faults(tmp_path, bus_under_test):
     with Rig(tmp_path, bus_under_test) as rig:
-        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", "30")
-        rig.wait_state("RUNNING")
+        rig.start_running(settle_s=0.0)
         result = subprocess.run(python_module("elsd.cli", "ctl", "estop", "--socket", str(rig.socket)),
                                 capture_output=True, text=True, timeout=30)
         assert result.returncode == 0 and json.loads(result.stdout)["ok"]
@@ -253,11 +246,7 @@ def test_bad_frames_are_dropped_and_counted_and_the_run_goes_on(tmp_path, bus_un
         rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(duration))
         rig.wait_state("RUNNING")
         tx = Transmitter()
-        torque = tx.encode("TORQUE", {"COUNTER": 0, "OVERRANGE": 0, "SENSOR_FAULT": 0, "T_S": 1.0})
-        bad_crc = can.Message(arbitration_id=torque.arbitration_id, is_extended_id=False,
-                              data=bytes([torque.data[0] ^ 0xFF]) + bytes(torque.data[1:]))
-        short = can.Message(arbitration_id=torque.arbitration_id, is_extended_id=False,
-                            data=bytes(torque.data[:4]))
+        torque, bad_crc, short = bad_torque_frames(tx)
         unknown = can.Message(arbitration_id=0x7FF, is_extended_id=False, data=b"\x00\x01")
         remote = can.Message(arbitration_id=torque.arbitration_id, is_extended_id=False,
                              is_remote_frame=True, dlc=5)

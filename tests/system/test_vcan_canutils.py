@@ -32,7 +32,7 @@ from elsd.daemon.state import State
 from elsd.protocol import Receiver, Transmitter, default_protocol
 from plant_emulator.params import load_params
 from tests.support.buses import VM_PERIOD_S, VM_TIME_SCALE, BusUnderTest, vm_bus
-from tests.support.rig import PROFILE, START_TIMEOUT_S, Rig
+from tests.support.rig import PROFILE, START_TIMEOUT_S, Rig, bad_torque_frames
 
 pytestmark = [pytest.mark.socketcan, pytest.mark.slow]
 
@@ -346,11 +346,7 @@ def test_an_estop_from_cansend_disables_the_drive_and_faults_the_daemon(vcan, db
 
 def test_corrupt_stale_short_and_unknown_frames_from_cansend_are_dropped_by_kind(vcan, tmp_path):
     tx = Transmitter()
-    torque = tx.encode("TORQUE", {"COUNTER": 0, "OVERRANGE": 0, "SENSOR_FAULT": 0, "T_S": 1.0})
-    bad_crc = can.Message(arbitration_id=torque.arbitration_id, is_extended_id=False,
-                          data=bytes([torque.data[0] ^ 0xFF]) + bytes(torque.data[1:]))
-    short = can.Message(arbitration_id=torque.arbitration_id, is_extended_id=False,
-                        data=bytes(torque.data[:4]))
+    torque, bad_crc, short = bad_torque_frames(tx)
     unknown = can.Message(arbitration_id=UNKNOWN_ID, is_extended_id=False, data=b"\xDE\xAD\xBE\xEF")
     running = default_protocol().enum("HEARTBEAT", "STATE").RUNNING
     channel = vcan.config["channel"]
