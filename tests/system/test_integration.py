@@ -225,7 +225,12 @@ def test_an_estop_frame_faults_the_daemon_and_disables_the_drive_at_once(tmp_pat
 
 @pytest.mark.slow
 def test_operator_estop_sends_the_estop_frame_and_faults(tmp_path, bus_under_test):
-    with Rig(tmp_path, bus_under_test) as rig:
+    # A stall of the host before the e-stop must not end the run on a timeout first (seen under
+    # load: the drive's 50 ms SYNC watchdog, then no socket to send the e-stop to); the
+    # timeouts have their own tests.
+    with Rig(tmp_path, bus_under_test,
+             emulator={"drive": {"watchdog_timeout_s": 0.25, "max_cycle_gap": 15}},
+             daemon={"supervisor": {"torque_timeout_periods": 20}}) as rig:
         rig.start_running(settle_s=0.0)
         result = subprocess.run(python_module("elsd.cli", "ctl", "estop", "--socket", str(rig.socket)),
                                 capture_output=True, text=True, timeout=30)
