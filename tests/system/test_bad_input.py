@@ -122,11 +122,17 @@ UNREADABLE_PARAMS = UNREADABLE
 
 # --- elsd run, in-process ------------------------------------------------------------------
 
-def elsd_run(capsys, config: Path, out: Path) -> str:
-    status = elsd_cli.main(["run", "--config", str(config), "--out", str(out), "--autostart"])
+def refused(capsys, main, args: list[str], not_made: Path | None = None, why: str = "") -> str:
+    """What `main(args)` wrote on stderr; it must exit EXIT_BAD_INPUT without making `not_made`."""
+    status = main(args)
     assert status == EXIT_BAD_INPUT
-    assert not out.exists(), "no run folder for a configuration that does not load"
+    assert not_made is None or not not_made.exists(), why
     return capsys.readouterr().err
+
+
+def elsd_run(capsys, config: Path, out: Path) -> str:
+    return refused(capsys, elsd_cli.main, ["run", "--config", str(config), "--out", str(out), "--autostart"],
+                   out, "no run folder for a configuration that does not load")
 
 
 @pytest.mark.parametrize("doc, field", [c[1:] for c in DAEMON_MISTAKES], ids=[c[0] for c in DAEMON_MISTAKES])
@@ -167,10 +173,8 @@ def test_elsd_run_refuses_an_unreadable_parameter_file(tmp_path, capsys, case):
 # --- elsd tune, in-process -----------------------------------------------------------------
 
 def elsd_tune(capsys, params: Path, out: Path) -> str:
-    status = elsd_cli.main(["tune", "--controller", "stsmc", "--method", "gwo", "--agents", "2",
-                            "--iterations", "1", "--quiet", "--params", str(params), "--out", str(out)])
-    assert status == EXIT_BAD_INPUT
-    return capsys.readouterr().err
+    return refused(capsys, elsd_cli.main, ["tune", "--controller", "stsmc", "--method", "gwo", "--agents", "2",
+                                           "--iterations", "1", "--quiet", "--params", str(params), "--out", str(out)])
 
 
 def earlier_output(path: Path) -> tuple[bytes, int]:
@@ -202,10 +206,8 @@ def test_elsd_tune_refuses_an_unreadable_parameter_file(tmp_path, capsys, case):
 # --- plant-emulator, in-process ------------------------------------------------------------
 
 def emulator_run(capsys, config: Path, summary: Path) -> str:
-    status = emulator_cli.main(["--config", str(config), "--summary", str(summary), "--duration", "1"])
-    assert status == EXIT_BAD_INPUT
-    assert not summary.exists(), "no summary: nothing ran"
-    return capsys.readouterr().err
+    return refused(capsys, emulator_cli.main, ["--config", str(config), "--summary", str(summary), "--duration", "1"],
+                   summary, "no summary: nothing ran")
 
 
 @pytest.mark.parametrize("doc, field", [c[1:] for c in EMULATOR_MISTAKES], ids=[c[0] for c in EMULATOR_MISTAKES])
@@ -367,20 +369,26 @@ def test_plant_emulator_refuses_a_duplicate_key_in_its_configuration(tmp_path, c
                            f"line {line_of(EMULATOR_DUPLICATE, 'drive:')}", "duplicate key", "drive")
 
 
+def params_refused_by(command: str, tmp_path: Path, capsys, params: Path) -> tuple[str, tuple[Path, ...]]:
+    """`command` (elsd run, plant-emulator, elsd tune) given the parameter file `params`: what it
+    wrote on stderr, and the configuration file that named `params` (none for elsd tune)."""
+    if command == "elsd run":
+        config = write_yaml(tmp_path / "elsd.yaml", {"plant_params": params.name})
+        return elsd_run(capsys, config, tmp_path / "run"), (config,)
+    if command == "plant-emulator":
+        config = write_yaml(tmp_path / "emulator.yaml", {"plant": {"params": params.name}})
+        return emulator_run(capsys, config, tmp_path / "summary.json"), (config,)
+    return elsd_tune(capsys, params, tmp_path / "gains.yaml"), ()
+
+
 @pytest.mark.parametrize("command", ["elsd run", "plant-emulator", "elsd tune"])
 def test_a_second_group_in_a_parameter_file_is_refused(tmp_path, capsys, command):
     text = params_text_with(PARAMS_DUPLICATE_GROUP)
     params = tmp_path / "params.yaml"
     params.write_text(text)
     names = (params, f"line {line_of(text, 'reducer:')}", "duplicate key", "reducer")
-    if command == "elsd run":
-        config = write_yaml(tmp_path / "elsd.yaml", {"plant_params": "params.yaml"})
-        assert_one_line_naming(elsd_run(capsys, config, tmp_path / "run"), config, *names)
-    elif command == "plant-emulator":
-        config = write_yaml(tmp_path / "emulator.yaml", {"plant": {"params": "params.yaml"}})
-        assert_one_line_naming(emulator_run(capsys, config, tmp_path / "summary.json"), config, *names)
-    else:
-        assert_one_line_naming(elsd_tune(capsys, params, tmp_path / "gains.yaml"), *names)
+    err, config = params_refused_by(command, tmp_path, capsys, params)
+    assert_one_line_naming(err, *config, *names)
 
 
 def test_a_duplicate_key_deep_in_a_gain_file_is_refused(tmp_path, capsys):
@@ -399,14 +407,8 @@ def test_a_parameter_in_another_unit_is_refused_naming_the_given_and_the_require
     # g*m^2 used to be read as kg*m^2: J_d a thousand times too large
     params = write_yaml(tmp_path / "params.yaml", edited(params_doc(), "loading_motor.J_d.unit", "g*m^2"))
     names = (params, "loading_motor.J_d.unit", "'g*m^2'", "'kg*m^2'")
-    if command == "elsd run":
-        config = write_yaml(tmp_path / "elsd.yaml", {"plant_params": "params.yaml"})
-        assert_one_line_naming(elsd_run(capsys, config, tmp_path / "run"), config, *names)
-    elif command == "plant-emulator":
-        config = write_yaml(tmp_path / "emulator.yaml", {"plant": {"params": "params.yaml"}})
-        assert_one_line_naming(emulator_run(capsys, config, tmp_path / "summary.json"), config, *names)
-    else:
-        assert_one_line_naming(elsd_tune(capsys, params, tmp_path / "gains.yaml"), *names)
+    err, config = params_refused_by(command, tmp_path, capsys, params)
+    assert_one_line_naming(err, *config, *names)
 
 
 def test_a_parameter_without_its_unit_is_refused_and_the_shipped_file_has_them_all(tmp_path):
