@@ -15,6 +15,7 @@ import stat
 import subprocess
 import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 
 import can
@@ -36,16 +37,19 @@ from tests.support.rig import (EMULATOR_WATCHDOG_S, HOST_STALL_ATTEMPTS, LOGIC_P
 
 
 def closed_loop_run(tmp_path: Path, bus: BusUnderTest, period: float, duration: float,
-                    mode: str, controller: dict | None = None) -> tuple[dict, list]:
+                    mode: str, controller: dict | None = None,
+                    offline_iae: Callable[[dict], float] | None = None) -> tuple[dict, list]:
     """One autostarted run of PROFILE; the daemon's summary.json and the SYNCs a sniffer saw.
 
     A late answer or a short stall of the host costs a stale sample, not the run (the timeouts
     have their own tests): torque timeout 20 periods, the drive's CYCLE-gap limit 15. A run that
     a longer stall ended on a timeout is run again, up to HOST_STALL_ATTEMPTS times (stalls of
     the daemon of 20, 76 and 151 ms were seen in repeated runs here, with and without the CPU
-    latency request). A completed run that stepped on stale samples is run again too (in
-    lock-step as well: the emulator's answer can miss the window when the host stalls it): it
-    is not the closed loop the offline engine computes.
+    latency request). A completed run that stepped on stale samples and whose IAE then misses
+    offline_iae(summary) by more than IAE_REL is run again too (in lock-step as well: the
+    emulator's answer can miss the window when the host stalls it): the stale periods make it
+    another closed loop than the offline engine's. In the TCG guest stale periods are common
+    and usually within the tolerance, so a run is repeated only when they moved it.
     """
     for attempt in range(HOST_STALL_ATTEMPTS):
         folder = tmp_path / f"attempt{attempt}"
@@ -62,9 +66,10 @@ def closed_loop_run(tmp_path: Path, bus: BusUnderTest, period: float, duration: 
         if status != 0 and ended_by_a_timeout(summary):
             print(f"\nattempt {attempt}: the run ended on a timeout ({summary['fault']['reason']}), "
                   f"a stall of the host here; again")
-        elif status == 0 and stale_periods(summary):
+        elif (status == 0 and stale_periods(summary) and offline_iae is not None
+              and not iae_matches(summary, offline_iae(summary))):
             print(f"\nattempt {attempt}: {stale_periods(summary)} periods stepped on stale samples "
-                  f"(answers late: a stall of the host), which moves the IAE; again")
+                  f"(answers late: a stall of the host), which moved the IAE; again")
         else:
             break
     assert status == 0, summary["fault"]
@@ -76,6 +81,24 @@ def stale_periods(summary: dict) -> int:
     on the previous sample. The offline engine has none, so its IAE is comparable only
     without them (docs/performance.md: the host's stalls, not the daemon's work, cause them)."""
     return sum(run["loop"]["answers_missing"] for run in summary["runs"])
+
+
+IAE_REL = 0.10      # the daemon's IAE over the bus against the offline engine's
+
+
+def iae_matches(summary: dict, offline: float) -> bool:
+    return summary["runs"][0]["iae_nm_s"] == pytest.approx(offline, rel=IAE_REL)
+
+
+def offline_iae(duration: float, period: float, options: ControlOptions | None = None):
+    """The offline engine's IAE for the run's gain file (with its switches, as the daemon runs
+    it, unless options are given): a function of the run's summary."""
+    def iae(summary: dict) -> float:
+        gain_file = load_gain_file(summary["gain_file"])
+        setup = SimSetup(get_scenario(PROFILE).with_(duration_s=duration), load_params(), period,
+                         options=options or gain_file.options)
+        return simulate_fast(setup, "stsmc", gain_file.gains).cost
+    return iae
 
 
 def fresh_bus(bus: BusUnderTest, attempt: int) -> BusUnderTest:
@@ -104,13 +127,12 @@ def sync_after(records, cycle: int):
 def test_closed_loop_over_the_bus_has_the_offline_iae(tmp_path, bus_under_test, mode, rate):
     duration = 5.0
     period = LOGIC_PERIOD_S if rate == "logic" else bus_under_test.period_s
-    summary, _ = closed_loop_run(tmp_path, bus_under_test, period, duration, mode)
+    iae = offline_iae(duration, period)
+    summary, _ = closed_loop_run(tmp_path, bus_under_test, period, duration, mode, offline_iae=iae)
     run = summary["runs"][0]
     assert run["outcome"] == "completed" and run["samples"] == round(duration / period)
-    gain_file = load_gain_file(summary["gain_file"])      # run with its switches, as the daemon does
-    offline = simulate_fast(SimSetup(get_scenario(PROFILE).with_(duration_s=duration), load_params(),
-                                     period, options=gain_file.options), "stsmc", gain_file.gains)
-    assert run["iae_nm_s"] == pytest.approx(offline.cost, rel=0.10), (run["loop"], offline.cost)
+    offline = iae(summary)
+    assert run["iae_nm_s"] == pytest.approx(offline, rel=IAE_REL), (run["loop"], offline)
     for name in ("summary", "rrd", "can_log", "log"):
         assert Path(summary["files"][name]).exists(), name
 
@@ -122,17 +144,15 @@ def test_the_daemon_runs_motion_compensation_and_the_observer_live_with_the_offl
     observer the commands the drive applied: the run over the bus is the offline one."""
     duration = 3.0
     switches = {"compensation": "motion", "observer": "eso", "observer_bandwidth_hz": 20.0}
+    iae = offline_iae(duration, LOGIC_PERIOD_S, ControlOptions("motion", "eso", 20.0))
     summary, _ = closed_loop_run(tmp_path, bus_under_test, LOGIC_PERIOD_S, duration, "lock-step",
-                                 switches)
+                                 switches, offline_iae=iae)
     run = summary["runs"][0]
     assert run["outcome"] == "completed" and run["samples"] == round(duration / LOGIC_PERIOD_S)
-    gains = load_gain_file(summary["gain_file"]).gains
-    setup = SimSetup(get_scenario(PROFILE).with_(duration_s=duration), load_params(), LOGIC_PERIOD_S)
-    offline = simulate_fast(dataclasses.replace(setup, options=ControlOptions("motion", "eso", 20.0)),
-                            "stsmc", gains)
-    without = simulate_fast(setup, "stsmc", gains)
-    assert run["iae_nm_s"] == pytest.approx(offline.cost, rel=0.10), (run["loop"], offline.cost)
-    assert offline.cost < 0.8 * without.cost       # the switches are on, not ignored
+    offline = iae(summary)
+    without = offline_iae(duration, LOGIC_PERIOD_S, ControlOptions())(summary)
+    assert run["iae_nm_s"] == pytest.approx(offline, rel=IAE_REL), (run["loop"], offline)
+    assert offline < 0.8 * without       # the switches are on, not ignored
 
 
 @pytest.mark.slow
@@ -145,16 +165,16 @@ def test_slow_motion_runs_the_same_closed_loop_on_a_slower_clock(tmp_path):
     bus = BusUnderTest({"interface": "unix", "channel": f"@elsd-test-{uuid.uuid4().hex[:12]}"},
                        LOGIC_PERIOD_S, scale)
     duration = 1.5
-    summary, syncs = closed_loop_run(tmp_path, bus, LOGIC_PERIOD_S, duration, "real-time")
+    iae = offline_iae(duration, LOGIC_PERIOD_S)
+    summary, syncs = closed_loop_run(tmp_path, bus, LOGIC_PERIOD_S, duration, "real-time",
+                                     offline_iae=iae)
     run = summary["runs"][0]
     assert run["outcome"] == "completed" and run["samples"] == round(duration / LOGIC_PERIOD_S)
     assert summary["realtime"]["time_scale"] == scale
     spacing = sorted(b.timestamp - a.timestamp for a, b in zip(syncs, syncs[1:]))
     assert spacing[len(spacing) // 2] == pytest.approx(scale * LOGIC_PERIOD_S, rel=0.05)
-    gain_file = load_gain_file(summary["gain_file"])      # run with its switches, as the daemon does
-    offline = simulate_fast(SimSetup(get_scenario(PROFILE).with_(duration_s=duration), load_params(),
-                                     LOGIC_PERIOD_S, options=gain_file.options), "stsmc", gain_file.gains)
-    assert run["iae_nm_s"] == pytest.approx(offline.cost, rel=0.10), (run["loop"], offline.cost)
+    offline = iae(summary)
+    assert run["iae_nm_s"] == pytest.approx(offline, rel=IAE_REL), (run["loop"], offline)
 
 
 @pytest.mark.slow
