@@ -15,7 +15,7 @@ import can.interfaces
 import pytest
 import yaml
 
-from elsd.bus import INTERFACES, REFUSED, interface_problem, open_bus
+from elsd.bus import INTERFACES, TRANSPORTS, interface_problem, open_bus
 from elsd.bus.unixbus import UnixSocketBus
 from elsd.daemon.config import load_config as load_daemon_config
 from plant_emulator.config import load_config as load_emulator_config
@@ -25,7 +25,10 @@ TYPO = "socketcann"
 
 
 def test_the_valid_names_are_python_cans_registry_with_our_entry_point():
-    assert set(INTERFACES) == set(can.interfaces.VALID_INTERFACES) - set(REFUSED)
+    assert set(INTERFACES) == set(can.interfaces.VALID_INTERFACES) & TRANSPORTS
+    for name in set(can.interfaces.VALID_INTERFACES) - TRANSPORTS:     # the IP-network ones
+        assert interface_problem(name).startswith(f"{name!r} is refused: ")
+    assert "socketcand" not in INTERFACES
     assert {"socketcan", "unix", "virtual", "remote"} <= set(INTERFACES)
     assert can.interfaces.BACKENDS["unix"] == ("elsd.bus.unixbus", "UnixSocketBus")
 
