@@ -25,9 +25,13 @@ N_SIG = 7
 
 # The plant effects a scenario switches on, as the bit mask the numba kernels take
 # (plant_emulator/model.py reads the same bits).
-LIMITS = 1      # clip U_d and U_a to their nominal voltages
+LIMITS = 1      # clip the loading command (U_d or T_m) and U_a to their limits
 FRICTION = 2    # LuGre friction on the motor shaft
 ALL_EFFECTS = LIMITS | FRICTION
+# Not an effect but the drive: the loading command is a motor-torque target its current loop
+# follows (a CiA 402 CST drive) instead of an armature voltage. The engines and the emulator OR
+# it into a scenario's flags for a torque drive.
+TORQUE_INPUT = 4
 
 
 def plant_disturbance(params) -> BandLimitedRandom:

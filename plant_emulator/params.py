@@ -23,6 +23,13 @@ OVERSPEED_TRIP = 1.2    # the loading drive trips at 120 % of the rated motor sp
 TORQUE_MARGIN = 1.5     # the daemon faults at |T| > T_rated x margin (limits.torque_margin default)
 DEFAULT_PATH = resources.files("plant_emulator") / "data" / "els_params.yaml"
 
+# What the loading drive takes as its command (docs/model.md, "Torque input"): the DBC drive an
+# armature voltage U_d (V), a CiA 402 drive in cyclic synchronous torque mode a motor torque T_m
+# (N*m at the motor shaft) that its own current loop follows.
+ARMATURE_VOLTAGE = "armature_voltage"
+MOTOR_TORQUE = "motor_torque"
+COMMAND_QUANTITIES = (ARMATURE_VOLTAGE, MOTOR_TORQUE)
+
 
 # (group, name, unit, lower bound, upper bound): the unit is the one the model computes in (SI;
 # "1": dimensionless), a file must write exactly it; bounds are physical plausibility, not tuning.
@@ -52,6 +59,8 @@ _SCHEMA: tuple[tuple[str, str, str, float, float], ...] = (
     ("disturbance", "f_low", "Hz", 0.0, 1e3),
     ("disturbance", "f_high", "Hz", 1e-3, 1e3),
     ("disturbance", "seed", "1", 0.0, 2**31),
+    ("current_drive", "bandwidth", "Hz", 1.0, 1e5),
+    ("current_drive", "T_m_max", "N*m", 1e-3, 1e4),
 )
 
 
@@ -82,6 +91,8 @@ class PlantParams:
     f_low: float
     f_high: float
     seed: float
+    bandwidth: float        # current_drive.bandwidth: the torque drive's current loop, first order
+    T_m_max: float          # current_drive.T_m_max: the torque drive's motor-torque limit
     digest: str = ""
 
     def vector(self) -> np.ndarray:
@@ -96,9 +107,11 @@ class PlantParams:
         """|T| beyond this is the daemon's OVERTORQUE fault (drive disabled)."""
         return margin * self.T_rated
 
-    def loading_model(self) -> tuple[float, float, float, float, float, float]:
-        """K1..K6 of thesis eq. 3.21 (which the consistent derivation confirms, docs/model.md)."""
-        K1 = self.K_s * self.K_d / (self.N * self.J_d)
+    def loading_model(self, command: str = ARMATURE_VOLTAGE) -> tuple[float, float, float, float, float, float]:
+        """K1..K6 of thesis eq. 3.21 (which the consistent derivation confirms, docs/model.md) for
+        the drive's command quantity: only K1, the gain from the command to T'', depends on it
+        (K_d U_d is the motor torque of the voltage drive; a torque drive is commanded T_m)."""
+        K1 = self.K_s * self._drive_gain(command) / (self.N * self.J_d)
         K2 = self.B_d / self.J_d
         K3 = self.K_s / (self.N**2 * self.J_d)
         K4 = self.K_s
@@ -106,11 +119,27 @@ class PlantParams:
         K6 = self.K_s / (self.N * self.J_d)
         return K1, K2, K3, K4, K5, K6
 
+    def command_limit(self, command: str = ARMATURE_VOLTAGE) -> float:
+        """The largest |command| the drive takes: U_d_max (V) or T_m_max (N*m)."""
+        return self.T_m_max if check_command(command) == MOTOR_TORQUE else self.U_d_max
+
+    def _drive_gain(self, command: str) -> float:
+        """Motor torque per unit of command: K_d (N*m/V) for the voltage drive, 1 for torque."""
+        return 1.0 if check_command(command) == MOTOR_TORQUE else self.K_d
+
+
+def check_command(command: str) -> str:
+    """`command` if it is one of COMMAND_QUANTITIES; ValueError otherwise (a programming error:
+    files and CLIs validate theirs with a ConfigError or a usage error first)."""
+    if command not in COMMAND_QUANTITIES:
+        raise ValueError(f"unknown command quantity {command!r} (one of {', '.join(COMMAND_QUANTITIES)})")
+    return command
+
 
 VECTOR_FIELDS = tuple(f.name for f in fields(PlantParams) if f.name != "digest")
 (P_J_D, P_B_D, P_K_D, P_U_D_MAX, P_SPEED_MAX, P_N, P_K_S, P_T_RATED, P_J_A, P_B_A, P_K_A,
  P_U_A_MAX, P_KP_A, P_KI_A, P_KD_A, P_SIGMA0, P_SIGMA1, P_SIGMA2, P_F_C, P_F_S, P_V_S,
- P_D_RMS, P_D_FLOW, P_D_FHIGH, P_D_SEED) = range(len(VECTOR_FIELDS))
+ P_D_RMS, P_D_FLOW, P_D_FHIGH, P_D_SEED, P_BW_I, P_T_M_MAX) = range(len(VECTOR_FIELDS))
 
 
 def load_params(path: str | Path | None = None) -> PlantParams:

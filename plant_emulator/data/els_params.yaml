@@ -34,3 +34,6 @@ disturbance:   # unknown disturbance torque, referred to the reducer output
   f_low: {value: 0.2,       unit: Hz,          source: "ours"}
   f_high: {value: 20.0,     unit: Hz,          source: "ours"}
   seed:  {value: 7,         unit: "1",         source: "ours"}
+current_drive:   # a CiA 402 drive in cyclic synchronous torque mode (docs/model.md, "Torque input")
+  bandwidth: {value: 1000.0, unit: Hz,         source: "ours: current-loop bandwidth of a typical servo drive, 1 kHz, as a first-order lag"}
+  T_m_max: {value: 30.0,    unit: N*m,         source: "ours: the emulated CST drive's 0x6072 max torque 300 % of 0x6076 rated torque 10 N.m"}

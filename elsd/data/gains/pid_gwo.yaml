@@ -15,7 +15,7 @@ scenario: robust
 cost:
   metric: iae
   value: 219.7764260961548
-plant_params_sha256: 9954ac30301114ce
+plant_params_sha256: de1ac6771af63cad
 seed: 2
 method: gwo
 package_version: 0.1.0

@@ -15,7 +15,7 @@ scenario: rated-sine-1hz
 cost:
   metric: iae
   value: 8.980864794063622
-plant_params_sha256: 9954ac30301114ce
+plant_params_sha256: de1ac6771af63cad
 seed: null
 method: zn
 package_version: 0.1.0

@@ -15,7 +15,7 @@ scenario: robust
 cost:
   metric: iae
   value: 14.315140361288147
-plant_params_sha256: 9954ac30301114ce
+plant_params_sha256: de1ac6771af63cad
 seed: 1
 method: gwo
 package_version: 0.1.0

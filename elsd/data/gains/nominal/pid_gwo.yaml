@@ -15,7 +15,7 @@ scenario: rated-sine-1hz
 cost:
   metric: iae
   value: 5.4112511822716876
-plant_params_sha256: 9954ac30301114ce
+plant_params_sha256: de1ac6771af63cad
 seed: 1
 method: gwo
 package_version: 0.1.0
