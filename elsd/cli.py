@@ -93,6 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="search box: `thesis` for the thesis' Table 4.4 (STSMC q <= 10 1/s), and/or "
                            "per-gain overrides, e.g. Y2=0.0001:100 (default: the project's box, Table "
                            "4.4 with the STSMC's q up to 1000 1/s; docs/model.md, Tuning)")
+    _drive_option(tune)
     tune.add_argument("--period", type=float, default=1e-3, help="control period [s] (default 0.001)")
     tune.add_argument("--params", type=Path, default=None, help="plant parameter file (YAML)")
     tune.add_argument("--out", type=Path, required=True, help="gain file to write (YAML)")
@@ -107,6 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
                           "(default: the shipped files for --set rated; tuned now for --set thesis, "
                           "except extra-torque's closed loop, which runs the shipped files)")
     exp.add_argument("--seed", type=int, default=1, help="GWO seed when tuning for --set thesis")
+    _drive_option(exp)
     exp.add_argument("--params", type=Path, default=None)
     exp.add_argument("--out", type=Path, required=True)
 
@@ -194,6 +196,15 @@ def cmd_campaign(args) -> int:
     return 0
 
 
+def _drive_option(parser) -> None:
+    from plant_emulator.params import DRIVE_COMMANDS
+
+    parser.add_argument("--drive", choices=tuple(DRIVE_COMMANDS), default="dbc",
+                        help="the loading drive: dbc (the project's DBC drive, commanded an armature "
+                             "voltage; default) or cia402 (a CiA 402 drive in cyclic synchronous "
+                             "torque mode, commanded a motor torque through its current loop)")
+
+
 def cmd_tune(args) -> int:
     from elsd.control import CONTROLLERS, ControlOptions
     from elsd.gains import RISK_MEASURES
@@ -203,8 +214,9 @@ def cmd_tune(args) -> int:
     from elsd.tune.robust import DEFAULT_RISK, SCENARIO_SETS
     from elsd.tune.tuner import (compare_with_shipped, output_paths, tune_gwo, tune_robust, tune_zn,
                                   tuning_bounds, write_outputs)
-    from plant_emulator.params import load_params
+    from plant_emulator.params import DRIVE_COMMANDS, load_params
 
+    command = DRIVE_COMMANDS[args.drive]
     if args.method == "zn" and args.controller != "pid":
         raise ConfigError("--method zn tunes a PID only (use --controller pid)")
     robust = args.scenario_set is not None
@@ -228,17 +240,18 @@ def cmd_tune(args) -> int:
     params = load_params(args.params)
     options = ControlOptions(args.compensation, args.observer)
     setup = SimSetup(get_scenario(args.scenario or DEFAULT_TUNING_SCENARIO), params, args.period,
-                     options=options)
+                     options=options, command=command)
     if args.method == "zn":
         result = tune_zn(setup, args.cost)
-        print(f"ultimate gain K_u = {result.cycle.K_u:.6g} V/(N*m), period P_u = {result.cycle.P_u:.6g} s "
-              f"(thesis: 58.5, 1.93 s)")
+        kp_unit = CONTROLLERS["pid"].gains_for(command)[0].unit
+        print(f"ultimate gain K_u = {result.cycle.K_u:.6g} {kp_unit}, period P_u = {result.cycle.P_u:.6g} s "
+              f"(thesis, voltage drive: 58.5 V/(N*m), 1.93 s)")
     else:
         thesis, overrides = args.bounds
-        bounds = {s.name: s.thesis for s in CONTROLLERS[args.controller].gains} if thesis else {}
+        bounds = {s.name: s.thesis for s in CONTROLLERS[args.controller].gains_for(command)} if thesis else {}
         bounds |= overrides
         try:
-            tuning_bounds(args.controller, bounds)
+            tuning_bounds(args.controller, bounds, command)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
         executor = _tune_executor(args) if robust else None
@@ -248,7 +261,7 @@ def cmd_tune(args) -> int:
                 try:
                     result = tune_robust(params, args.controller, args.scenario_set, args.risk or DEFAULT_RISK,
                                          args.cost, args.agents, args.iterations, args.seed, bounds,
-                                         progress, args.period, options, executor)
+                                         progress, args.period, options, executor, command)
                 except ValueError as exc:       # nothing feasible found: say so, write nothing
                     raise ConfigError(f"{exc}; widen --bounds or give more --agents/--iterations") from None
                 finally:
@@ -296,49 +309,57 @@ def _progress_bar(iterations: int):
 def cmd_experiment(args) -> int:
     from elsd.experiments import EXPERIMENTS, check_set, compensation_both_ways
     from elsd.output_paths import check_output_dir
-    from plant_emulator.params import load_params
+    from plant_emulator.params import DRIVE_COMMANDS, load_params
 
+    command = DRIVE_COMMANDS[args.drive]
     check_set(args.name, args.scenario_set)
     params = load_params(args.params)
     check_output_dir(args.out, "--out")
     fn = EXPERIMENTS[args.name]
     if args.name == "extra-torque":
         # the closed loop runs the --gains-dir files (default: the shipped ones), compensation off and on
-        controllers = None if args.gains_dir is None else compensation_both_ways(_load_gain_files(args.gains_dir))
+        controllers = (None if args.gains_dir is None else
+                       compensation_both_ways(_load_gain_files(args.gains_dir, command)))
         args.out.mkdir(parents=True, exist_ok=True)
-        fn(params, args.scenario_set, args.out, controllers=controllers)
+        fn(params, args.scenario_set, args.out, controllers=controllers, command=command)
     elif args.gains_dir is None and args.scenario_set == "thesis":
         args.out.mkdir(parents=True, exist_ok=True)
-        fn(params, _tune_for_thesis_set(params, args.seed, args.out), args.scenario_set, args.out)
+        fn(params, _tune_for_thesis_set(params, args.seed, args.out, command), args.scenario_set, args.out,
+           command=command)
     else:
-        controllers = _load_gain_files(args.gains_dir)      # all of them load, or no folder is made
+        controllers = _load_gain_files(args.gains_dir, command)      # all of them load, or no folder is made
         args.out.mkdir(parents=True, exist_ok=True)
-        fn(params, controllers, args.scenario_set, args.out)
+        fn(params, controllers, args.scenario_set, args.out, command=command)
     print((args.out / "results.md").read_text())
     print(f"wrote {args.out}/results.json, results.md, CSV and PNG files")
     return 0
 
 
-def _load_gain_files(gains_dir: Path | None) -> dict:
+def _load_gain_files(gains_dir: Path | None, command: str | None = None) -> dict:
     """{name: (controller, gains, options)} of stsmc_gwo, pid_gwo, pid_zn from `gains_dir` or the
-    shipped ones."""
+    shipped ones for the drive taking `command` (None: the armature-voltage drive); a file tuned
+    for another drive is refused."""
     from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
+    from plant_emulator.params import ARMATURE_VOLTAGE
+
+    command = command or ARMATURE_VOLTAGE
 
     controllers = {}
     for name in DEFAULT_GAIN_FILES:
-        path = gains_dir / f"{name}.yaml" if gains_dir else default_gain_path(name)
-        gf = load_gain_file(path, expect_controller=name.split("_")[0])
+        path = gains_dir / f"{name}.yaml" if gains_dir else default_gain_path(name, command=command)
+        gf = load_gain_file(path, expect_controller=name.split("_")[0], expect_command=command)
         controllers[name] = (gf.controller, gf.gains, gf.options)
     return controllers
 
 
-def _tune_for_thesis_set(params, seed, out: Path):
-    """The thesis tuned on its own 1 Hz scenario: do the same (GWO 20x20 and ZN), record the files."""
+def _tune_for_thesis_set(params, seed, out: Path, command: str):
+    """The thesis tuned on its own 1 Hz scenario: do the same (GWO 20x20 and ZN) for the drive
+    taking `command`, record the files."""
     from elsd.sim.engine import SimSetup
     from elsd.scenario import get_scenario
     from elsd.tune.tuner import tune_gwo, tune_zn, write_outputs
 
-    setup = SimSetup(get_scenario("thesis-sine-1hz"), params)
+    setup = SimSetup(get_scenario("thesis-sine-1hz"), params, command=command)
     results = {"stsmc_gwo": tune_gwo(setup, "stsmc", seed=seed),
                "pid_gwo": tune_gwo(setup, "pid", seed=seed), "pid_zn": tune_zn(setup)}
     gains_dir = out / "gains"

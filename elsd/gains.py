@@ -5,6 +5,11 @@ the thesis' Table 4.4 bounds for `elsd tune --bounds thesis`, and the wider admi
 loaded file must respect) are its spec's (elsd/control/spec.py, declared in the law's module);
 `CONTROLLER_GAINS` is the registry's view of them. A file is validated completely before
 anything is returned or written.
+
+A file says which command quantity its gains were tuned for (`command_quantity`:
+armature_voltage for the DBC drive, motor_torque for a CiA 402 drive in cyclic synchronous
+torque mode); its gains' units are that drive's (GainSpec.for_command), and a caller that knows
+what its drive takes refuses a file tuned for the other (`expect_command`, `require_command`).
 """
 from __future__ import annotations
 
@@ -24,11 +29,13 @@ from elsd.control import (
     COMPENSATIONS, CONTROLLERS, OBSERVERS, ControlOptions, DEFAULT_OBSERVER_BANDWIDTH_HZ, GainSpec,
 )
 from elsd.schema import ConfigError, checked_keys, choice, quantity, read_yaml, text, typed_value
+from plant_emulator.params import ARMATURE_VOLTAGE, COMMAND_DRIVES, COMMAND_QUANTITIES, check_command
 
 SCHEMA = "els-gains/1"
 
 
-# controller name -> its gains, from the registry (elsd.control.CONTROLLERS)
+# controller name -> its gains (the armature-voltage drive's units; ControllerSpec.gains_for
+# gives another drive's), from the registry (elsd.control.CONTROLLERS)
 CONTROLLER_GAINS: dict[str, tuple[GainSpec, ...]] = {name: spec.gains for name, spec in CONTROLLERS.items()}
 COST_METRICS = ("iae", "ise", "itae")
 # risk measures of a robust tune over a set of runs (elsd/tune/robust.py computes them)
@@ -36,7 +43,7 @@ RISK_MEASURES = ("worst", "mean+2std")
 METHODS = ("gwo", "zn", "manual")
 DEFAULT_GAIN_FILES = ("stsmc_gwo", "pid_gwo", "pid_zn")
 
-_REQUIRED_KEYS = ("schema", "controller", "gains", "period_s", "scenario", "cost", "plant_params_sha256",
+_REQUIRED_KEYS = ("schema", "controller", "command_quantity", "gains", "period_s", "scenario", "cost", "plant_params_sha256",
                   "seed", "method", "package_version", "created_utc")
 _OPTIONAL_KEYS = ("compensation", "observer", "observer_bandwidth_hz", "notes", "robust")
 # The observer's bandwidth: above a fifth of the sampling rate its discrete poles
@@ -71,7 +78,9 @@ class RobustProvenance:
 class GainFile:
     """The content of a gain file; in the file, cost_metric and cost_value are `cost: {metric, value}`.
 
-    gains: gain name -> value in the unit of CONTROLLER_GAINS, exactly the controller's gains.
+    command_quantity: what the drive the gains were tuned for takes, one of COMMAND_QUANTITIES.
+    gains: gain name -> value in the unit of the controller's GainSpec for that command quantity,
+        exactly the controller's gains.
     period_s: control period the gains were tuned for, > 0.
     plant_params_sha256: digest of the plant parameter set (PlantParams.digest), 16-64 hex digits.
     seed: seed of the tuning run, or None.
@@ -94,6 +103,7 @@ class GainFile:
     method: str
     package_version: str
     created_utc: str
+    command_quantity: str
     notes: str | None = None
     compensation: str = "none"
     observer: str = "none"
@@ -107,21 +117,38 @@ class GainFile:
     robust: RobustProvenance | None = None
 
 
-def default_gain_path(name: str, nominal: bool = False) -> Path:
+def default_gain_path(name: str, nominal: bool = False, command: str = ARMATURE_VOLTAGE) -> Path:
     """Path of a gain file shipped in elsd/data/gains/ (stsmc_gwo, pid_gwo or pid_zn): the robust
     tunes the daemon and the experiments use by default. nominal: the one in
     elsd/data/gains/nominal/, the thesis reproduction's single-scenario tunes without
-    compensation (pid_zn is the same Ziegler-Nichols file in both)."""
+    compensation (pid_zn is the same Ziegler-Nichols file in both). command: the drive's command
+    quantity; the motor-torque drive's files are in elsd/data/gains/motor_torque/ (robust tunes
+    only: the thesis' drive takes a voltage)."""
     if name not in DEFAULT_GAIN_FILES:
         raise ValueError(f"default gain file must be one of {', '.join(DEFAULT_GAIN_FILES)}, got {name!r}")
+    if check_command(command) != ARMATURE_VOLTAGE:
+        if nominal:
+            raise ValueError(f"no nominal gain files are shipped for {command}, only robust ones")
+        return Path(resources.files("elsd").joinpath("data", "gains", command, f"{name}.yaml"))
     folder = ("data", "gains", "nominal") if nominal else ("data", "gains")
     return Path(resources.files("elsd").joinpath(*folder, f"{name}.yaml"))
 
 
-def load_gain_file(path: str | os.PathLike, expect_controller: str | None = None) -> GainFile:
+def require_command(gain_file: "GainFile", command: str, where: str | os.PathLike) -> None:
+    """Refuse (ConfigError, one line naming `where` and both quantities) a gain file tuned for
+    another command quantity than the one the drive takes."""
+    if gain_file.command_quantity != check_command(command):
+        raise ConfigError(f"{where}: gains tuned for {gain_file.command_quantity} "
+                          f"({COMMAND_DRIVES[gain_file.command_quantity]}), the drive takes {command}")
+
+
+def load_gain_file(path: str | os.PathLike, expect_controller: str | None = None,
+                   expect_command: str | None = None) -> GainFile:
     """Read and validate a gain file; raise ConfigError naming the file, the field and what is allowed.
 
     expect_controller: if given, a file for another controller is refused.
+    expect_command: if given (one of COMMAND_QUANTITIES: what the drive takes), a file tuned for
+    the other command quantity is refused (require_command's one line).
     Refused: unreadable, not YAML, duplicate or unknown or missing keys at any level, wrong types
     (a bool is not a number), non-finite numbers, a gain outside its admissible range or with a
     unit other than CONTROLLER_GAINS', any other value outside what GainFile documents.
@@ -129,9 +156,14 @@ def load_gain_file(path: str | os.PathLike, expect_controller: str | None = None
     if expect_controller is not None and expect_controller not in CONTROLLER_GAINS:
         raise ValueError(f"expect_controller must be one of {', '.join(CONTROLLER_GAINS)} or None, "
                          f"got {expect_controller!r}")
+    if expect_command is not None:
+        check_command(expect_command)
     where = str(path)
     doc = read_yaml(Path(path), where, "gain file")
-    return _parse(doc, where, expect_controller)
+    gain_file = _parse(doc, where, expect_controller)
+    if expect_command is not None:
+        require_command(gain_file, expect_command, where)
+    return gain_file
 
 
 def write_gain_file(path: str | os.PathLike, gain_file: GainFile) -> None:
@@ -166,10 +198,13 @@ def write_gain_file(path: str | os.PathLike, gain_file: GainFile) -> None:
 
 def _document(gain_file: GainFile) -> dict:
     """The YAML mapping of a gain file, keys in the order a reader expects."""
-    units = {spec.name: spec.unit for spec in CONTROLLER_GAINS.get(gain_file.controller, ())}
+    spec = CONTROLLERS.get(gain_file.controller)
+    units = ({} if spec is None or gain_file.command_quantity not in COMMAND_QUANTITIES else
+             {g.name: g.unit for g in spec.gains_for(gain_file.command_quantity)})
     doc = {
         "schema": SCHEMA,
         "controller": gain_file.controller,
+        "command_quantity": gain_file.command_quantity,
         "gains": {name: {"value": value, "unit": units.get(name)} for name, value in gain_file.gains.items()},
         "period_s": gain_file.period_s,
         "scenario": gain_file.scenario,
@@ -209,7 +244,8 @@ def _parse(doc: object, where: str, expect_controller: str | None) -> GainFile:
     if expect_controller is not None and controller != expect_controller:
         raise ConfigError(f"{where}: field 'controller' must be '{expect_controller}' here, "
                           f"got '{controller}'")
-    specs = CONTROLLER_GAINS[controller]
+    command = choice(where, "command_quantity", doc["command_quantity"], COMMAND_QUANTITIES)
+    specs = CONTROLLERS[controller].gains_for(command)
     block = checked_keys(where, "gains", doc["gains"], tuple(spec.name for spec in specs))
     gains = {}
     for spec in specs:
@@ -257,6 +293,7 @@ def _parse(doc: object, where: str, expect_controller: str | None) -> GainFile:
                               f"(at most {OBSERVER_BANDWIDTH_MAX_PERIODS:g} / period_s)")
     return GainFile(
         controller=controller,
+        command_quantity=command,
         gains=gains,
         period_s=period_s,
         scenario=scenario,

@@ -11,7 +11,8 @@ torque sensor measures. By Newton's third law the actuator receives +T and the r
 T_m is the loading motor's torque. The DBC drive is commanded the armature voltage: T_m = K_d U_d.
 A torque drive (flag TORQUE_INPUT, a CiA 402 drive in cyclic synchronous torque mode) is
 commanded T_cmd, which its current loop follows as a first-order lag of bandwidth f_bw:
-T_m' = 2 pi f_bw (T_cmd - T_m), T_m the state X_T_M (docs/model.md, "Torque input").
+T_m' = 2 pi f_bw (k_T T_cmd - T_m), T_m the state X_T_M, k_T the drive's torque gain (1 but in
+the plant corners; docs/model.md, "Torque input").
 
 U_a comes from the actuator's own position PID on theta_a with the commanded angle and speed
 (a servo drive in cyclic-synchronous-position mode with velocity offset), conditional-integration
@@ -29,7 +30,7 @@ from numba import njit
 from elsd.scenario import ALL_EFFECTS, FRICTION, LIMITS, TORQUE_INPUT
 from plant_emulator.params import (
     P_B_A, P_B_D, P_BW_I, P_F_C, P_F_S, P_J_A, P_J_D, P_K_A, P_K_D, P_K_S, P_KD_A, P_KI_A, P_KP_A,
-    P_N, P_SIGMA0, P_SIGMA1, P_SIGMA2, P_T_M_MAX, P_U_A_MAX, P_U_D_MAX, P_V_S, PlantParams,
+    P_N, P_SIGMA0, P_SIGMA1, P_SIGMA2, P_T_M_MAX, P_TORQUE_GAIN, P_U_A_MAX, P_U_D_MAX, P_V_S, PlantParams,
 )
 
 # State vector layout. X_T_M: the motor torque; the current loop's state with TORQUE_INPUT,
@@ -101,6 +102,7 @@ def advance(x, p, u, theta_ref, omega_ref, t_dist, h, n_sub, flags):
     if flags & LIMITS:
         u = max(-u_max, min(u_max, u))
     if torque_input:
+        u *= p[P_TORQUE_GAIN]       # the torque the current loop makes of the target
         decay_half = math.exp(-math.pi * p[P_BW_I] * h)        # exp(-2 pi f_bw h / 2)
         decay = decay_half * decay_half
     else:

@@ -29,6 +29,9 @@ DEFAULT_PATH = resources.files("plant_emulator") / "data" / "els_params.yaml"
 ARMATURE_VOLTAGE = "armature_voltage"
 MOTOR_TORQUE = "motor_torque"
 COMMAND_QUANTITIES = (ARMATURE_VOLTAGE, MOTOR_TORQUE)
+# the drive protocols (a bench config's drive.protocol, the CLIs' --drive) and what each takes
+DRIVE_COMMANDS = {"dbc": ARMATURE_VOLTAGE, "cia402": MOTOR_TORQUE}
+COMMAND_DRIVES = {ARMATURE_VOLTAGE: "the DBC drive", MOTOR_TORQUE: "a CiA 402 CST drive"}
 
 
 # (group, name, unit, lower bound, upper bound): the unit is the one the model computes in (SI;
@@ -93,6 +96,10 @@ class PlantParams:
     seed: float
     bandwidth: float        # current_drive.bandwidth: the torque drive's current loop, first order
     T_m_max: float          # current_drive.T_m_max: the torque drive's motor-torque limit
+    # The torque drive's motor torque per unit of its target (its torque constant's error): not
+    # in a parameter file, where it is 1 (a drive is set up for its motor); the plant corners
+    # and the gain-margin scan move it as they move K_d for the voltage drive (elsd/sim/corners.py).
+    torque_gain: float = 1.0
     digest: str = ""
 
     def vector(self) -> np.ndarray:
@@ -124,8 +131,13 @@ class PlantParams:
         return self.T_m_max if check_command(command) == MOTOR_TORQUE else self.U_d_max
 
     def _drive_gain(self, command: str) -> float:
-        """Motor torque per unit of command: K_d (N*m/V) for the voltage drive, 1 for torque."""
-        return 1.0 if check_command(command) == MOTOR_TORQUE else self.K_d
+        """Motor torque per unit of command: K_d (N*m/V) for the voltage drive, torque_gain (1)
+        for the torque drive."""
+        return getattr(self, DRIVE_GAIN_FIELD[check_command(command)])
+
+
+# the field that is the drive's motor torque per unit of command, by command quantity
+DRIVE_GAIN_FIELD = {ARMATURE_VOLTAGE: "K_d", MOTOR_TORQUE: "torque_gain"}
 
 
 def check_command(command: str) -> str:
@@ -137,9 +149,10 @@ def check_command(command: str) -> str:
 
 
 VECTOR_FIELDS = tuple(f.name for f in fields(PlantParams) if f.name != "digest")
+FILE_FIELDS = tuple(name for _, name, *_ in _SCHEMA)
 (P_J_D, P_B_D, P_K_D, P_U_D_MAX, P_SPEED_MAX, P_N, P_K_S, P_T_RATED, P_J_A, P_B_A, P_K_A,
  P_U_A_MAX, P_KP_A, P_KI_A, P_KD_A, P_SIGMA0, P_SIGMA1, P_SIGMA2, P_F_C, P_F_S, P_V_S,
- P_D_RMS, P_D_FLOW, P_D_FHIGH, P_D_SEED, P_BW_I, P_T_M_MAX) = range(len(VECTOR_FIELDS))
+ P_D_RMS, P_D_FLOW, P_D_FHIGH, P_D_SEED, P_BW_I, P_T_M_MAX, P_TORQUE_GAIN) = range(len(VECTOR_FIELDS))
 
 
 def load_params(path: str | Path | None = None) -> PlantParams:
@@ -176,6 +189,6 @@ def load_params(path: str | Path | None = None) -> PlantParams:
         raise ConfigError(f"{where}: field 'friction.F_s' must be >= friction.F_c (static >= Coulomb)")
     if values["f_high"] <= values["f_low"]:
         raise ConfigError(f"{where}: field 'disturbance.f_high' must exceed disturbance.f_low")
-    canonical = yaml.safe_dump({k: values[k] for k in VECTOR_FIELDS}, sort_keys=True)
+    canonical = yaml.safe_dump({k: values[k] for k in FILE_FIELDS}, sort_keys=True)
     digest = hashlib.sha256(canonical.encode()).hexdigest()[:16]
     return PlantParams(**values, digest=digest)

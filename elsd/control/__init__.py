@@ -201,7 +201,9 @@ def coefficients(controller: str, gains, loading_model, u_max: float, dt: float,
 
 
 class Controller:
-    """step(torque, reference, motion) -> U_d command [V], with state held in a preallocated vector."""
+    """step(torque, reference, motion) -> the drive's command, with state held in a preallocated
+    vector: U_d [V] or T_m [N*m], as the loading model and u_max it is built with
+    (PlantParams.loading_model(command), PlantParams.command_limit(command))."""
 
     def __init__(self, controller: str, gains, loading_model, u_max: float, dt: float,
                  diff_bandwidth_hz: float = DEFAULT_DIFF_BANDWIDTH_HZ,

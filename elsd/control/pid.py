@@ -69,13 +69,15 @@ def _pack(gains, loading_model, u_max, dt, diff_bandwidth_hz):
 
 # Gains: the tuning box and the thesis' are Table 4.4's; admissible starts at 0 so that a
 # hand-written P, PI or PD controller loads, and reaches far enough for Ziegler-Nichols results
-# (the thesis' ZN Kp = 35.1 V/(N*m) is outside Table 4.4).
+# (the thesis' ZN Kp = 35.1 V/(N*m) is outside Table 4.4). For a torque drive the gains are
+# motor N*m per shaft N*m of error (spec.py): "N*m/(N*m)" rather than "1", since the two torques
+# are on either side of the reducer.
 SPEC = ControllerSpec(
     name="pid", kind=1,
     gains=(
-        GainSpec("Kp", "V/(N*m)", (1e-4, 25.0), (1e-4, 25.0), (0.0, 1e3)),
-        GainSpec("Ki", "V/(N*m*s)", (1e-4, 15.0), (1e-4, 15.0), (0.0, 1e4)),
-        GainSpec("Kd", "V*s/(N*m)", (1e-4, 10.0), (1e-4, 10.0), (0.0, 100.0)),
+        GainSpec("Kp", "V/(N*m)", (1e-4, 25.0), (1e-4, 25.0), (0.0, 1e3), "N*m/(N*m)"),
+        GainSpec("Ki", "V/(N*m*s)", (1e-4, 15.0), (1e-4, 15.0), (0.0, 1e4), "N*m/(N*m*s)"),
+        GainSpec("Kd", "V*s/(N*m)", (1e-4, 10.0), (1e-4, 10.0), (0.0, 100.0), "N*m*s/(N*m)"),
     ),
     n_coef=N_COEF, n_state=N_STATE, step=pid_step, pack=_pack, default_gain_file="pid_gwo",
     retune=pid_retune,

@@ -10,9 +10,17 @@ elsd/control/__init__.py (the spec in CONTROLLERS, its kernel's branch in contro
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
+
+from plant_emulator.params import MOTOR_TORQUE, check_command
+
+# A gain that multiplies into the command is declared in the voltage drive's units (the thesis'
+# drive); for a torque drive it is K_d times as large (T_m = K_d U_d), so its bounds are the
+# declared ones times the thesis' drive constant K_d = 20 N*m/V (Table 3.2): the same boxes hold
+# the same loops on either drive (docs/model.md, "Torque input").
+TORQUE_PER_VOLT = 20.0
 
 
 @dataclass(frozen=True)
@@ -22,6 +30,9 @@ class GainSpec:
     tuning: (lower, upper) the optimizer searches by default, the project's box.
     thesis: (lower, upper) of thesis Table 4.4, searched with `elsd tune --bounds thesis`.
     admissible: (lower, upper) a gain file may hold whatever method produced it; contains both.
+    unit and the bounds are the armature-voltage drive's. torque_unit: the gain's unit for a
+    motor-torque drive, whose bounds are these times TORQUE_PER_VOLT; None: the gain does not
+    multiply into the command (its unit and bounds are the same for both drives).
     """
 
     name: str
@@ -29,6 +40,17 @@ class GainSpec:
     tuning: tuple[float, float]
     thesis: tuple[float, float]
     admissible: tuple[float, float]
+    torque_unit: str | None = None
+
+    def for_command(self, command: str) -> "GainSpec":
+        """This gain for a drive taking `command` (plant_emulator.params.COMMAND_QUANTITIES)."""
+        if check_command(command) != MOTOR_TORQUE or self.torque_unit is None:
+            return self
+
+        def scaled(bounds: tuple[float, float]) -> tuple[float, float]:
+            return bounds[0] * TORQUE_PER_VOLT, bounds[1] * TORQUE_PER_VOLT
+        return replace(self, unit=self.torque_unit, tuning=scaled(self.tuning), thesis=scaled(self.thesis),
+                       admissible=scaled(self.admissible), torque_unit=None)
 
 
 @dataclass(frozen=True)
@@ -57,6 +79,10 @@ class ControllerSpec:
     pack: Callable[..., np.ndarray]
     default_gain_file: str
     retune: Callable[[np.ndarray, np.ndarray, np.ndarray, float, float], None] | None = None
+
+    def gains_for(self, command: str) -> tuple[GainSpec, ...]:
+        """The gains' units and bounds for a drive taking `command`."""
+        return tuple(g.for_command(command) for g in self.gains)
 
     @property
     def gain_names(self) -> tuple[str, ...]:

@@ -75,13 +75,14 @@ def _pack(gains, loading_model, u_max, dt, diff_bandwidth_hz):
 # up to 1000 1/s GWO finds q = 360-500 1/s and IAE 1.1-1.3 (docs/model.md, "Tuning").
 # q, Y1, Y2 must stay positive (q > 0 makes e decay on s = 0, Y1, Y2 > 0 make s converge), so
 # admissible keeps Table 4.4's lower bound and allows 10x its upper bound, except q: up to the
-# project's bound, since the loader must accept what the tuner writes.
+# project's bound, since the loader must accept what the tuner writes. Y1, Y2 are in command units
+# (V, or N*m of motor torque for a torque drive, spec.py); q is the surface's, either drive.
 SPEC = ControllerSpec(
     name="stsmc", kind=0,
     gains=(
         GainSpec("q", "1/s", (1e-4, 1000.0), (1e-4, 10.0), (1e-4, 1000.0)),
-        GainSpec("Y1", "V/(N*m/s)^0.5", (1e-4, 15.0), (1e-4, 15.0), (1e-4, 150.0)),
-        GainSpec("Y2", "V/s", (1e-4, 30.0), (1e-4, 30.0), (1e-4, 300.0)),
+        GainSpec("Y1", "V/(N*m/s)^0.5", (1e-4, 15.0), (1e-4, 15.0), (1e-4, 150.0), "N*m/(N*m/s)^0.5"),
+        GainSpec("Y2", "V/s", (1e-4, 30.0), (1e-4, 30.0), (1e-4, 300.0), "N*m/s"),
     ),
     n_coef=N_COEF, n_state=N_STATE, step=stsmc_step, pack=_pack, default_gain_file="stsmc_gwo",
 )

@@ -3,6 +3,9 @@
 Each takes the plant parameters, the controllers to compare as {label: (controller, gains)},
 the scenario set ("rated" or "thesis") and an output folder, and writes results.json, a
 Markdown table (results.md), CSV time series and PNG plots there. Pure of any CLI concern.
+`command` is what the loading drive takes (SimSetup.command; the controllers' gains must be
+tuned for it): the armature voltage of the DBC drive by default, or a CiA 402 drive's motor
+torque.
 The runs apply the bench's protections (elsd/sim/engine.py): a run that trips is reported as
 tripped (which protection, when) instead of its metrics; its series end there (NaN after).
 """
@@ -23,10 +26,11 @@ from elsd.scenario import (
     RATED_AMPLITUDE_RAD, RATED_C, RATED_RAMP_S, get_scenario, rated_sine, speed_limited_amplitude,
 )
 from elsd.schema import ConfigError
-from plant_emulator.params import PlantParams
+from plant_emulator.params import ARMATURE_VOLTAGE, DRIVE_GAIN_FIELD, MOTOR_TORQUE, PlantParams
 
 FREQUENCIES = (1, 5, 10)
 LABELS = {"stsmc_gwo": "GWO-STSMC", "pid_gwo": "GWO-PID", "pid_zn": "ZN-PID"}
+COMMAND_UNITS = {ARMATURE_VOLTAGE: "v", MOTOR_TORQUE: "nm"}      # of the CSVs' command columns
 
 
 def display(key: str) -> str:
@@ -58,11 +62,13 @@ def compensation_both_ways(controllers: Controllers) -> Controllers:
     return out
 
 
-def shipped_controllers() -> Controllers:
-    """The shipped gain files with their own switches, each also with compensation switched."""
+def shipped_controllers(command: str = ARMATURE_VOLTAGE) -> Controllers:
+    """The shipped gain files for a drive taking `command`, with their own switches, each also
+    with compensation switched."""
     from elsd.gains import DEFAULT_GAIN_FILES, default_gain_path, load_gain_file
 
-    files = {name: load_gain_file(default_gain_path(name)) for name in DEFAULT_GAIN_FILES}
+    files = {name: load_gain_file(default_gain_path(name, command=command), expect_command=command)
+             for name in DEFAULT_GAIN_FILES}
     return compensation_both_ways({name: (gf.controller, gf.gains, gf.options) for name, gf in files.items()})
 
 
@@ -97,7 +103,7 @@ def closed_extra_scenario(base, scenario_set: str):
 
 def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 1e-3,
                  controllers: Controllers | None = None,
-                 plants: dict[str, PlantParams] | None = None) -> dict:
+                 plants: dict[str, PlantParams] | None = None, command: str = ARMATURE_VOLTAGE) -> dict:
     """Open loop, U_d = 0, T_ref = 0: the torque the moving actuator, friction and the unknown
     disturbance put on the shaft. Components are exact differences of runs (they sum to the
     total at every instant): motion = friction off and disturbance off; friction = (friction on)
@@ -107,14 +113,14 @@ def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 
     (default: the shipped gain files, compensation off and on), on the nominal plant and every
     corner (controller model nominal), limits and protections as the set has them:
     suppression = 1 - peak |T_closed| / peak |T_open| of the same plant's open-loop total."""
-    controllers = shipped_controllers() if controllers is None else controllers
-    plants = corners(params) if plants is None else plants
+    controllers = shipped_controllers(command) if controllers is None else controllers
+    plants = corners(params, command=command) if plants is None else plants
     results, rows, closed_rows = {}, [], []
     for f in FREQUENCIES:
         base = get_scenario(f"{scenario_set}-extra-{f}hz")
 
         def torque(plant=params, **changes):
-            return simulate_fast(SimSetup(base.with_(**changes), params, dt).on(plant), None).torque
+            return simulate_fast(SimSetup(base.with_(**changes), params, dt, command=command).on(plant), None).torque
         motion = torque(friction=False, disturbance=False)
         with_friction = torque(friction=True, disturbance=False)
         total = torque(friction=True, disturbance=True)
@@ -133,7 +139,7 @@ def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 
             per_plant = {}
             for plant_name, plant in plants.items():
                 open_peak = open_peaks[plant_name]
-                run = simulate_fast(*configured(SimSetup(closed, params, dt).on(plant), item))
+                run = simulate_fast(*configured(SimSetup(closed, params, dt, command=command).on(plant), item))
                 if plant is params:
                     closed_series[label] = run
                 per_plant[plant_name] = tripped(run) or {
@@ -184,20 +190,20 @@ def _traces(series: dict, t: np.ndarray, signal: str, name: str | None = None) -
 
 
 def compare(params: PlantParams, controllers: Controllers, scenario_set: str, out: Path,
-            dt: float = 1e-3) -> dict:
+            dt: float = 1e-3, command: str = ARMATURE_VOLTAGE) -> dict:
     """Tables 5.5-5.8: IAE over 10 s and max |e| per controller and frequency, and the
     suppression rate of GWO-STSMC against each PID, 1 - IAE_stsmc / IAE_pid."""
     results: dict = {}
     rows = []
     for f in FREQUENCIES:
-        setup = SimSetup(get_scenario(f"{scenario_set}-sine-{f}hz"), params, dt)
+        setup = SimSetup(get_scenario(f"{scenario_set}-sine-{f}hz"), params, dt, command=command)
         sig, t, series = _runs(setup, controllers)
         ref = sig[2]
         entry = {label: tracking(run, dt) for label, run in series.items()}
         results[str(f)] = entry
         write_csv(out / f"compare_{f}hz.csv", {"t_s": t, "torque_ref_nm": ref,
                   **_traces(series, t, "torque", "torque_{}_nm"), **_traces(series, t, "error", "error_{}_nm"),
-                  **_traces(series, t, "command", "command_{}_v")})
+                  **_traces(series, t, "command", "command_{}_" + COMMAND_UNITS[command])})
         plot(out / f"tracking_{f}hz.png", t, {"reference": ref, **_traces(series, t, "torque")},
              f"Loading torque tracking, {setup.scenario.description}", "torque [N.m]", t_max=2.0)
         plot(out / f"error_{f}hz.png", t, _traces(series, t, "error"),
@@ -226,9 +232,9 @@ def compare(params: PlantParams, controllers: Controllers, scenario_set: str, ou
 
 
 def step(params: PlantParams, controllers: Controllers, scenario_set: str, out: Path,
-         dt: float = 1e-3) -> dict:
+         dt: float = 1e-3, command: str = ARMATURE_VOLTAGE) -> dict:
     """Table 5.9: 100 N.m step, actuator held; rise time, settling time (2 %), overshoot."""
-    setup = SimSetup(get_scenario(f"{scenario_set}-step"), params, dt)
+    setup = SimSetup(get_scenario(f"{scenario_set}-step"), params, dt, command=command)
     results, rows = {}, []
     _, t, series = _runs(setup, controllers)
     for label, run in series.items():
@@ -251,9 +257,9 @@ def step(params: PlantParams, controllers: Controllers, scenario_set: str, out: 
 
 
 def random(params: PlantParams, controllers: Controllers, scenario_set: str, out: Path,
-           dt: float = 1e-3) -> dict:
+           dt: float = 1e-3, command: str = ARMATURE_VOLTAGE) -> dict:
     """Fig. 5.17: band-limited random reference tracking."""
-    setup = SimSetup(get_scenario(f"{scenario_set}-random"), params, dt)
+    setup = SimSetup(get_scenario(f"{scenario_set}-random"), params, dt, command=command)
     results, rows = {}, []
     sig, t, series = _runs(setup, controllers)
     for label, run in series.items():
@@ -309,7 +315,8 @@ def dual_ten_bandwidth(freqs, points) -> float:
 
 def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, out: Path,
               dt: float = 1e-3, frequencies=BANDWIDTH_HZ, settle_s: float = 1.5,
-              measure_s: float = 2.0, plants: dict[str, PlantParams] | None = None) -> dict:
+              measure_s: float = 2.0, plants: dict[str, PlantParams] | None = None,
+              command: str = ARMATURE_VOLTAGE) -> dict:
     """Closed-loop loading frequency response with the actuator moving: stepped sines under
     gradient loading T_ref = C theta_ref (C = 200 N.m/rad), each controller on the nominal plant
     and every corner (the controller keeps the nominal model), protections on. The amplitude
@@ -318,7 +325,7 @@ def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, 
     over whole periods after the fade-in and settle_s; the dual-ten bandwidth; the gain margin
     on K1 of each controller (on MARGIN_SCENARIO, nominal)."""
     check_set("bandwidth", scenario_set)
-    plants = corners(params) if plants is None else plants
+    plants = corners(params, command=command) if plants is None else plants
     freqs = list(frequencies)
     # the admissible amplitude falls as 1/f: it is the full one at speed_max / (N 2 pi A (1 + C/K_s))
     full_hz = speed_limited_amplitude(params, 1.0) / RATED_AMPLITUDE_RAD
@@ -329,14 +336,14 @@ def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, 
                      "full_amplitude_limit_hz": full_hz, "amplitude_reduced_from_hz": reduced_hz,
                      "controllers": {}}
     bw_rows, point_rows = [], []
-    margin_setup = SimSetup(get_scenario(MARGIN_SCENARIO).with_(duration_s=4.0), params, dt)
+    margin_setup = SimSetup(get_scenario(MARGIN_SCENARIO).with_(duration_s=4.0), params, dt, command=command)
     for label, item in controllers.items():
         margin = gain_margin(*configured(margin_setup, item))
         entry = {"gain_margin_k1": margin, "plants": {}}
         for plant_name, plant in plants.items():
             points = []
             for f, a in zip(freqs, amplitudes):
-                setup = SimSetup(rated_sine(f, a, duration[f]), params, dt).on(plant)
+                setup = SimSetup(rated_sine(f, a, duration[f]), params, dt, command=command).on(plant)
                 points.append({"f_hz": f, "amplitude_rad": a,
                                **frequency_point(*configured(setup, item), f, measure_s)})
             bw = dual_ten_bandwidth(freqs, points)
@@ -360,7 +367,7 @@ def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, 
             f"rating above {full_hz:.2f} Hz (N A 2 pi f (1 + C/K_s) <= speed_max); from "
             f"{reduced_hz:.2f} Hz the amplitude is {SPEED_HEADROOM:g} x that limit.\n\n"
             + markdown_table(["controller", "plant", "dual-ten bandwidth", "tripped runs"], bw_rows)
-            + "\nGain margin on K1 (plant K_d scaled, controller model nominal, "
+            + f"\nGain margin on K1 (plant {DRIVE_GAIN_FIELD[command]} scaled, controller model nominal, "
             f"{MARGIN_SCENARIO}):\n\n" + markdown_table(["controller", "gain margin"], margin_rows)
             + "\nNominal plant, per frequency (lag > 0: T behind T_ref):\n\n"
             + markdown_table(["controller", "f", "amplitude [rad]", "amplitude error", "phase lag [deg]",

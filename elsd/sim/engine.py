@@ -15,13 +15,19 @@ flight wait in a ring of d; the controller is not told, as the bench's would not
 position reference is a known profile and is sent one period ahead, so theta_ref(t_k) acts
 over [t_k, t_{k+1}) without delay.
 
+The loading drive takes `SimSetup.command`: the armature voltage U_d (the DBC drive) or the
+motor torque T_m (a CiA 402 drive in cyclic synchronous torque mode, its current loop a
+first-order lag in the plant, flag TORQUE_INPUT); the controller is built on the loading model
+and command limit of that quantity (docs/model.md, "Torque input").
+
 Protections (scenarios with limits on, as the bench runs): the limits of plant_emulator/params.py
 from the same parameter file as the emulator and the daemon, checked where the bench checks
 them, at each sample t_k: |T_measured| > T_rated x torque margin (the daemon's OVERTORQUE),
-|U_d| > U_d_max on the command being applied (COMMAND_LIMIT), |omega_m| > 1.2 speed_max (the
+|u| > U_d_max or T_m_max on the command being applied (COMMAND_LIMIT; a command at exactly the
+limit is saturation, not a fault), |omega_m| > 1.2 speed_max (the
 drive's FAULT_OVERSPEED, which the emulator checks at the end of each period and reports in
 DRIVE_STATUS(k); the daemon faults on it in the same cycle). The drive's reaction is to disable
-(U_d = 0); the run stops there, is reported as tripped at sample k, and costs +inf (infeasible
+(command 0); the run stops there, is reported as tripped at sample k, and costs +inf (infeasible
 for the tuner). A non-finite or |T| > 1e6 N.m torque (diverged) stops every run, limits or not.
 """
 from __future__ import annotations
@@ -37,10 +43,10 @@ from elsd.control import (
 )
 from elsd.scenario import (
     SIG_DDT_REF, SIG_DT_REF, SIG_NOISE, SIG_OMEGA_REF, SIG_T_DIST, SIG_T_REF, SIG_THETA_REF,
-    Scenario,
+    TORQUE_INPUT, Scenario,
 )
 from plant_emulator.model import N_STATE, X_OMEGA_A, X_OMEGA_M, X_THETA_A, Plant, advance
-from plant_emulator.params import PlantParams
+from plant_emulator.params import ARMATURE_VOLTAGE, MOTOR_TORQUE, PlantParams, check_command
 
 METRICS = {"iae": 0, "ise": 1, "itae": 2}
 KIND_OPEN_LOOP = -1
@@ -95,7 +101,7 @@ def _closed_loop(kind, coef, p, flags, lim, sig, dt, n_sub, metric, delay, trace
         measured = torque + sig[SIG_NOISE, k]
         e = sig[SIG_T_REF, k] - measured
         trip = protection_trip(measured, u_applied, x[X_OMEGA_M], lim)
-        if trip != TRIP_NONE:           # the drive disables: U_d = 0 from here, the run stops
+        if trip != TRIP_NONE:           # the drive disables: command 0 from here, the run stops
             if record:
                 trace[TR_TORQUE, k] = measured
                 trace[TR_ERR, k] = e
@@ -146,7 +152,8 @@ class SimSetup:
     loading model K1..K6, its actuator model and saturation): None means params itself. A plant
     corner is a setup whose params differ from its model. options: the controller's switches.
     protect: apply the bench's protections (on scenarios with limits on; the thesis'
-    idealized set has none)."""
+    idealized set has none). command: what the loading drive takes, ARMATURE_VOLTAGE (the DBC
+    drive) or MOTOR_TORQUE (a CiA 402 CST drive)."""
     scenario: Scenario
     params: PlantParams
     dt: float = 1e-3
@@ -155,10 +162,17 @@ class SimSetup:
     protect: bool = True
     options: ControlOptions = ControlOptions()     # compensation and observer of the controller
     delay_periods: int = 1      # transport delay of the loading command, whole periods >= 1
+    command: str = ARMATURE_VOLTAGE
 
     def __post_init__(self):
         if isinstance(self.delay_periods, bool) or not isinstance(self.delay_periods, int) or self.delay_periods < 1:
             raise ValueError(f"delay_periods must be a whole number >= 1, got {self.delay_periods!r}")
+        check_command(self.command)
+
+    @property
+    def flags(self) -> int:
+        """The plant's switches: the scenario's effects, and the drive."""
+        return self.scenario.flags | (TORQUE_INPUT if self.command == MOTOR_TORQUE else 0)
 
     @property
     def controller_model(self) -> PlantParams:
@@ -170,7 +184,7 @@ class SimSetup:
         lim = np.full(3, np.inf)
         if self.protect and self.scenario.limits:
             lim[LIM_TORQUE] = self.controller_model.torque_limit_nm()
-            lim[LIM_COMMAND] = self.controller_model.U_d_max
+            lim[LIM_COMMAND] = self.controller_model.command_limit(self.command)
             lim[LIM_SPEED] = self.params.overspeed_rad_s
         return lim
 
@@ -184,14 +198,14 @@ class SimSetup:
 
     @property
     def u_max(self) -> float:
-        return self.controller_model.U_d_max if self.scenario.limits else np.inf
+        return self.controller_model.command_limit(self.command) if self.scenario.limits else np.inf
 
     def signals(self) -> np.ndarray:
         return self.scenario.signals(self.dt, self.params)
 
     def coefficients(self, controller: str, gains) -> np.ndarray:
         m = self.controller_model
-        return coefficients(controller, gains, m.loading_model(), self.u_max, self.dt,
+        return coefficients(controller, gains, m.loading_model(self.command), self.u_max, self.dt,
                             options=self.options, actuator=actuator_model(m))
 
     def kind(self, controller: str | None) -> int:
@@ -212,7 +226,7 @@ def simulate_batch(setup: SimSetup, controller: str, gains_batch: np.ndarray,
     """Cost and trip of each gain vector (rows of gains_batch, in the controller spec's gain order)."""
     sig = setup.signals() if sig is None else sig
     coefs = np.stack([setup.coefficients(controller, g) for g in np.atleast_2d(gains_batch)])
-    return Batch(*_batch(setup.kind(controller), coefs, setup.params.vector(), setup.scenario.flags,
+    return Batch(*_batch(setup.kind(controller), coefs, setup.params.vector(), setup.flags,
                          setup.limits(), sig, setup.dt, setup.n_sub, METRICS[metric],
                          setup.delay_periods))
 
@@ -270,12 +284,12 @@ def _run(sig: np.ndarray, trace: np.ndarray, dt: float, cost: float, trip: int, 
 
 def simulate_fast(setup: SimSetup, controller: str | None, gains=None, metric: str = "iae",
                   sig: np.ndarray | None = None) -> Run:
-    """One run with its traces, compiled engine. controller None: open loop (U_d = 0)."""
+    """One run with its traces, compiled engine. controller None: open loop (command 0)."""
     sig = setup.signals() if sig is None else sig
     kind = setup.kind(controller)
     coef = setup.coefficients(controller, gains) if kind != KIND_OPEN_LOOP else np.zeros(1)
     trace = np.zeros((TRACE_ROWS, sig.shape[1]))
-    cost, trip, k = _closed_loop(kind, coef, setup.params.vector(), setup.scenario.flags,
+    cost, trip, k = _closed_loop(kind, coef, setup.params.vector(), setup.flags,
                                  setup.limits(), sig, setup.dt, setup.n_sub, METRICS[metric],
                                  setup.delay_periods, trace)
     return _run(sig, trace, setup.dt, cost, trip, k)
@@ -285,11 +299,11 @@ def simulate_reference(setup: SimSetup, controller: str | None, gains=None, metr
     """The same closed loop as a plain Python loop over the daemon's and emulator's objects."""
     sig = setup.signals()
     n = sig.shape[1]
-    plant = Plant(setup.params, setup.substep_s, setup.scenario.flags)
+    plant = Plant(setup.params, setup.substep_s, setup.flags)
     ctrl = None
     if setup.kind(controller) != KIND_OPEN_LOOP:
         m = setup.controller_model
-        ctrl = Controller(controller, gains, m.loading_model(), setup.u_max, setup.dt,
+        ctrl = Controller(controller, gains, m.loading_model(setup.command), setup.u_max, setup.dt,
                           options=setup.options, actuator=actuator_model(m))
     lim = setup.limits()
     trace = np.zeros((TRACE_ROWS, n))

@@ -1,6 +1,6 @@
 """Gain margin on K1 = K_s K_d / (N J_d), the loop gain from U_d to the torque's acceleration.
 
-The plant's K_d is scaled by g while the controller keeps its nominal model (as a plant that is
+The plant's K_d (a torque drive's: its torque gain k_T, K1 = K_s k_T / (N J_d)) is scaled by g while the controller keeps its nominal model (as a plant that is
 really stronger than identified would do to it), and g is bisected to the edge of stability on
 a given scenario. The loop is nonlinear (saturation, friction, the STSMC's sqrt), so stability
 is judged on the trajectory the scenario drives, and the loop is unstable at g when either:
@@ -25,6 +25,7 @@ import numpy as np
 
 from elsd.sim.engine import SimSetup, simulate_fast
 from elsd.scenario import SIG_NOISE
+from plant_emulator.params import DRIVE_GAIN_FIELD
 
 PULSE_NM = 10.0         # 10 % of the rated torque, one sample: well above the STSMC's chatter
 PULSE_AT = 0.4          # fraction of the run where the pulse comes
@@ -42,8 +43,9 @@ def high_passed_rms(x: np.ndarray, dt: float, f_hz: float) -> float:
 
 
 def instability(setup: SimSetup, controller: str, gains, g: float) -> str | None:
-    """Why the loop is unstable with the plant's K_d x g (None: it is stable)."""
-    s = replace(setup.on(replace(setup.params, K_d=setup.params.K_d * g)), protect=False)
+    """Why the loop is unstable with the plant's drive gain (K_d or torque_gain) x g (None: it is stable)."""
+    field = DRIVE_GAIN_FIELD[setup.command]
+    s = replace(setup.on(replace(setup.params, **{field: getattr(setup.params, field) * g})), protect=False)
     sig = s.signals()
     n = sig.shape[1]
     base = simulate_fast(s, controller, gains, sig=sig)

@@ -43,7 +43,7 @@ from elsd.sim.corners import corners
 from elsd.sim.engine import LIM_TORQUE, TRIP_NONE, Batch, SimSetup, simulate_batch, simulate_fast
 from elsd.sim.margin import gain_margin, instability
 from elsd.scenario import SIG_T_REF, get_scenario
-from plant_emulator.params import PlantParams
+from plant_emulator.params import ARMATURE_VOLTAGE, PlantParams
 
 
 def _worst(costs: np.ndarray) -> np.ndarray:
@@ -89,6 +89,14 @@ SCENARIO_SETS = {
         "robust", "rated 1, 5, 10 Hz sines and the rated chirp on the nominal plant and its corners",
         ("rated-sine-1hz", "rated-sine-5hz", "rated-sine-10hz", "rated-chirp"),
         None, margin_scenario="rated-sine-1hz", guards=("rated-step", "rated-random")),
+    # A torque drive at the emulated CiA 402 drive's T_m_max = 30 N*m cannot follow the rated 5 and
+    # 10 Hz sines or the chirp: accelerating J_d at N w_a (1 + C/K_s) takes up to ~100 and ~310 N*m
+    # of motor torque there (the voltage drive's K_d U_d_max is 3000 N*m); docs/model.md,
+    # "Torque input". Its robust set is what it can do: the 1 Hz sine on every corner.
+    "robust-1hz": ScenarioSet(
+        "robust-1hz", "the rated 1 Hz sine on the nominal plant and its corners (what a 30 N*m torque "
+        "drive can follow)",
+        ("rated-sine-1hz",), None, margin_scenario="rated-sine-1hz", guards=("rated-step", "rated-random")),
 }
 DEFAULT_SET = "robust"
 DEFAULT_RISK = "worst"
@@ -108,11 +116,14 @@ class RobustCost:
 
     def __init__(self, params: PlantParams, controller: str, scenario_set: str | ScenarioSet = DEFAULT_SET,
                  measure: str = DEFAULT_RISK, metric: str = "iae", dt: float = 1e-3,
-                 options: ControlOptions = ControlOptions(), executor=None):
+                 options: ControlOptions = ControlOptions(), executor=None,
+                 command: str = ARMATURE_VOLTAGE):
         """executor: None runs here, each case for the vectors not tripped yet; an executor
         (elsd/campaign/executors.py) gets every case of a pack at once, as tasks (the cost is the
-        same: a run's result does not depend on which others are made)."""
+        same: a run's result does not depend on which others are made). command: what the
+        loading drive takes (SimSetup.command); its corners move that drive's gain."""
         self.executor = executor
+        self.command = command
         if isinstance(scenario_set, str):
             if scenario_set not in SCENARIO_SETS:
                 raise ValueError(f"scenario set must be one of {', '.join(SCENARIO_SETS)}, got {scenario_set!r}")
@@ -121,7 +132,7 @@ class RobustCost:
             raise ValueError(f"risk measure must be one of {', '.join(RISKS)}, got {measure!r}")
         self.set, self.measure, self.metric, self.controller = scenario_set, measure, metric, controller
         self.params, self.dt, self.options = params, dt, options
-        every = corners(params)
+        every = corners(params, command=command)
         names = tuple(every) if scenario_set.corners is None else scenario_set.corners
         unknown = [n for n in names if n not in every]
         if unknown:
@@ -132,14 +143,14 @@ class RobustCost:
         self.guard_cases = [self._case(name, "nominal", params) for name in scenario_set.guards]
         # the margin test's criteria are fractions of its run: never shortened by duration_s
         self.margin_setup = SimSetup(get_scenario(scenario_set.margin_scenario).with_(
-            duration_s=scenario_set.margin_duration_s), params, dt, options=options)
+            duration_s=scenario_set.margin_duration_s), params, dt, options=options, command=command)
         self.infeasible_floor = 2.0 * max(self._cost_bound(c) for c in self.cases)
 
     def _case(self, scenario: str, corner: str, plant: PlantParams) -> Case:
         sc = get_scenario(scenario)
         if self.set.duration_s is not None:
             sc = sc.with_(duration_s=self.set.duration_s)
-        setup = SimSetup(sc, self.params, self.dt, options=self.options).on(plant)
+        setup = SimSetup(sc, self.params, self.dt, options=self.options, command=self.command).on(plant)
         return Case(scenario, corner, setup, setup.signals())
 
     def _cost_bound(self, case: Case) -> float:
@@ -233,7 +244,8 @@ def evaluate(params: PlantParams, gf: GainFile, scenario_set: str = DEFAULT_SET)
     """Every run of the set for one gain file, with its own switches: {"runs": {scenario:
     {corner: tracking or trip}}, "guards": {scenario: ...}, "risk": {measure: value or None if a
     run tripped}, "gain_margin_k1": the margin scan's factor}."""
-    cost = RobustCost(params, gf.controller, scenario_set, options=gf.options, dt=gf.period_s)
+    cost = RobustCost(params, gf.controller, scenario_set, options=gf.options, dt=gf.period_s,
+                      command=gf.command_quantity)
     runs: dict = {}
     for c in (*cost.cases, *cost.guard_cases):
         run = simulate_fast(c.setup, gf.controller, gf.gains, sig=c.sig)

@@ -20,7 +20,7 @@ from elsd.tune import gwo
 from elsd.tune.robust import DEFAULT_RISK, DEFAULT_SET, RobustCost
 from elsd.tune.zn import UltimateCycle, ultimate_cycle, zn_pid_gains
 from elsd.schema import ConfigError
-from plant_emulator.params import PlantParams
+from plant_emulator.params import ARMATURE_VOLTAGE, PlantParams
 
 ZN_SCENARIO = "thesis-step"     # the ultimate-cycle test is a linear-loop test: no input limits
 
@@ -41,8 +41,11 @@ class TuneResult:
             object.__setattr__(self, "feasible", np.isfinite(self.history))
 
 
-def tuning_bounds(controller: str, overrides: dict[str, tuple[float, float]] | None = None):
-    specs = controller_spec(controller).gains
+def tuning_bounds(controller: str, overrides: dict[str, tuple[float, float]] | None = None,
+                  command: str = ARMATURE_VOLTAGE):
+    """(lower, upper) arrays in gain order: the spec's tuning box for a drive taking `command`,
+    with `overrides` (name: (lo, hi), within the admissible range) in place."""
+    specs = controller_spec(controller).gains_for(command)
     bounds = {s.name: s.tuning for s in specs}
     for name, (lo, hi) in (overrides or {}).items():
         if name not in bounds:
@@ -58,17 +61,17 @@ def tuning_bounds(controller: str, overrides: dict[str, tuple[float, float]] | N
 
 def _gain_file(controller, gains, setup, metric, cost, seed, method, notes=None) -> GainFile:
     return _file(controller, gains, setup.dt, setup.scenario.name, setup.params, setup.options,
-                 metric, cost, seed, method, notes)
+                 metric, cost, seed, method, setup.command, notes)
 
 
 def _file(controller, gains, period_s, scenario, params, options: ControlOptions, metric, cost, seed,
-          method, notes=None, robust=None) -> GainFile:
+          method, command, notes=None, robust=None) -> GainFile:
     """The gain file of a tune; it names the controller's switches the gains were tuned with (the
     observer's bandwidth too, so that a later change of the default does not change this file)."""
     eso = options.observer == "eso"
     return GainFile(
         controller=controller, gains={k: float(v) for k, v in gains.items()}, period_s=period_s,
-        scenario=scenario, cost_metric=metric, cost_value=float(cost),
+        scenario=scenario, cost_metric=metric, cost_value=float(cost), command_quantity=command,
         plant_params_sha256=params.digest, seed=seed, method=method,
         package_version=elsd.__version__,
         created_utc=datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"), notes=notes,
@@ -76,12 +79,12 @@ def _file(controller, gains, period_s, scenario, params, options: ControlOptions
         observer_bandwidth_hz=options.observer_bandwidth_hz if eso else None, robust=robust)
 
 
-def _gwo_log(cost, controller, agents, iterations, seed, bounds, progress):
+def _gwo_log(cost, controller, agents, iterations, seed, bounds, progress, command):
     """GWO over log10 of the gains: the optimum gains on this plant lie 2-4 decades below Table
     4.4's upper bounds (K1 = 1.6e5 N.m/s^2/V makes small gains strong), where a linear search
     box of [1e-4, 25] puts almost no agents (docs/model.md, "Tuning").
     Returns (gains by name, the GWO result, the notes naming the bounds)."""
-    lb, ub = tuning_bounds(controller, bounds)
+    lb, ub = tuning_bounds(controller, bounds, command)
     result = gwo.minimize(lambda u: cost(10.0 ** u), np.log10(lb), np.log10(ub), agents=agents,
                           iterations=iterations, seed=seed, callback=progress)
     names = controller_spec(controller).gain_names
@@ -95,7 +98,7 @@ def tune_gwo(setup: SimSetup, controller: str, metric: str = "iae", agents: int 
     """GWO on the one scenario of `setup` (the thesis' nominal tune)."""
     sig = setup.signals()
     gains, result, notes = _gwo_log(lambda pack: simulate_batch(setup, controller, pack, metric, sig).costs,
-                                    controller, agents, iterations, seed, bounds, progress)
+                                    controller, agents, iterations, seed, bounds, progress, setup.command)
     return TuneResult(_gain_file(controller, gains, setup, metric, result.cost, seed, "gwo", notes),
                       np.asarray(result.history), result.evaluations)
 
@@ -103,19 +106,20 @@ def tune_gwo(setup: SimSetup, controller: str, metric: str = "iae", agents: int 
 def tune_robust(params: PlantParams, controller: str, scenario_set=DEFAULT_SET, measure: str = DEFAULT_RISK,
                 metric: str = "iae", agents: int = 20, iterations: int = 20, seed: int | None = None,
                 bounds=None, progress=None, dt: float = 1e-3,
-                options: ControlOptions = ControlOptions(), executor=None) -> TuneResult:
+                options: ControlOptions = ControlOptions(), executor=None,
+                command: str = ARMATURE_VOLTAGE) -> TuneResult:
     """GWO on the risk over a scenario set x plant corners (elsd/tune/robust.py); the gain file's
     `robust` block names the set, the measure, the margin and the executor (None: this process;
     or one of elsd/campaign/executors.py, which evaluates each iteration's pack there: the same
     gains). An infeasible best (every gain vector tried tripped, diverged or lost the margin) is
-    refused."""
-    cost = RobustCost(params, controller, scenario_set, measure, metric, dt, options, executor)
-    gains, result, notes = _gwo_log(cost, controller, agents, iterations, seed, bounds, progress)
+    refused. command: what the loading drive takes (SimSetup.command)."""
+    cost = RobustCost(params, controller, scenario_set, measure, metric, dt, options, executor, command)
+    gains, result, notes = _gwo_log(cost, controller, agents, iterations, seed, bounds, progress, command)
     if not cost.feasible(result.cost):
         raise ValueError(f"robust tune of {controller} on set {cost.set.name}: no gain vector tried "
                          f"keeps every run untripped and the K1 margin {cost.set.k1_margin:g}")
     gf = _file(controller, gains, dt, cost.set.name, params, options, metric, result.cost, seed, "gwo",
-               f"{notes}; risk {measure} over {len(cost.cases)} runs", cost.provenance())
+               command, f"{notes}; risk {measure} over {len(cost.cases)} runs", cost.provenance())
     history = np.asarray(result.history)
     return TuneResult(gf, history, result.evaluations, feasible=history < cost.infeasible_floor)
 
@@ -123,19 +127,22 @@ def tune_robust(params: PlantParams, controller: str, scenario_set=DEFAULT_SET, 
 def gain_file_cost(gf: GainFile, params: PlantParams) -> float:
     """The cost of a gain file's gains recomputed as its provenance says it was made."""
     if gf.robust is None:
-        setup = SimSetup(get_scenario(gf.scenario), params, gf.period_s, options=gf.options)
+        setup = SimSetup(get_scenario(gf.scenario), params, gf.period_s, options=gf.options,
+                         command=gf.command_quantity)
         return simulate_fast(setup, gf.controller, gf.gains, gf.cost_metric).cost
     cost = RobustCost(params, gf.controller, gf.robust.set, gf.robust.risk, gf.cost_metric, gf.period_s,
-                      gf.options)
+                      gf.options, command=gf.command_quantity)
     return float(cost(controller_spec(gf.controller).gain_values(gf.gains))[0])
 
 
 def tune_zn(setup: SimSetup, metric: str = "iae") -> TuneResult:
-    zn_setup = SimSetup(get_scenario(ZN_SCENARIO).with_(duration_s=2.0), setup.params, setup.dt, setup.substep_s)
+    zn_setup = SimSetup(get_scenario(ZN_SCENARIO).with_(duration_s=2.0), setup.params, setup.dt, setup.substep_s,
+                        command=setup.command)
     cycle = ultimate_cycle(zn_setup)
     gains = zn_pid_gains(cycle)
     cost = simulate_fast(setup, "pid", gains, metric).cost
-    notes = f"Ziegler-Nichols closed loop: K_u = {cycle.K_u:.6g} V/(N*m), P_u = {cycle.P_u:.6g} s"
+    kp_unit = controller_spec("pid").gains_for(setup.command)[0].unit
+    notes = f"Ziegler-Nichols closed loop: K_u = {cycle.K_u:.6g} {kp_unit}, P_u = {cycle.P_u:.6g} s"
     if not math.isfinite(cost):
         raise ValueError(f"ZN gains {gains} are unstable on scenario {setup.scenario.name}")
     return TuneResult(_gain_file("pid", gains, setup, metric, cost, None, "zn", notes), cycle=cycle)
@@ -196,11 +203,12 @@ def compare_with_shipped(result: TuneResult, setup: SimSetup) -> str:
     if name not in DEFAULT_GAIN_FILES:
         return f"no shipped gain file for {gf.controller} tuned by {gf.method} to compare with"
     tried = []
-    for nominal in (False, True):
-        path = default_gain_path(name, nominal=nominal)
+    command = gf.command_quantity
+    for nominal in (False, True) if command == ARMATURE_VOLTAGE else (False,):
+        path = default_gain_path(name, nominal=nominal, command=command)
         label = f"nominal/{path.name}" if nominal else path.name
         try:
-            shipped = load_gain_file(path, expect_controller=gf.controller)
+            shipped = load_gain_file(path, expect_controller=gf.controller, expect_command=command)
         except ConfigError as exc:       # this run's files are written: report, do not fail it
             return f"cannot compare with the shipped gain file: {exc}"
         if shipped.scenario == gf.scenario and (shipped.robust is None) == (gf.robust is None):
@@ -217,7 +225,7 @@ def compare_with_shipped(result: TuneResult, setup: SimSetup) -> str:
                 f"{gf.robust.risk} to compare with")
     else:                   # the shipped gains with their own switches, through this run's set
         cost = RobustCost(setup.params, gf.controller, gf.robust.set, gf.robust.risk, gf.cost_metric,
-                          setup.dt, shipped.options)
+                          setup.dt, shipped.options, command=setup.command)
         theirs = float(cost(controller_spec(gf.controller).gain_values(shipped.gains))[0])
         theirs = theirs if cost.feasible(theirs) else math.inf
     ours = gf.cost_value

@@ -77,7 +77,7 @@ def test_the_comparison_reads_the_shipped_file_when_the_tune_ends(tmp_path, monk
     doc.pop("robust", None)         # a single-scenario file (the shipped one is a robust tune)
     replaced = tmp_path / "pid_gwo.yaml"
     replaced.write_text(yaml.safe_dump(doc))
-    monkeypatch.setattr(tuner, "default_gain_path", lambda name, nominal=False: replaced)
+    monkeypatch.setattr(tuner, "default_gain_path", lambda name, nominal=False, command=None: replaced)
     argv = ["tune", "--controller", "pid", "--agents", "4", "--iterations", "2", "--seed", "1",
             "--quiet", "--out", str(tmp_path / "g.yaml")]
     assert cli.main(argv) == 0

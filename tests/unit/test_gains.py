@@ -20,6 +20,7 @@ from elsd.schema import ConfigError
 PID_DOCUMENT = {
     "schema": "els-gains/1",
     "controller": "pid",
+    "command_quantity": "armature_voltage",
     "gains": {
         "Kp": {"value": 35.1, "unit": "V/(N*m)"},
         "Ki": {"value": 520.0, "unit": "V/(N*m*s)"},
@@ -47,6 +48,7 @@ PID_GAIN_FILE = GainFile(
     method="zn",
     package_version="0.1.0",
     created_utc="2025-01-31T12:00:00Z",
+    command_quantity="armature_voltage",
 )
 
 STSMC_GAIN_FILE = GainFile(
@@ -61,6 +63,7 @@ STSMC_GAIN_FILE = GainFile(
     method="gwo",
     package_version="0.1.0",
     created_utc="2025-01-31T12:00:00.250000Z",
+    command_quantity="armature_voltage",
     notes="30 wolves x 50 iterations\nsecond line",
 )
 

@@ -1,5 +1,6 @@
 schema: els-gains/1
 controller: pid
+command_quantity: armature_voltage
 gains:
   Kp:
     value: 0.06790391053407431

@@ -1,5 +1,6 @@
 schema: els-gains/1
 controller: stsmc
+command_quantity: armature_voltage
 gains:
   q:
     value: 144.98193340389983
