@@ -6,6 +6,7 @@ dataclass); `PlantParams.vector()` packs it in the order of the `P_*` indices be
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
@@ -129,6 +130,11 @@ class PlantParams:
     def command_limit(self, command: str = ARMATURE_VOLTAGE) -> float:
         """The largest |command| the drive takes: U_d_max (V) or T_m_max (N*m)."""
         return self.T_m_max if check_command(command) == MOTOR_TORQUE else self.U_d_max
+
+    def command_lag_s(self, command: str = ARMATURE_VOLTAGE) -> float:
+        """The time constant of the drive's response to its command: the torque drive's current
+        loop, 1 / (2 pi f_bw); 0 for the voltage drive (no armature dynamics in the model)."""
+        return 1.0 / (2.0 * math.pi * self.bandwidth) if check_command(command) == MOTOR_TORQUE else 0.0
 
     def _drive_gain(self, command: str) -> float:
         """Motor torque per unit of command: K_d (N*m/V) for the voltage drive, torque_gain (1)

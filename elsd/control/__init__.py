@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -35,6 +36,7 @@ from elsd.control import pid, stsmc
 from elsd.control.pid import pid_step
 from elsd.control.spec import ControllerSpec, GainSpec
 from elsd.control.stsmc import stsmc_step
+from plant_emulator.params import ARMATURE_VOLTAGE
 
 # The registry: every control law, by name (controller.type, a gain file's `controller`).
 CONTROLLERS: dict[str, ControllerSpec] = {spec.name: spec for spec in (stsmc.SPEC, pid.SPEC)}
@@ -54,7 +56,8 @@ C_WSVF = C_ACT + N_ACTUATOR_COEF
 C_ESO = C_WSVF + SVF_N_COEF
 C_ADAPT = C_ESO + N_ESO_COEF          # adaptation rate of kappa (0: off)
 C_HPOLE = C_ADAPT + 1                  # the observer's pole exp(-w_o dt)
-N_COEF = C_HPOLE + 1
+C_LEAD = C_HPOLE + 1                   # the drive's lag over the period, tau / dt (0: none, no lead)
+N_COEF = C_LEAD + 1
 # With both switches on, the feed-forward's gain (1 + kappa) is adapted from the observer's
 # estimate (normalized filtered-regressor LMS, docs/model.md §13): rate by measurement
 # (tests/bench/bench_compensation.py), kappa kept to a plausible plant (feed-forward gain 0.5 .. 2).
@@ -73,7 +76,8 @@ S_EXT_INIT = S_WSVF + SVF_N_STATE
 # the feed-forward's gain correction kappa, the unscaled feed-forward computed one and two periods
 # ago, the regressor's three filter stages
 S_KAPPA, S_F1, S_F2, S_H = S_EXT_INIT + 1, S_EXT_INIT + 2, S_EXT_INIT + 3, S_EXT_INIT + 4
-N_STATE = S_H + 3
+S_U_PREV = S_H + 3                     # the last command before the drive-lag lead
+N_STATE = S_H + 4
 
 
 @dataclass(frozen=True)
@@ -150,6 +154,8 @@ def controller_step(kind, state, coef, torque, t_ref, dt_ref, ddt_ref,
         if rate != 0.0:
             kappa = state[S_KAPPA] - rate * d_hat * x / (x * x + FF_ADAPTATION_NORM)
             state[S_KAPPA] = max(KAPPA_MIN, min(KAPPA_MAX, kappa))
+        # A torque drive's current loop lags the command by tau (first order): lead the
+        # feed-forward by its inverse 1 + tau s, s as the backward difference over the period.
         state[S_F2] = state[S_F1]
         state[S_F1] = ff
         ff *= 1.0 + state[S_KAPPA]
@@ -159,7 +165,32 @@ def controller_step(kind, state, coef, torque, t_ref, dt_ref, ddt_ref,
     u = max(-u_max, min(u_max, u + ff))
     state[S_V2] = state[S_V1]
     state[S_V1] = u - ff                  # what the observer is told the drive applies
+    if coef[C_LEAD] != 0.0:
+        # A torque drive's current loop (first order, tau) makes of a command u held over the
+        # period, after u_prev, the mean torque u - (u - u_prev) tau / dt (e^(-dt/tau) neglected):
+        # sending u + (u - u_prev) tau / dt applies u on average, to first order in tau / dt
+        # (the exact inverse has a pole at -a / (1 - a), a = tau / dt, and rings). docs/model.md.
+        led = u + coef[C_LEAD] * (u - state[S_U_PREV])
+        state[S_U_PREV] = u
+        u = max(-u_max, min(u_max, led))
     return u
+
+
+class DriveModel(NamedTuple):
+    """What a controller needs to know of the drive it commands (Controller, coefficients):
+    loading_model K1..K6 and u_max (the command limit) in the drive's command quantity, and
+    drive_lag_s, the time constant of its response to the command."""
+    loading_model: tuple[float, ...]
+    u_max: float
+    drive_lag_s: float
+
+
+def drive_model(params, command: str = ARMATURE_VOLTAGE) -> DriveModel:
+    """The DriveModel of the PlantParams `params` for a drive taking `command`, e.g.
+    Controller(name, gains, *drive_model(params, MOTOR_TORQUE)[:2], dt,
+    drive_lag_s=drive_model(params, MOTOR_TORQUE).drive_lag_s)."""
+    return DriveModel(params.loading_model(command), params.command_limit(command),
+                      params.command_lag_s(command))
 
 
 def controller_spec(controller: str) -> ControllerSpec:
@@ -172,10 +203,13 @@ def controller_spec(controller: str) -> ControllerSpec:
 
 def coefficients(controller: str, gains, loading_model, u_max: float, dt: float,
                  diff_bandwidth_hz: float = DEFAULT_DIFF_BANDWIDTH_HZ,
-                 options: ControlOptions = ControlOptions(), actuator=None) -> np.ndarray:
+                 options: ControlOptions = ControlOptions(), actuator=None,
+                 drive_lag_s: float = 0.0) -> np.ndarray:
     """Pack gains (mapping, or sequence in the spec's gain order) and the options into the
     kernels' coefficient vector. actuator: `motion.actuator_model(params)`, needed by the motion
-    model."""
+    model. drive_lag_s: the time constant of the drive's response to its command
+    (PlantParams.command_lag_s: a torque drive's current loop; 0 for the voltage drive), which
+    the command is led by (controller_step)."""
     spec = controller_spec(controller)
     law = spec.pack(spec.gain_values(gains), loading_model, u_max, dt, diff_bandwidth_hz)
     if options.observer not in OBSERVERS:
@@ -197,22 +231,23 @@ def coefficients(controller: str, gains, loading_model, u_max: float, dt: float,
     coef[C_ESO:C_ADAPT] = eso_coefficients(loading_model, options.observer_bandwidth_hz, dt)
     coef[C_ADAPT] = FF_ADAPTATION_RATE if options.observer == "eso" and motion != MOTION_NONE else 0.0
     coef[C_HPOLE] = math.exp(-2.0 * math.pi * options.observer_bandwidth_hz * dt)
+    coef[C_LEAD] = drive_lag_s / dt
     return coef
 
 
 class Controller:
     """step(torque, reference, motion) -> the drive's command, with state held in a preallocated
-    vector: U_d [V] or T_m [N*m], as the loading model and u_max it is built with
-    (PlantParams.loading_model(command), PlantParams.command_limit(command))."""
+    vector: U_d [V] or T_m [N*m], as the loading model, u_max and drive lag it is built with
+    (drive_model(params, command) gives all three for a drive taking `command`)."""
 
     def __init__(self, controller: str, gains, loading_model, u_max: float, dt: float,
                  diff_bandwidth_hz: float = DEFAULT_DIFF_BANDWIDTH_HZ,
-                 options: ControlOptions = ControlOptions(), actuator=None):
+                 options: ControlOptions = ControlOptions(), actuator=None, drive_lag_s: float = 0.0):
         self.spec = controller_spec(controller)
         self.name = controller
         self.kind = self.spec.kind
         self.coef = coefficients(controller, gains, loading_model, u_max, dt, diff_bandwidth_hz,
-                                 options, actuator)
+                                 options, actuator, drive_lag_s)
         self.state = np.zeros(N_STATE)
 
     def step(self, torque: float, t_ref: float, dt_ref: float, ddt_ref: float,
@@ -237,5 +272,5 @@ class Controller:
 
 
 __all__ = ["COMPENSATIONS", "CONTROLLERS", "ControlOptions", "Controller", "ControllerSpec",
-           "DEFAULT_OBSERVER_BANDWIDTH_HZ", "GainSpec", "OBSERVERS", "actuator_model", "coefficients",
-           "controller_spec", "controller_step"]
+           "DEFAULT_OBSERVER_BANDWIDTH_HZ", "DriveModel", "GainSpec", "OBSERVERS", "actuator_model",
+           "coefficients", "controller_spec", "controller_step", "drive_model"]

@@ -206,7 +206,8 @@ class SimSetup:
     def coefficients(self, controller: str, gains) -> np.ndarray:
         m = self.controller_model
         return coefficients(controller, gains, m.loading_model(self.command), self.u_max, self.dt,
-                            options=self.options, actuator=actuator_model(m))
+                            options=self.options, actuator=actuator_model(m),
+                            drive_lag_s=m.command_lag_s(self.command))
 
     def kind(self, controller: str | None) -> int:
         from elsd.control import controller_spec
@@ -304,7 +305,8 @@ def simulate_reference(setup: SimSetup, controller: str | None, gains=None, metr
     if setup.kind(controller) != KIND_OPEN_LOOP:
         m = setup.controller_model
         ctrl = Controller(controller, gains, m.loading_model(setup.command), setup.u_max, setup.dt,
-                          options=setup.options, actuator=actuator_model(m))
+                          options=setup.options, actuator=actuator_model(m),
+                          drive_lag_s=m.command_lag_s(setup.command))
     lim = setup.limits()
     trace = np.zeros((TRACE_ROWS, n))
     weight = {"iae": lambda e, t: abs(e), "ise": lambda e, t: e * e, "itae": lambda e, t: t * abs(e)}[metric]
