@@ -26,7 +26,7 @@ from plant_emulator.params import _SCHEMA as PARAM_SCHEMA
 from elsd.schema import (
     ConfigError, checked_keys, choice, input_path, read_mapping, refusal, typed_value,
 )
-from plant_emulator.params import PlantParams, load_params
+from plant_emulator.params import ARMATURE_VOLTAGE, PlantParams, load_params
 
 SCHEMA = "els-campaign/1"
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"), "log-normal": ("median", "sigma")}
@@ -209,8 +209,8 @@ def _controllers(where: str, base: Path, value, fail) -> tuple[ControllerEntry, 
         else:
             file = input_path(base, typed_value(where, f"{field}.gains", "str", block["gains"]))
             label = file.stem
-        try:
-            gf = load_gain_file(file)
+        try:       # a campaign's runs are on the voltage drive (SimSetup's default command)
+            gf = load_gain_file(file, expect_command=ARMATURE_VOLTAGE)
         except ConfigError as exc:
             fail(field, str(exc))
         label = typed_value(where, f"{field}.label", "str", block.get("label", label))

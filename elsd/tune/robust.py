@@ -11,7 +11,8 @@ declared risk measure (`RISKS`):
 A run that trips a protection or diverges makes the gain vector infeasible under either measure,
 and so does a trip in one of the set's guards, the other rated scenarios (step, random) on the
 nominal plant, which every shipped gain file must pass but whose cost is not the risk's.
-The stability-margin constraint (gain margin >= k1_margin on K1 = K_s K_d / (N J_d)) is the
+The stability-margin constraint (gain margin >= k1_margin on K1 = K_s K_d / (N J_d), for a torque
+drive K_s k_T / (N J_d), elsd/sim/margin.py) is the
 margin scan's own stability test (elsd/sim/margin.py `instability`) at K1 x k1_margin on the
 set's margin scenario, for every gain vector that passes all runs; one that fails it is
 infeasible. "The K1 x 2 run must not trip" is not cheaper and passed 3 of 35 compensated STSMCs

@@ -9,11 +9,12 @@ import pytest
 
 from elsd.cli import main
 from elsd.gains import default_gain_path, load_gain_file
+from elsd.schema import ConfigError
 from elsd.sim.engine import SimSetup, simulate_fast
 from elsd.scenario import get_scenario
 from elsd.tune.tuner import ZN_SCENARIO, gain_file_cost, tune_gwo, tuning_bounds
 from elsd.tune.zn import UltimateCycle, envelope_growth, ultimate_cycle, zn_pid_gains
-from plant_emulator.params import load_params
+from plant_emulator.params import ARMATURE_VOLTAGE, MOTOR_TORQUE, load_params
 
 P = load_params()
 
@@ -151,3 +152,13 @@ def test_experiment_step_and_random_run(tmp_path):
         else:
             assert 0 < v["rise_time_s"] < 1.0
     assert main(["experiment", "random", "--out", str(tmp_path / "r")]) == 0
+
+
+def test_shipped_torque_gain_files_load_for_the_torque_drive_and_reproduce_their_cost():
+    for name in ("stsmc_gwo", "pid_gwo", "pid_zn"):
+        path = default_gain_path(name, command=MOTOR_TORQUE)
+        gf = load_gain_file(path, expect_controller=name.split("_")[0], expect_command=MOTOR_TORQUE)
+        assert gf.plant_params_sha256 == P.digest, f"{name} was tuned on another parameter set"
+        assert gain_file_cost(gf, P) == pytest.approx(gf.cost_value, rel=1e-9)
+        with pytest.raises(ConfigError, match="gains tuned for motor_torque"):
+            load_gain_file(path, expect_command=ARMATURE_VOLTAGE)

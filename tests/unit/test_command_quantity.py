@@ -201,3 +201,50 @@ def test_experiment_refuses_voltage_gains_for_a_torque_drive_before_writing(tmp_
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "gains tuned for armature_voltage" in err and "stsmc_gwo.yaml" in err
     assert not out.exists()
+
+
+def test_drive_model_gives_the_loading_model_limit_and_lag_of_a_drive():
+    from elsd.control import drive_model
+    volt, torque = drive_model(P), drive_model(P, MOTOR_TORQUE)
+    assert volt == (P.loading_model(), P.U_d_max, 0.0)
+    assert torque.loading_model == P.loading_model(MOTOR_TORQUE) and torque.u_max == P.T_m_max
+    assert torque.drive_lag_s == pytest.approx(1.0 / (2.0 * np.pi * P.bandwidth), rel=1e-15)
+
+
+def test_the_command_is_led_by_the_drive_lag_and_not_without_one():
+    """u_sent = u + (u - u_prev) tau/dt: the mean torque of a first-order lag over the period is
+    then u (to first order in tau/dt); without a lag the law's command goes out unchanged."""
+    from elsd.control import Controller, drive_model
+    model = drive_model(P, MOTOR_TORQUE)
+    led = Controller("pid", (1.0, 0.0, 0.0), model.loading_model, 1e3, 1e-3, drive_lag_s=model.drive_lag_s)
+    plain = Controller("pid", (1.0, 0.0, 0.0), model.loading_model, 1e3, 1e-3)
+    same = Controller("pid", (1.0, 0.0, 0.0), model.loading_model, 1e3, 1e-3, drive_lag_s=0.0)
+    a = model.drive_lag_s / 1e-3
+    previous = 0.0
+    for k, t_ref in enumerate([0.0, 5.0, 5.0, 5.0, -2.0, 7.0, 7.0]):
+        u = plain.step(0.0, t_ref, 0.0, 0.0)
+        assert same.step(0.0, t_ref, 0.0, 0.0) == u
+        assert led.step(0.0, t_ref, 0.0, 0.0) == pytest.approx(u + a * (u - previous), rel=1e-12, abs=1e-12)
+        previous = u
+
+
+def test_the_led_command_brings_the_current_loops_mean_torque_near_the_laws_command():
+    """The mean motor torque over each period against the command the law meant, a step
+    sequence: led, what is left is of second order in tau/dt (the led command's own lag into
+    the next period); unled, each step loses tau/dt of itself."""
+    from plant_emulator.model import Plant
+    a = P.command_lag_s(MOTOR_TORQUE) / 1e-3
+    worst = {}
+    for lead in (True, False):
+        plant = Plant(P, substep_s=1e-6, flags=TORQUE_INPUT)
+        previous, worst[lead] = 0.0, 0.0
+        for u in (0.0, 10.0, 10.0, -4.0, 3.0, 3.0):
+            sent = u + a * (u - previous) if lead else u
+            samples = []
+            for _ in range(1000):
+                plant.advance(sent, 0.0, 0.0, 0.0, 1e-6)
+                samples.append(plant.motor_torque)
+            worst[lead] = max(worst[lead], abs(np.mean(samples) - u))
+            previous = u
+    assert worst[False] > 0.9 * a * 14.0          # the largest step, 10 -> -4 N*m
+    assert worst[True] < 0.3 * worst[False]

@@ -1,0 +1,46 @@
+schema: els-gains/1
+controller: stsmc
+command_quantity: motor_torque
+gains:
+  q:
+    value: 191.40225761781153
+    unit: 1/s
+  Y1:
+    value: 0.11852163547911888
+    unit: N*m/(N*m/s)^0.5
+  Y2:
+    value: 13.508554048537375
+    unit: N*m/s
+period_s: 0.001
+scenario: robust-1hz
+cost:
+  metric: iae
+  value: 1.2847862033605097
+plant_params_sha256: de1ac6771af63cad
+seed: 1
+method: gwo
+package_version: 0.1.0
+created_utc: '2026-12-16T22:06:58Z'
+compensation: motion
+observer: eso
+observer_bandwidth_hz: 50.0
+notes: 'bounds q=[0.0001, 1000], Y1=[0.002, 300], Y2=[0.002, 600]; risk worst over
+  8 runs; tuned on the set robust-1hz, not the voltage files'' robust: a torque drive
+  at T_m_max = 30 N*m cannot follow the rated 5 and 10 Hz sines or the chirp (docs/model.md
+  §16); full budget 20 x 20'
+robust:
+  set: robust-1hz
+  risk: worst
+  scenarios:
+  - rated-sine-1hz
+  corners:
+  - nominal
+  - J_d x0.7
+  - J_d x1.3
+  - K_s x0.7
+  - K_s x1.3
+  - torque_gain x0.7
+  - torque_gain x1.3
+  - J_a x1.3
+  k1_margin: 2.0
+  executor: local
