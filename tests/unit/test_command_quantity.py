@@ -248,3 +248,15 @@ def test_the_led_command_brings_the_current_loops_mean_torque_near_the_laws_comm
             previous = u
     assert worst[False] > 0.9 * a * 14.0          # the largest step, 10 -> -4 N*m
     assert worst[True] < 0.3 * worst[False]
+
+
+def test_experiment_compare_on_the_torque_drive_runs_the_torque_files(tmp_path):
+    import json
+    assert cli.main(["experiment", "compare", "--drive", "cia402", "--out", str(tmp_path / "o")]) == 0
+    results = json.loads((tmp_path / "o" / "results.json").read_text())
+    zn = load_gain_file(default_gain_path("pid_zn", command=MOTOR_TORQUE))
+    assert results["1"]["pid_zn"]["iae"] == pytest.approx(zn.cost_value, rel=1e-9)     # tuned on rated-sine-1hz
+    # beyond what 30 N*m of motor torque can accelerate: the torque drive's runs trip
+    assert all("tripped" in entry for entry in results["10"].values())
+    header = (tmp_path / "o" / "compare_1hz.csv").read_text().splitlines()[0]
+    assert "command_stsmc_gwo_nm" in header and "_v," not in header
