@@ -153,7 +153,7 @@ def test_the_cli_runs_extra_torques_closed_loop_on_the_gains_dir_files(tmp_path,
 
     seen = {}
 
-    def fake_extra_torque(params, scenario_set, out, controllers=None):
+    def fake_extra_torque(params, scenario_set, out, controllers=None, command=None):
         seen["controllers"] = controllers
         (out / "results.md").write_text("stub\n")
     monkeypatch.setitem(experiments.EXPERIMENTS, "extra-torque", fake_extra_torque)
