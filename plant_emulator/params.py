@@ -6,6 +6,7 @@ dataclass); `PlantParams.vector()` packs it in the order of the `P_*` indices be
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
@@ -22,6 +23,16 @@ SCHEMA = "els-params/1"
 OVERSPEED_TRIP = 1.2    # the loading drive trips at 120 % of the rated motor speed
 TORQUE_MARGIN = 1.5     # the daemon faults at |T| > T_rated x margin (limits.torque_margin default)
 DEFAULT_PATH = resources.files("plant_emulator") / "data" / "els_params.yaml"
+
+# What the loading drive takes as its command (docs/model.md, "Torque input"): the DBC drive an
+# armature voltage U_d (V), a CiA 402 drive in cyclic synchronous torque mode a motor torque T_m
+# (N*m at the motor shaft) that its own current loop follows.
+ARMATURE_VOLTAGE = "armature_voltage"
+MOTOR_TORQUE = "motor_torque"
+COMMAND_QUANTITIES = (ARMATURE_VOLTAGE, MOTOR_TORQUE)
+# the drive protocols (a bench config's drive.protocol, the CLIs' --drive) and what each takes
+DRIVE_COMMANDS = {"dbc": ARMATURE_VOLTAGE, "cia402": MOTOR_TORQUE}
+COMMAND_DRIVES = {ARMATURE_VOLTAGE: "the DBC drive", MOTOR_TORQUE: "a CiA 402 CST drive"}
 
 
 # (group, name, unit, lower bound, upper bound): the unit is the one the model computes in (SI;
@@ -52,6 +63,8 @@ _SCHEMA: tuple[tuple[str, str, str, float, float], ...] = (
     ("disturbance", "f_low", "Hz", 0.0, 1e3),
     ("disturbance", "f_high", "Hz", 1e-3, 1e3),
     ("disturbance", "seed", "1", 0.0, 2**31),
+    ("current_drive", "bandwidth", "Hz", 1.0, 1e5),
+    ("current_drive", "T_m_max", "N*m", 1e-3, 1e4),
 )
 
 
@@ -82,6 +95,12 @@ class PlantParams:
     f_low: float
     f_high: float
     seed: float
+    bandwidth: float        # current_drive.bandwidth: the torque drive's current loop, first order
+    T_m_max: float          # current_drive.T_m_max: the torque drive's motor-torque limit
+    # The torque drive's motor torque per unit of its target (its torque constant's error): not
+    # in a parameter file, where it is 1 (a drive is set up for its motor); the plant corners
+    # and the gain-margin scan move it as they move K_d for the voltage drive (elsd/sim/corners.py).
+    torque_gain: float = 1.0
     digest: str = ""
 
     def vector(self) -> np.ndarray:
@@ -96,9 +115,11 @@ class PlantParams:
         """|T| beyond this is the daemon's OVERTORQUE fault (drive disabled)."""
         return margin * self.T_rated
 
-    def loading_model(self) -> tuple[float, float, float, float, float, float]:
-        """K1..K6 of thesis eq. 3.21 (which the consistent derivation confirms, docs/model.md)."""
-        K1 = self.K_s * self.K_d / (self.N * self.J_d)
+    def loading_model(self, command: str = ARMATURE_VOLTAGE) -> tuple[float, float, float, float, float, float]:
+        """K1..K6 of thesis eq. 3.21 (which the consistent derivation confirms, docs/model.md) for
+        the drive's command quantity: only K1, the gain from the command to T'', depends on it
+        (K_d U_d is the motor torque of the voltage drive; a torque drive is commanded T_m)."""
+        K1 = self.K_s * self._drive_gain(command) / (self.N * self.J_d)
         K2 = self.B_d / self.J_d
         K3 = self.K_s / (self.N**2 * self.J_d)
         K4 = self.K_s
@@ -106,11 +127,38 @@ class PlantParams:
         K6 = self.K_s / (self.N * self.J_d)
         return K1, K2, K3, K4, K5, K6
 
+    def command_limit(self, command: str = ARMATURE_VOLTAGE) -> float:
+        """The largest |command| the drive takes: U_d_max (V) or T_m_max (N*m)."""
+        return self.T_m_max if check_command(command) == MOTOR_TORQUE else self.U_d_max
+
+    def command_lag_s(self, command: str = ARMATURE_VOLTAGE) -> float:
+        """The time constant of the drive's response to its command: the torque drive's current
+        loop, 1 / (2 pi f_bw); 0 for the voltage drive (no armature dynamics in the model)."""
+        return 1.0 / (2.0 * math.pi * self.bandwidth) if check_command(command) == MOTOR_TORQUE else 0.0
+
+    def _drive_gain(self, command: str) -> float:
+        """Motor torque per unit of command: K_d (N*m/V) for the voltage drive, torque_gain (1)
+        for the torque drive."""
+        return getattr(self, DRIVE_GAIN_FIELD[check_command(command)])
+
+
+# the field that is the drive's motor torque per unit of command, by command quantity
+DRIVE_GAIN_FIELD = {ARMATURE_VOLTAGE: "K_d", MOTOR_TORQUE: "torque_gain"}
+
+
+def check_command(command: str) -> str:
+    """`command` if it is one of COMMAND_QUANTITIES; ValueError otherwise (a programming error:
+    files and CLIs validate theirs with a ConfigError or a usage error first)."""
+    if command not in COMMAND_QUANTITIES:
+        raise ValueError(f"unknown command quantity {command!r} (one of {', '.join(COMMAND_QUANTITIES)})")
+    return command
+
 
 VECTOR_FIELDS = tuple(f.name for f in fields(PlantParams) if f.name != "digest")
+FILE_FIELDS = tuple(name for _, name, *_ in _SCHEMA)
 (P_J_D, P_B_D, P_K_D, P_U_D_MAX, P_SPEED_MAX, P_N, P_K_S, P_T_RATED, P_J_A, P_B_A, P_K_A,
  P_U_A_MAX, P_KP_A, P_KI_A, P_KD_A, P_SIGMA0, P_SIGMA1, P_SIGMA2, P_F_C, P_F_S, P_V_S,
- P_D_RMS, P_D_FLOW, P_D_FHIGH, P_D_SEED) = range(len(VECTOR_FIELDS))
+ P_D_RMS, P_D_FLOW, P_D_FHIGH, P_D_SEED, P_BW_I, P_T_M_MAX, P_TORQUE_GAIN) = range(len(VECTOR_FIELDS))
 
 
 def load_params(path: str | Path | None = None) -> PlantParams:
@@ -147,6 +195,6 @@ def load_params(path: str | Path | None = None) -> PlantParams:
         raise ConfigError(f"{where}: field 'friction.F_s' must be >= friction.F_c (static >= Coulomb)")
     if values["f_high"] <= values["f_low"]:
         raise ConfigError(f"{where}: field 'disturbance.f_high' must exceed disturbance.f_low")
-    canonical = yaml.safe_dump({k: values[k] for k in VECTOR_FIELDS}, sort_keys=True)
+    canonical = yaml.safe_dump({k: values[k] for k in FILE_FIELDS}, sort_keys=True)
     digest = hashlib.sha256(canonical.encode()).hexdigest()[:16]
     return PlantParams(**values, digest=digest)

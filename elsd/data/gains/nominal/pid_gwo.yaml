@@ -1,5 +1,6 @@
 schema: els-gains/1
 controller: pid
+command_quantity: armature_voltage
 gains:
   Kp:
     value: 0.5155823981031494
@@ -15,7 +16,7 @@ scenario: rated-sine-1hz
 cost:
   metric: iae
   value: 5.4112511822716876
-plant_params_sha256: 9954ac30301114ce
+plant_params_sha256: de1ac6771af63cad
 seed: 1
 method: gwo
 package_version: 0.1.0
