@@ -21,6 +21,7 @@ counted, and the drive keeps the command it has. The state machine is the profil
 """
 from __future__ import annotations
 
+import math
 from collections import deque
 
 from elsd.protocol.cia402 import (
@@ -129,6 +130,30 @@ class Cia402Drive:
         elif self.state is S.OPERATION_ENABLED and self._sync_lost():
             self._fault(EMCY_SYNC, ERROR_REGISTER_COMMUNICATION)
 
+    def deadline(self) -> float:
+        """The instant `supervise` next faults the drive if nothing arrives (inf: none armed):
+        the master's heartbeat missing (0x1016), or, while enabled, the SYNC."""
+        if self.state in (S.FAULT, S.FAULT_REACTION_ACTIVE):
+            return math.inf
+        d = self._heartbeat_deadline()
+        if self.state is S.OPERATION_ENABLED:
+            d = min(d, self._sync_deadline())
+        return d
+
+    def raise_fault(self, code: int, register: int = ERROR_REGISTER_GENERIC) -> None:
+        """A fault the drive detects by itself (an injected one in the emulator's tests): the
+        fault reaction, one EMCY with `code`; a reset clears it (its cause is not watched)."""
+        if self.state not in (S.FAULT, S.FAULT_REACTION_ACTIVE):
+            self._fault(code, register)
+
+    def disable_voltage(self) -> None:
+        """The power stage switched off from outside the controlword (the enable input dropped,
+        or the drive's reaction to losing NMT OPERATIONAL): Switch on disabled, torque zero,
+        no fault."""
+        if self.state in (S.READY_TO_SWITCH_ON, S.SWITCHED_ON, S.OPERATION_ENABLED,
+                          S.QUICK_STOP_ACTIVE):
+            self.state = S.SWITCH_ON_DISABLED
+
     # --- outputs ----------------------------------------------------------------------------
     @property
     def torque_demand_nm(self) -> float:
@@ -214,13 +239,20 @@ class Cia402Drive:
         self.emcy.append(Emergency(code, register, bytes(5)))
 
     def _heartbeat_lost(self) -> bool:
-        return (self.heartbeat_timeout_s > 0.0 and self._last_heartbeat_s is not None
-                and self._now_s - self._last_heartbeat_s > self.heartbeat_timeout_s)
+        return self._now_s >= self._heartbeat_deadline()
 
     def _sync_lost(self) -> bool:
-        return (self._last_sync_s is not None and self.cycle_period_s > 0.0
-                and self._now_s - self._last_sync_s
-                > self.sync_timeout_periods * self.cycle_period_s)
+        return self._now_s >= self._sync_deadline()
+
+    def _heartbeat_deadline(self) -> float:
+        if self.heartbeat_timeout_s > 0.0 and self._last_heartbeat_s is not None:
+            return self._last_heartbeat_s + self.heartbeat_timeout_s
+        return math.inf
+
+    def _sync_deadline(self) -> float:
+        if self._last_sync_s is not None and self.cycle_period_s > 0.0:
+            return self._last_sync_s + self.sync_timeout_periods * self.cycle_period_s
+        return math.inf
 
     def _fault_cause_present(self) -> bool:
         if self.error_code == EMCY_SPEED:

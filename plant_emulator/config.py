@@ -17,9 +17,11 @@ from pathlib import Path
 
 
 from elsd.bus import interface_problem
+from elsd.protocol.cia402 import default_eds_path
 from elsd.schema import (
     ConfigError, Field, between, checked_fields, input_path, non_empty, one_of, read_mapping, refusal,
 )
+from plant_emulator.cia402_node import MASTER_NODE_ID, DriveDictionary, FaultInjections
 from plant_emulator.params import PlantParams, load_params
 
 SCHEMA = "plant-emulator/1"
@@ -27,6 +29,7 @@ DEFAULT_PATH = Path(resources.files("plant_emulator").joinpath("data", "emulator
 MODES = ("real-time", "lock-step")
 ACTUATOR_SOURCES = ("bus", "profile")
 PROFILE_TYPES = ("sine",)
+DRIVE_PROTOCOLS = ("dbc", "cia402")
 MIN_PERIOD_S, MAX_PERIOD_S = 2e-4, 5e-3      # the daemon's range: 5 kHz .. 200 Hz
 MAX_TIME_SCALE = 20.0                        # the daemon's slowest slow motion
 
@@ -49,6 +52,9 @@ class EmulatorConfig:
     limits: bool                      # U_d / U_a clipping, and the drive's overspeed trip
     friction: bool                    # LuGre friction on the motor shaft
     disturbance: bool                 # unknown disturbance torque (BandLimitedRandom of params)
+    drive_protocol: str               # "dbc" (LOAD_DRIVE of els.dbc) | "cia402" (a CANopen drive)
+    drive_dictionary: DriveDictionary | None  # cia402: the drive's EDS, read and checked
+    faults: FaultInjections           # cia402: test faults in plant time
     watchdog_timeout_s: float         # no valid SYNC for this long while enabled: FAULT_WATCHDOG
     max_cycle_gap: int                # ... or SYNC.CYCLE jumping by more than this
     heartbeat_timeout_s: float | None  # no HEARTBEAT for this long while enabled; None: not watched
@@ -80,9 +86,16 @@ _FIELDS: tuple[Field, ...] = (
     Field("plant.limits", "bool"),
     Field("plant.friction", "bool"),
     Field("plant.disturbance", "bool"),
+    Field("drive.protocol", "str", one_of(*DRIVE_PROTOCOLS)),
+    Field("drive.node_id", "int", between(1, 127)),
+    Field("drive.eds", "str?", non_empty),
     Field("drive.watchdog_timeout_s", "float", between(0.0, 10.0, " s", open_low=True)),
     Field("drive.max_cycle_gap", "int", between(1, 15)),
     Field("drive.heartbeat_timeout_s", "float?", between(0.0, 60.0, " s", open_low=True)),
+    Field("faults.emcy_at_s.time", "float?", between(0.0, 1e7, " s")),
+    Field("faults.emcy_at_s.code", "int", between(0x1000, 0xFFFF)),
+    Field("faults.heartbeat_stop_s", "float?", between(0.0, 1e7, " s")),
+    Field("faults.leave_operation_at_s", "float?", between(0.0, 1e7, " s")),
     Field("torque_sensor.noise_std_nm", "float", between(0.0, 100.0, " N.m")),
     Field("torque_sensor.noise_seed", "int", between(0, 2**32 - 1)),
     Field("torque_sensor.resolution_nm", "float", between(0.0, 10.0, " N.m")),
@@ -131,6 +144,25 @@ def _resolve(v: dict, where: str, base: Path) -> EmulatorConfig:
         fail("drive.watchdog_timeout_s", f"must be longer than period_s = {period:g} s, "
                                          f"got {v['drive.watchdog_timeout_s']:g}")
     params_path = None if v["plant.params"] is None else input_path(base, v["plant.params"])
+    cia402 = v["drive.protocol"] == "cia402"
+    faults = FaultInjections(emcy_at_s=v["faults.emcy_at_s.time"],
+                             emcy_code=v["faults.emcy_at_s.code"],
+                             heartbeat_stop_s=v["faults.heartbeat_stop_s"],
+                             leave_operation_at_s=v["faults.leave_operation_at_s"])
+    dictionary = None
+    if cia402:
+        if v["drive.node_id"] == MASTER_NODE_ID:
+            fail("drive.node_id", f"{MASTER_NODE_ID} is the master's (the daemon's) node id")
+        eds = default_eds_path() if v["drive.eds"] is None else input_path(base, v["drive.eds"])
+        try:
+            dictionary = DriveDictionary(eds, v["drive.node_id"])
+        except ValueError as exc:
+            fail("drive.eds", f"{eds}: {exc}")
+    else:
+        for name in ("emcy_at_s.time", "heartbeat_stop_s", "leave_operation_at_s"):
+            if v["faults." + name] is not None:
+                fail("faults." + name, "the fault injections act on a CiA 402 drive: set "
+                                       "drive.protocol: cia402, or leave it null")
     try:
         params = load_params(params_path)
     except ConfigError as exc:
@@ -146,6 +178,9 @@ def _resolve(v: dict, where: str, base: Path) -> EmulatorConfig:
         limits=v["plant.limits"],
         friction=v["plant.friction"],
         disturbance=v["plant.disturbance"],
+        drive_protocol=v["drive.protocol"],
+        drive_dictionary=dictionary,
+        faults=faults,
         watchdog_timeout_s=v["drive.watchdog_timeout_s"],
         max_cycle_gap=v["drive.max_cycle_gap"],
         heartbeat_timeout_s=v["drive.heartbeat_timeout_s"],

@@ -25,10 +25,23 @@ plant:
   disturbance: false       # unknown disturbance torque: band-limited random, rms/f_low/f_high/seed
                            # from the parameter file's `disturbance` group
 
-drive:                     # loading drive (node LOAD_DRIVE)
+drive:                     # the loading drive
+  protocol: dbc            # dbc: node LOAD_DRIVE of els.dbc (U_d on the DBC SYNC); cia402: a CANopen
+                           # CiA 402 drive in cyclic synchronous torque (docs/protocol.md section 9)
+  node_id: 5               # cia402: the drive's CANopen node id, 2..127 (1 is the master's)
+  eds: null                # cia402: the drive's EDS (its objects and fixed PDO map), relative to this
+                           # file's folder; null: the shipped elsd/data/cia402_drive.eds
+                           # dbc only, the three below:
   watchdog_timeout_s: 0.01 # while enabled, no valid SYNC for this long: output 0, FAULT_WATCHDOG
   max_cycle_gap: 3         # ... or SYNC.CYCLE jumps by more than this (1..15; the DBC's rule: 3)
   heartbeat_timeout_s: 0.5 # while enabled, no HEARTBEAT for this long: the same; null: not watched
+
+faults:                    # cia402 only: test faults at instants of plant time, s; null: off
+  emcy_at_s:               # the drive faults by itself with this EMCY (0x603F) code
+    time: null
+    code: 0x5530           # 0x1000..0xFFFF; 0x5530: CiA 301 "data storage" (non-volatile memory)
+  heartbeat_stop_s: null   # the drive's heartbeat (0x700 + id) falls silent, all else goes on
+  leave_operation_at_s: null # Operation enabled -> Switch on disabled, unasked (an enable input drops)
 
 torque_sensor:             # node TORQUE_SENSOR
   noise_std_nm: 0.0        # white noise on the measured torque (standard deviation), N.m
