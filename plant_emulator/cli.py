@@ -23,6 +23,7 @@ from elsd.output_paths import check_output_file
 from elsd.protocol import default_protocol
 from elsd.rt import gc_suspended, prepare_realtime
 from elsd.schema import ConfigError, positive_seconds
+from plant_emulator.cia402_node import canopen_filters
 from plant_emulator.config import DEFAULT_PATH, MODES, load_config
 from plant_emulator.node import Bench, acceptance_filters, serve
 
@@ -97,8 +98,10 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, request_stop)
     signal.signal(signal.SIGINT, request_stop)
     try:
-        bus = open_bus(config.bus, source=f"{config.source}: bus",
-                       can_filters=acceptance_filters(default_protocol()))
+        filters = acceptance_filters(default_protocol())
+        if config.drive_dictionary is not None:
+            filters += canopen_filters(config.drive_dictionary.node_id)
+        bus = open_bus(config.bus, source=f"{config.source}: bus", can_filters=filters)
     except (can.CanError, ValueError, OSError) as exc:
         print(f"{PROG}: cannot open the CAN bus {config.bus}: {exc}", file=sys.stderr)
         return 1
@@ -113,6 +116,9 @@ def main(argv: list[str] | None = None) -> int:
         # ready line, so that the first frames are not kept waiting.
         with gc_suspended():
             print(f"{PROG}: {config.mode} on {config.bus['interface']} {config.bus['channel']}, "
+                  f"drive {config.drive_protocol}"
+                  + (f" node {config.drive_dictionary.node_id}" if config.drive_dictionary else "")
+                  + ", "
                   f"period {config.period_s * 1e3:g} ms, substep {config.substep_s * 1e6:g} us"
                   + (f", slow motion x{config.time_scale:g}" if config.time_scale != 1.0 else ""),
                   file=sys.stderr, flush=True)

@@ -45,13 +45,16 @@ import numpy as np
 from elsd.protocol import Protocol, Receiver, Record, Transmitter, default_protocol
 from elsd.protocol import values as protocol_values
 from elsd.protocol.values import DriveMode, DriveState
-from elsd.scenario import plant_disturbance
+from elsd.protocol import cia402
+from elsd.scenario import TORQUE_INPUT, plant_disturbance
+from plant_emulator.cia402_node import Cia402Node
 from plant_emulator.config import EmulatorConfig
 from plant_emulator.model import (
-    FRICTION, LIMITS, X_OMEGA_A, X_OMEGA_M, X_THETA_A, Plant,
+    FRICTION, LIMITS, X_OMEGA_A, X_OMEGA_M, X_THETA_A, X_THETA_M, Plant,
 )
 
 CYCLE_MODULUS = protocol_values.CYCLE_MODULUS      # SYNC.CYCLE wraps 65535 -> 0
+SYNC_COUNTER_MODULUS = 240   # the CANopen SYNC counter c = (k mod 240) + 1 (0x1019 = 240)
 ESTOP_HOLD_REPEATS = 2.5     # an e-stop is still active until 2.5 repeat periods without one
 MAX_FRAME_AGE_S = 0.1        # a receive timestamp older than this (or in the future) is not trusted
 # DRIVE_STATUS's flags (els.dbc): all but FAULT_BAD_CMD latch and disable the drive
@@ -292,6 +295,9 @@ class Bench:
         self.lockstep = config.mode == "lock-step"
         params = config.params
         flags = (LIMITS if config.limits else 0) | (FRICTION if config.friction else 0)
+        self.cia402 = config.drive_protocol == "cia402"
+        if self.cia402:
+            flags |= TORQUE_INPUT
         self.plant = Plant(params, config.substep_s, flags)
         # Compile (or load from numba's cache) now, not inside the first frame's handling: that
         # first call takes ~0.3 s, and the frame would be applied that late. From rest with zero
@@ -301,9 +307,19 @@ class Bench:
         self.receiver = Receiver(self.protocol)
         self.transmitter = Transmitter(self.protocol)
         estop_repeat_s = protocol_values.cycle_time_s(self.protocol, "ESTOP_ELSD")
-        self.drive = LoadingDrive(config.watchdog_timeout_s, config.heartbeat_timeout_s,
-                                  params.overspeed_rad_s if config.limits else None,
-                                  ESTOP_HOLD_REPEATS * estop_repeat_s, config.max_cycle_gap)
+        self.estop_hold_s = ESTOP_HOLD_REPEATS * estop_repeat_s
+        # the loading drive: the DBC's LOAD_DRIVE, or a CiA 402 drive on its CANopen frames
+        self.drive = self.node = None
+        if self.cia402:
+            self.node = Cia402Node(config.drive_dictionary, send, faults=config.faults)
+            self._canopen_ids = {0x000, 0x600 + self.node.node_id, self.node.rpdo_cob_id,
+                                 cia402.HEARTBEAT_BASE + 1}
+            self._last_estop_s = -math.inf
+        else:
+            self.drive = LoadingDrive(config.watchdog_timeout_s, config.heartbeat_timeout_s,
+                                      params.overspeed_rad_s if config.limits else None,
+                                      self.estop_hold_s, config.max_cycle_gap)
+        self.loading = self.node or self.drive      # deadline(), supervise(now, omega_m)
         self.sensor = TorqueSensor(self.protocol, config.noise_std_nm, config.noise_seed,
                                    config.resolution_nm)
         profile = (sine_profile(config.profile.amplitude_rad, config.profile.frequency_hz)
@@ -339,6 +355,15 @@ class Bench:
         else:
             self.advance_to(now)
             now = max(now, self.t)
+        if self.cia402 and not msg.is_extended_id:
+            if msg.arbitration_id == cia402.SYNC_COB_ID:
+                self.received["CANOPEN_SYNC"] += 1
+                self._on_canopen_sync(msg.data, now)
+                return
+            if msg.arbitration_id in self._canopen_ids:
+                self.received["CANOPEN"] += 1
+                self.node.receive(msg, now)
+                return
         name = None if msg.is_extended_id else self._names.get(msg.arbitration_id)
         self.received[name or "unknown"] += 1
         record = self.receiver.decode(msg)
@@ -347,10 +372,14 @@ class Bench:
                 self.drive.on_bad_sync()
             return
         self.accepted[record.name] += 1
-        if record.name == "SYNC":
-            self._on_sync(record, now)
-        elif record.name == "ACT_CMD":
+        if record.name == "ACT_CMD":
             self.actuator.on_command(record.counter, record.signals)
+        elif self.cia402:                   # the DBC drive's frames have no receiver here
+            if record.name in ESTOP_FRAMES:
+                self._last_estop_s = now
+                self.actuator.on_estop(self.plant.x[X_THETA_A])
+        elif record.name == "SYNC":
+            self._on_sync(record, now)
         elif record.name == "HEARTBEAT":
             self.drive.on_heartbeat(record.signals["STATE"], now)
         elif record.name in ESTOP_FRAMES:
@@ -373,6 +402,36 @@ class Bench:
         self.actuator.on_sync(cycle, self.plant.x[X_THETA_A])
         self._answer(cycle)
 
+    def _on_canopen_sync(self, data: bytes, now: float) -> None:
+        """CANopen SYNC (cia402): counter c = (k mod 240) + 1, or none (0 bytes: one period)."""
+        if len(data) > 1 or (data and not 1 <= data[0] <= SYNC_COUNTER_MODULUS):
+            self.counts["bad_canopen_syncs"] += 1
+            return
+        if data:
+            k = data[0] - 1
+        else:
+            k = 0 if self._last_cycle is None else (self._last_cycle + 1) % SYNC_COUNTER_MODULUS
+        if self.lockstep:
+            if self._last_cycle is not None:
+                gap = (k - self._last_cycle) % SYNC_COUNTER_MODULUS
+                periods = gap if 1 <= gap <= self.config.max_cycle_gap else 1
+                self.counts["periods_missed"] += periods - 1
+                self._advance(self.n + periods * self.per_period)
+            now = self.t
+        x = self.plant.x
+        node = self.node
+        node.feedback(self.plant.motor_torque, x[X_THETA_M], x[X_OMEGA_M])
+        was_disabled = node.drive.state is cia402.DriveState.SWITCH_ON_DISABLED
+        node.sync(now)
+        # the e-stop latch of the actuator clears once the stop is gone and the master brings
+        # the drive out of Switch on disabled again (its new enable sequence)
+        if (self.actuator.estopped and was_disabled and now - self._last_estop_s >= self.estop_hold_s
+                and node.drive.state is cia402.DriveState.READY_TO_SWITCH_ON):
+            self.actuator.estopped = False
+        self._last_cycle = k
+        self.actuator.on_sync(k, x[X_THETA_A])
+        self._answer_sensors(k & 0x0F)
+
     def _apply_sync(self, record: Record, cycle: int, now: float) -> None:
         was_faulted = "FAULT_ESTOP" in self.drive.faults
         self.drive.on_sync(record.signals, cycle, now)
@@ -388,6 +447,18 @@ class Bench:
         feedback = {"THETA_A": _clamp(x[X_THETA_A], self._theta_a_bounds),
                     "OMEGA_A": _clamp(x[X_OMEGA_A], self._omega_a_bounds)}
         for name, signals in (("TORQUE", torque), ("DRIVE_STATUS", status), ("ACT_FB", feedback)):
+            signals["COUNTER"] = counter
+            self.send(self.transmitter.encode(name, signals))
+        self.counts["syncs_answered"] += 1
+
+    def _answer_sensors(self, counter: int) -> None:
+        """cia402: the torque sensor and the actuator answer the CANopen SYNC; the drive's
+        own answer is its TPDOs."""
+        x = self.plant.x
+        torque = self.sensor.measure(self.plant.torque)
+        feedback = {"THETA_A": _clamp(x[X_THETA_A], self._theta_a_bounds),
+                    "OMEGA_A": _clamp(x[X_OMEGA_A], self._omega_a_bounds)}
+        for name, signals in (("TORQUE", torque), ("ACT_FB", feedback)):
             signals["COUNTER"] = counter
             self.send(self.transmitter.encode(name, signals))
         self.counts["syncs_answered"] += 1
@@ -408,12 +479,12 @@ class Bench:
         while self.n < n_target:
             k = self.n // self.per_period
             n_end = min(n_target, (k + 1) * self.per_period)
-            deadline = self.drive.deadline()
+            deadline = self.loading.deadline()
             at_deadline = False
             if deadline < math.inf:
                 n_deadline = math.ceil(deadline / h - 1e-6)
                 if n_deadline <= self.n:          # fires now: the output is 0 from here on
-                    self.drive.supervise(deadline, self.plant.x[X_OMEGA_M])
+                    self.loading.supervise(deadline, self.plant.x[X_OMEGA_M])
                     continue
                 if n_deadline <= n_end:
                     n_end, at_deadline = n_deadline, True
@@ -425,11 +496,12 @@ class Bench:
             chunk = n_end - self.n
             dt = self.config.period_s if chunk == self.per_period else chunk * h
             t0 = time.perf_counter_ns()
-            self.plant.advance(self.drive.output_v, theta_ref, omega_ref, self._dist_nm, dt)
+            u = self.node.torque_demand_nm if self.cia402 else self.drive.output_v
+            self.plant.advance(u, theta_ref, omega_ref, self._dist_nm, dt)
             self.advance_ns += time.perf_counter_ns() - t0
             self.advance_calls += 1
             self.n = n_end
-            self.drive.supervise(deadline if at_deadline else self.t, self.plant.x[X_OMEGA_M])
+            self.loading.supervise(deadline if at_deadline else self.t, self.plant.x[X_OMEGA_M])
 
     # -- report -------------------------------------------------------------------------------
     def summary(self) -> dict:
@@ -456,7 +528,8 @@ class Bench:
                 "frames_older_than_a_period": self.counts["frames_older_than_a_period"],
             },
             "lockstep_periods_missed": self.counts["periods_missed"],
-            "drive": {
+            "drive_protocol": self.config.drive_protocol,
+            **({"cia402": self.node.summary()} if self.cia402 else {"drive": {
                 "commands_applied": self.drive.counts["commands_applied"],
                 "enable_refused": self.drive.counts["enable_refused"],
                 "fault_resets": self.drive.counts["fault_resets"],
@@ -464,7 +537,7 @@ class Bench:
                 "final_state": DriveState(self.drive.state).name,
                 "final_faults": sorted(self.drive.faults)
                 + ([BAD_COMMAND_FLAG] if self.drive.bad_command else []),
-            },
+            }}),
             "actuator": {
                 "source": self.config.actuator_source,
                 "commands_applied": self.actuator.counts["commands_applied"],
