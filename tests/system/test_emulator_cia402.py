@@ -1,0 +1,238 @@
+"""The emulator process with its loading drive as a CiA 402 drive (drive.protocol cia402) on
+the unix loopback bus, against a scripted CANopen master (tests/support/cia402_master.py):
+SDO start-up, NMT, one CANopen SYNC per period with its counter, the TPDOs and the sensor and
+actuator answers, the lock-step torque trace, each fault, bad input."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from elsd.bus import open_bus
+from elsd.protocol import cia402 as c
+from elsd.protocol import default_protocol
+from elsd.scenario import (
+    FRICTION, LIMITS, SIG_OMEGA_REF, SIG_T_DIST, SIG_T_REF, SIG_THETA_REF, TORQUE_INPUT,
+    get_scenario,
+)
+from elsd.sim.engine import SimSetup
+from plant_emulator.model import X_OMEGA_A, X_OMEGA_M, X_THETA_A, Plant
+from plant_emulator.params import load_params
+from tests.support.cia402_master import Cia402Master, emulator, emulator_command, unix_hub
+from tests.support.eds_variants import eds_variant
+
+PARAMS = load_params()
+PROTOCOL = default_protocol()
+ENABLED_BY = 5          # periods: the sequencer reaches Operation enabled in 4; zero torque before
+KP = 0.5                # the test's torque law: motor torque = (T_ref + KP (T_ref - T_s)) / N
+
+
+@pytest.fixture
+def hub():
+    with unix_hub() as channel:
+        yield channel
+
+
+def law(k: int, sig, torque_measured: float) -> float:
+    if k < ENABLED_BY:
+        return 0.0
+    t_ref = sig[SIG_T_REF, k]
+    return (t_ref + KP * (t_ref - torque_measured)) / PARAMS.N
+
+
+def _via_dbc(message: str, signal: str, value: float) -> float:
+    f = next(f for f in PROTOCOL.by_name[message].fields if f.name == signal)
+    return round((value - f.offset) / f.scale) * f.scale + f.offset
+
+
+def offline_loop(sig, scale: c.TorqueScale):
+    """The same loop without a bus: the plant with the torque drive, the target applied one
+    period after it was computed, every value that crosses the bus rounded to its step (T_S,
+    theta_ref, omega_ref by the DBC, the target torque to 0x6071's unit). Returns the torque
+    trace and the motor torque and speed at each sample."""
+    plant = Plant(PARAMS, 1e-4, LIMITS | FRICTION | TORQUE_INPUT)
+    n = sig.shape[1]
+    torque, motor_torque, omega_m = np.zeros(n), np.zeros(n), np.zeros(n)
+    applied = 0.0
+    for k in range(n):
+        torque[k] = _via_dbc("TORQUE", "T_S", plant.torque)
+        motor_torque[k], omega_m[k] = plant.motor_torque, plant.x[X_OMEGA_M]
+        u = law(k, sig, torque[k])
+        plant.advance(applied, _via_dbc("ACT_CMD", "THETA_A_REF", sig[SIG_THETA_REF, k]),
+                      _via_dbc("ACT_CMD", "OMEGA_A_REF", sig[SIG_OMEGA_REF, k]),
+                      sig[SIG_T_DIST, k], 1e-3)
+        applied = scale.to_nm(scale.target_raw(u)) if k >= ENABLED_BY else 0.0
+    return torque, motor_torque, omega_m
+
+
+def test_lock_step_over_canopen_reproduces_the_offline_loop(hub, tmp_path):
+    setup = SimSetup(get_scenario("rated-sine-1hz").with_(duration_s=0.6), PARAMS)
+    sig = setup.signals()
+    n = sig.shape[1]
+    with emulator(hub, tmp_path, {"mode": "lock-step"}), \
+            open_bus({"interface": "unix", "channel": hub}) as bus:
+        master = Cia402Master(bus)
+        master.start_up()
+        master.seq.enable()
+        torque = np.zeros(n)
+        tpdo: dict[int, dict] = {}
+        for k in range(n):
+            answers = master.read(sig[SIG_THETA_REF, k], sig[SIG_OMEGA_REF, k])
+            torque[k] = answers["TORQUE"]["T_S"]
+            tpdo[k] = answers.get("TPDO1", {}) | answers.get("TPDO2", {})
+            master.write(answers, law(k, sig, torque[k]))
+            if k == ENABLED_BY:
+                assert master.seq.enabled and master.seq.refusal is None
+        assert master.rx.counts.dropped() == 0 and master.emcy == []
+    offline, motor_torque, omega_m = offline_loop(sig, master.scale)
+    # the timing contract, exactly: the same loop offline, with the bus's rounding
+    assert np.max(np.abs(torque - offline)) <= 1e-9
+    assert np.max(np.abs(offline)) > 10.0               # not a comparison between zeros
+    nm_per_raw = master.scale.nm_per_raw
+    checked = 0
+    for k, values in tpdo.items():
+        if c.TORQUE_ACTUAL in values:
+            assert values[c.TORQUE_ACTUAL] == round(motor_torque[k] / nm_per_raw), k
+        if c.VELOCITY_ACTUAL in values:
+            assert values[c.VELOCITY_ACTUAL] == round(omega_m[k] * 65536 / (2 * math.pi)), k
+            checked += 1
+    assert checked == n // 20                           # TPDO2 on SYNCs 20, 40, ...
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    cia = summary["cia402"]
+    assert summary["syncs_answered"] == n and summary["lockstep_periods_missed"] == 0
+    assert cia["nmt_state"] == "OPERATIONAL" and cia["drive_state"] == "OPERATION_ENABLED"
+    assert cia["pdos"]["tpdo1_sent"] == n and cia["pdos"]["tpdo2_sent"] == n // 20
+    assert cia["pdos"]["rpdo1_received"] == n and cia["late_rpdos"] == 0
+    assert cia["sdo_requests"] == 8 and cia["emcy_sent"] == [] and cia["error_code"] == 0
+    assert summary["actuator"]["commands_applied"] == n and "drive" not in summary
+
+
+def test_the_sync_counter_wraps_at_240_and_a_gap_runs_the_missed_periods(hub, tmp_path):
+    with emulator(hub, tmp_path, {"mode": "lock-step"}), \
+            open_bus({"interface": "unix", "channel": hub}) as bus:
+        master = Cia402Master(bus)
+        master.start_up()
+        for _ in range(245):                # counters 1..240, then 1..5 again
+            master.period()
+        master.k += 2                       # SYNCs with counters 7, 8 lost
+        answers = master.period()
+        assert "TPDO1" in answers and "ACT_FB" in answers
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["lockstep_periods_missed"] == 2
+    assert summary["simulated_s"] == pytest.approx(247e-3)
+
+
+def _enabled_run(hub, tmp_path, config: dict, periods: int, stop_heartbeat_at: int | None = None,
+                 nmt_stop_at: int | None = None) -> tuple[Cia402Master, list[int], dict]:
+    """A lock-step run: start-up, enable, `periods` periods at zero torque; the statuswords."""
+    statuswords = []
+    with emulator(hub, tmp_path, {"mode": "lock-step", **config}), \
+            open_bus({"interface": "unix", "channel": hub}) as bus:
+        master = Cia402Master(bus)
+        master.start_up()
+        master.seq.enable()
+        for k in range(periods):
+            if k == stop_heartbeat_at:
+                master.heartbeat = False
+            if k == nmt_stop_at:
+                master.nmt(0x02)
+            answers = master.period(operational=nmt_stop_at is None or k < nmt_stop_at)
+            statuswords.append(answers["TPDO1"][c.STATUSWORD] if "TPDO1" in answers else None)
+    return master, statuswords, json.loads((tmp_path / "summary.json").read_text())["cia402"]
+
+
+@pytest.mark.parametrize("faults, code, at", [
+    ({"emcy_at_s": {"time": 0.05, "code": 0x2310}}, 0x2310, 50),
+    ({}, c.EMCY_HEARTBEAT, 500),                   # the master's heartbeat stopped after t = 0
+])
+def test_a_drive_fault_raises_its_emcy_and_the_fault_state(hub, tmp_path, faults, code, at):
+    master, statuswords, cia = _enabled_run(hub, tmp_path, {"faults": faults}, at + 5,
+                                            stop_heartbeat_at=None if faults else 1)
+    assert master.emcy == [(at, code)]
+    assert c.drive_state(statuswords[at - 1]) is c.DriveState.OPERATION_ENABLED
+    # the fault at its instant, between SYNC(at-1) and SYNC(at); its reaction (torque to zero)
+    # is over at SYNC(at), whose TPDO1 shows Fault
+    assert c.drive_state(statuswords[at]) is c.DriveState.FAULT
+    assert master.seq.refusal.startswith("drive entered FAULT") and not master.seq.enabled
+    assert cia["drive_state"] == "FAULT" and cia["error_code"] == code
+    assert cia["emcy_sent"] == [code]
+
+
+def test_an_injected_leave_operation_shows_in_the_statusword_without_emcy(hub, tmp_path):
+    master, statuswords, cia = _enabled_run(
+        hub, tmp_path, {"faults": {"leave_operation_at_s": 0.05}}, 55)
+    assert c.drive_state(statuswords[49]) is c.DriveState.OPERATION_ENABLED
+    assert c.drive_state(statuswords[50]) is c.DriveState.SWITCH_ON_DISABLED
+    assert master.seq.refusal == "drive left OPERATION_ENABLED for SWITCH_ON_DISABLED unasked"
+    assert master.emcy == [] and cia["injected"]["leave_operation"] == 1
+
+
+def test_an_injected_heartbeat_stop_silences_the_drives_heartbeat(hub, tmp_path):
+    master, statuswords, cia = _enabled_run(
+        hub, tmp_path, {"faults": {"heartbeat_stop_s": 0.25}}, 450)
+    # 0x1017 = 100 ms written at t = 0: heartbeats at 0.1 s and 0.2 s, then none
+    assert master.heartbeats == [(100, 0x05), (200, 0x05)]
+    assert c.drive_state(statuswords[-1]) is c.DriveState.OPERATION_ENABLED
+    assert cia["heartbeats_sent"] == 2 and cia["injected"]["heartbeat_stopped"]
+
+
+def test_nmt_stop_stops_the_pdos_and_the_heartbeat_shows_stopped(hub, tmp_path):
+    master, statuswords, cia = _enabled_run(hub, tmp_path, {}, 150, nmt_stop_at=20)
+    assert c.drive_state(statuswords[19]) is c.DriveState.OPERATION_ENABLED
+    assert statuswords[20:] == [None] * 130                # the sensors answered every SYNC
+    assert master.heartbeats == [(100, 0x04)]
+    assert cia["nmt_state"] == "STOPPED" and cia["drive_state"] == "SWITCH_ON_DISABLED"
+    assert cia["pdos"]["tpdo1_sent"] == 20
+
+
+def test_a_late_rpdo_is_dropped_and_counted(hub, tmp_path):
+    """Real time: an RPDO 50 ms after its SYNC, far outside the 0.8 ms sync window."""
+    with emulator(hub, tmp_path, {"mode": "real-time"}), \
+            open_bus({"interface": "unix", "channel": hub}) as bus:
+        master = Cia402Master(bus)
+        master.start_up()
+        master.period(rpdo=False)
+        time.sleep(0.05)
+        layout = master.layouts["RPDO1"]
+        values = {c.CONTROLWORD: c.CW_SHUTDOWN, c.TARGET_TORQUE: 0}
+        master.send(layout.cob_id, layout.codec.pack(*[values[i] for i in layout.objects]))
+        master.period(rpdo=False)
+    cia = json.loads((tmp_path / "summary.json").read_text())["cia402"]
+    assert cia["late_rpdos"] == 1 and cia["pdos"]["rpdo1_late"] == 1
+    assert cia["drive_state"] == "SWITCH_ON_DISABLED"         # the shutdown was not applied
+
+
+def _refused(hub, tmp_path, config: dict) -> str:
+    process = subprocess.run([*map(str, emulator_command(hub, tmp_path, config))],
+                             capture_output=True, text=True, timeout=60)
+    assert process.returncode == 2 and process.stdout == "", process.stderr
+    lines = process.stderr.strip().splitlines()
+    assert len(lines) == 1, process.stderr
+    return lines[0]
+
+
+def test_bad_cia402_configurations_are_one_line_and_exit_2(hub, tmp_path):
+    bad_eds = eds_variant(tmp_path, "no_target_torque.eds", remove=("6071",))
+    cases = [
+        ({"drive": {"protocol": "cia402", "eds": bad_eds.name}},
+         f"field drive.eds: {bad_eds}: object 0x6071 is missing"),
+        ({"drive": {"protocol": "cia402", "eds": "absent.eds"}}, "field drive.eds:"),
+        ({"drive": {"protocol": "cia402", "node_id": 1}}, "field drive.node_id: 1 is the master's"),
+        ({"drive": {"protocol": "cia402", "node_id": 128}}, "field drive.node_id: must be in"),
+        ({"drive": {"protocol": "canopen"}}, "field drive.protocol: must be one of"),
+        ({"faults": {"heartbeat_stop_s": 0.1}}, "field faults.heartbeat_stop_s: the fault"
+                                                " injections act on a CiA 402 drive"),
+        ({"drive": {"protocol": "cia402"}, "faults": {"emcy_at_s": {"time": 0.1, "code": 0}}},
+         "field faults.emcy_at_s.code: must be in"),
+        ({"drive": {"protocol": "cia402"}, "faults": {"emcy_at": 0.1}},
+         "field faults.emcy_at: unknown key"),
+    ]
+    with open_bus({"interface": "unix", "channel": hub}) as bus:
+        for config, problem in cases:
+            line = _refused(hub, tmp_path, config)
+            assert problem in line and line.startswith("plant-emulator: "), (config, line)
+        assert bus.recv(0.2) is None                         # nothing was sent on the bus
