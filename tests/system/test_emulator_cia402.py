@@ -87,6 +87,7 @@ def test_lock_step_over_canopen_reproduces_the_offline_loop(hub, tmp_path):
             master.write(answers, law(k, sig, torque[k]))
             if k == ENABLED_BY:
                 assert master.seq.enabled and master.seq.refusal is None
+        master.read()                   # one SYNC more: the last RPDO1 has arrived before it
         assert master.rx.counts.dropped() == 0 and master.emcy == []
     offline, motor_torque, omega_m = offline_loop(sig, master.scale)
     # the timing contract, exactly: the same loop offline, with the bus's rounding
@@ -103,12 +104,12 @@ def test_lock_step_over_canopen_reproduces_the_offline_loop(hub, tmp_path):
     assert checked == n // 20                           # TPDO2 on SYNCs 20, 40, ...
     summary = json.loads((tmp_path / "summary.json").read_text())
     cia = summary["cia402"]
-    assert summary["syncs_answered"] == n and summary["lockstep_periods_missed"] == 0
+    assert summary["syncs_answered"] == n + 1 and summary["lockstep_periods_missed"] == 0
     assert cia["nmt_state"] == "OPERATIONAL" and cia["drive_state"] == "OPERATION_ENABLED"
-    assert cia["pdos"]["tpdo1_sent"] == n and cia["pdos"]["tpdo2_sent"] == n // 20
+    assert cia["pdos"]["tpdo1_sent"] == n + 1 and cia["pdos"]["tpdo2_sent"] == n // 20
     assert cia["pdos"]["rpdo1_received"] == n and cia["late_rpdos"] == 0
     assert cia["sdo_requests"] == 8 and cia["emcy_sent"] == [] and cia["error_code"] == 0
-    assert summary["actuator"]["commands_applied"] == n and "drive" not in summary
+    assert summary["actuator"]["commands_applied"] == n + 1 and "drive" not in summary
 
 
 def test_the_sync_counter_wraps_at_240_and_a_gap_runs_the_missed_periods(hub, tmp_path):
