@@ -8,27 +8,29 @@ import json
 import math
 import subprocess
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from elsd.bus import open_bus
+from elsd.control import Controller, actuator_model, controller_spec
+from elsd.control.spec import TORQUE_PER_VOLT
+from elsd.gains import default_gain_path, load_gain_file
 from elsd.protocol import cia402 as c
 from elsd.protocol import default_protocol
 from elsd.scenario import (
-    FRICTION, LIMITS, SIG_OMEGA_REF, SIG_T_DIST, SIG_T_REF, SIG_THETA_REF, TORQUE_INPUT,
-    get_scenario,
+    SIG_DDT_REF, SIG_DT_REF, SIG_OMEGA_REF, SIG_T_DIST, SIG_T_REF, SIG_THETA_REF, get_scenario,
 )
-from elsd.sim.engine import SimSetup
+from elsd.sim.engine import SimSetup, simulate_reference
 from plant_emulator.model import X_OMEGA_A, X_OMEGA_M, X_THETA_A, Plant
-from plant_emulator.params import load_params
+from plant_emulator.params import MOTOR_TORQUE, load_params
 from tests.support.cia402_master import Cia402Master, emulator, emulator_command, unix_hub
 from tests.support.eds_variants import eds_variant
 
 PARAMS = load_params()
 PROTOCOL = default_protocol()
-ENABLED_BY = 5          # periods: the sequencer reaches Operation enabled in 4; zero torque before
-KP = 0.5                # the test's torque law: motor torque = (T_ref + KP (T_ref - T_s)) / N
+ENABLE_PERIODS = 5      # before the profile: the sequencer reaches Operation enabled in 4
 
 
 @pytest.fixture
@@ -37,11 +39,29 @@ def hub():
         yield channel
 
 
-def law(k: int, sig, torque_measured: float) -> float:
-    if k < ENABLED_BY:
-        return 0.0
-    t_ref = sig[SIG_T_REF, k]
-    return (t_ref + KP * (t_ref - torque_measured)) / PARAMS.N
+def torque_gains(name: str) -> dict:
+    """The nominal voltage gains as torque gains: with T_m = K_d U_d (K_d = TORQUE_PER_VOLT) the
+    same law. (The tuned motor_torque files are wt-phys's; these need no tuning run.)"""
+    gains = load_gain_file(default_gain_path(f"{name}_gwo", nominal=True)).gains
+    assert PARAMS.K_d == TORQUE_PER_VOLT
+    return {g.name: gains[g.name] * (TORQUE_PER_VOLT if g.torque_unit else 1.0)
+            for g in controller_spec(name).gains}
+
+
+def controller(setup: SimSetup, name: str) -> Controller:
+    """As the offline engine builds it (elsd/sim/engine.py simulate_reference)."""
+    m = setup.controller_model
+    return Controller(name, torque_gains(name), m.loading_model(setup.command), setup.u_max,
+                      setup.dt, options=setup.options, actuator=actuator_model(m),
+                      drive_lag_s=m.command_lag_s(setup.command))
+
+
+def step(ctrl: Controller, sig, k: int, torque: float, theta_a: float, omega_a: float) -> float:
+    """The controller on the samples of period k, as the daemon's loop calls it."""
+    k1, k2 = min(k + 1, sig.shape[1] - 1), min(k + 2, sig.shape[1] - 1)
+    return ctrl.step(torque, sig[SIG_T_REF, k], sig[SIG_DT_REF, k], sig[SIG_DDT_REF, k], theta_a,
+                     omega_a, sig[SIG_THETA_REF, k], sig[SIG_OMEGA_REF, k], sig[SIG_THETA_REF, k1],
+                     sig[SIG_OMEGA_REF, k1], sig[SIG_THETA_REF, k2], sig[SIG_OMEGA_REF, k2])
 
 
 def _via_dbc(message: str, signal: str, value: float) -> float:
@@ -49,50 +69,73 @@ def _via_dbc(message: str, signal: str, value: float) -> float:
     return round((value - f.offset) / f.scale) * f.scale + f.offset
 
 
-def offline_loop(sig, scale: c.TorqueScale):
-    """The same loop without a bus: the plant with the torque drive, the target applied one
-    period after it was computed, every value that crosses the bus rounded to its step (T_S,
-    theta_ref, omega_ref by the DBC, the target torque to 0x6071's unit). Returns the torque
-    trace and the motor torque and speed at each sample."""
-    plant = Plant(PARAMS, 1e-4, LIMITS | FRICTION | TORQUE_INPUT)
+def offline_through_the_bus(setup: SimSetup, name: str, scale: c.TorqueScale):
+    """simulate_reference's loop with every value that crosses the bus rounded to its step
+    (T_S, THETA_A, OMEGA_A, theta_ref, omega_ref by the DBC; the target torque to 0x6071's unit,
+    clamped to 0x6072). Returns the torque trace and the motor torque and speed at each sample."""
+    sig = setup.signals()
+    plant = Plant(PARAMS, setup.substep_s, setup.flags)
+    ctrl = controller(setup, name)
     n = sig.shape[1]
     torque, motor_torque, omega_m = np.zeros(n), np.zeros(n), np.zeros(n)
     applied = 0.0
     for k in range(n):
         torque[k] = _via_dbc("TORQUE", "T_S", plant.torque)
         motor_torque[k], omega_m[k] = plant.motor_torque, plant.x[X_OMEGA_M]
-        u = law(k, sig, torque[k])
+        u = step(ctrl, sig, k, torque[k], _via_dbc("ACT_FB", "THETA_A", plant.x[X_THETA_A]),
+                 _via_dbc("ACT_FB", "OMEGA_A", plant.x[X_OMEGA_A]))
         plant.advance(applied, _via_dbc("ACT_CMD", "THETA_A_REF", sig[SIG_THETA_REF, k]),
                       _via_dbc("ACT_CMD", "OMEGA_A_REF", sig[SIG_OMEGA_REF, k]),
-                      sig[SIG_T_DIST, k], 1e-3)
-        applied = scale.to_nm(scale.target_raw(u)) if k >= ENABLED_BY else 0.0
+                      sig[SIG_T_DIST, k], setup.dt)
+        applied = scale.to_nm(scale.target_raw(u))
     return torque, motor_torque, omega_m
 
 
-def test_lock_step_over_canopen_reproduces_the_offline_loop(hub, tmp_path):
-    setup = SimSetup(get_scenario("rated-sine-1hz").with_(duration_s=0.6), PARAMS)
+def contract_eds(folder: Path) -> Path:
+    """The drive of the contract (docs/protocol.md section 9): 0x6076 = 10000 mN.m, 0x6072 =
+    3000, a torque limit of 30 N.m = current_drive.T_m_max, as the offline engine clamps."""
+    path = eds_variant(folder, "contract.eds", {"6076": "10000", "6072": "3000"})
+    assert 10000 * 3000 * 1e-6 == PARAMS.T_m_max
+    return path
+
+
+# The bus differs from the offline engine by its steps: 0x6071 in 0.1 % of 0x6076 (10 mN.m of
+# motor torque, x N = 35 at the load), T_S 0.1 mN.m, theta_ref 10 urad (+-5 mN.m through K_s).
+# Measured 2026-12-16: 0.84 mN.m (stsmc), 2.0 mN.m (pid) max on a 65 N.m sine.
+@pytest.mark.parametrize("name", ["stsmc", "pid"])
+def test_lock_step_over_canopen_reproduces_the_offline_engine(hub, tmp_path, name):
+    setup = SimSetup(get_scenario("rated-sine-1hz").with_(duration_s=0.6), PARAMS,
+                     command=MOTOR_TORQUE)
     sig = setup.signals()
     n = sig.shape[1]
-    with emulator(hub, tmp_path, {"mode": "lock-step"}), \
+    eds = contract_eds(tmp_path)
+    with emulator(hub, tmp_path, {"mode": "lock-step", "drive": {"eds": str(eds)}}), \
             open_bus({"interface": "unix", "channel": hub}) as bus:
-        master = Cia402Master(bus)
+        master = Cia402Master(bus, str(eds))
         master.start_up()
         master.seq.enable()
+        for _ in range(ENABLE_PERIODS):     # the plant stays at rest: zero torque, zero reference
+            master.period()
+        assert master.seq.enabled and master.seq.refusal is None
+        ctrl = controller(setup, name)
         torque = np.zeros(n)
         tpdo: dict[int, dict] = {}
         for k in range(n):
             answers = master.read(sig[SIG_THETA_REF, k], sig[SIG_OMEGA_REF, k])
             torque[k] = answers["TORQUE"]["T_S"]
             tpdo[k] = answers.get("TPDO1", {}) | answers.get("TPDO2", {})
-            master.write(answers, law(k, sig, torque[k]))
-            if k == ENABLED_BY:
-                assert master.seq.enabled and master.seq.refusal is None
+            master.write(answers, step(ctrl, sig, k, torque[k], answers["ACT_FB"]["THETA_A"],
+                                       answers["ACT_FB"]["OMEGA_A"]))
         master.read()                   # one SYNC more: the last RPDO1 has arrived before it
         assert master.rx.counts.dropped() == 0 and master.emcy == []
-    offline, motor_torque, omega_m = offline_loop(sig, master.scale)
+    offline, motor_torque, omega_m = offline_through_the_bus(setup, name, master.scale)
     # the timing contract, exactly: the same loop offline, with the bus's rounding
     assert np.max(np.abs(torque - offline)) <= 1e-9
-    assert np.max(np.abs(offline)) > 10.0               # not a comparison between zeros
+    engine = simulate_reference(setup, name, torque_gains(name)).torque
+    deviation = np.max(np.abs(torque - engine))
+    print(f"{name}: max |T_bus - T_engine| = {deviation * 1e3:.3g} mN.m over {n} periods")
+    assert deviation <= 0.01, f"max |T_bus - T_engine| = {deviation:.3g} N.m"
+    assert np.max(np.abs(engine)) > 10.0                # not a comparison between zeros
     nm_per_raw = master.scale.nm_per_raw
     checked = 0
     for k, values in tpdo.items():
@@ -101,15 +144,16 @@ def test_lock_step_over_canopen_reproduces_the_offline_loop(hub, tmp_path):
         if c.VELOCITY_ACTUAL in values:
             assert values[c.VELOCITY_ACTUAL] == round(omega_m[k] * 65536 / (2 * math.pi)), k
             checked += 1
-    assert checked == n // 20                           # TPDO2 on SYNCs 20, 40, ...
+    syncs = ENABLE_PERIODS + n + 1
+    assert checked == sum(1 for k in range(n) if (ENABLE_PERIODS + k + 1) % 20 == 0)
     summary = json.loads((tmp_path / "summary.json").read_text())
     cia = summary["cia402"]
-    assert summary["syncs_answered"] == n + 1 and summary["lockstep_periods_missed"] == 0
+    assert summary["syncs_answered"] == syncs and summary["lockstep_periods_missed"] == 0
     assert cia["nmt_state"] == "OPERATIONAL" and cia["drive_state"] == "OPERATION_ENABLED"
-    assert cia["pdos"]["tpdo1_sent"] == n + 1 and cia["pdos"]["tpdo2_sent"] == n // 20
-    assert cia["pdos"]["rpdo1_received"] == n and cia["late_rpdos"] == 0
+    assert cia["pdos"]["tpdo1_sent"] == syncs and cia["pdos"]["tpdo2_sent"] == syncs // 20
+    assert cia["pdos"]["rpdo1_received"] == syncs - 1 and cia["late_rpdos"] == 0
     assert cia["sdo_requests"] == 8 and cia["emcy_sent"] == [] and cia["error_code"] == 0
-    assert summary["actuator"]["commands_applied"] == n + 1 and "drive" not in summary
+    assert summary["actuator"]["commands_applied"] == syncs and "drive" not in summary
 
 
 def test_the_sync_counter_wraps_at_240_and_a_gap_runs_the_missed_periods(hub, tmp_path):
