@@ -29,6 +29,13 @@ and only while the daemon's HEARTBEAT says RUNNING (the DBC: drives may be enabl
 FAULT_OVERCURRENT is never raised: the plant has no armature current. The nodes send no ESTOP_*
 frames of their own; they report faults in DRIVE_STATUS and TORQUE.
 
+With drive.protocol cia402 the loading drive is a CiA 402 drive instead (plant_emulator/
+cia402_node.py, docs/protocol.md section 9): LOAD_DRIVE, its DRIVE_STATUS and the DBC SYNC are
+not on the bus; the CANopen SYNC (0x080, counter c = (k mod 240) + 1) is the one SYNC every node
+samples on, the sensors answer with COUNTER = (c - 1) & 0xF, lock-step advances on it (the gap
+mod 240), the plant takes the drive's torque demand (TORQUE_INPUT), and the drive's
+supervision and heartbeat run at their instants in plant time as the watchdog above does.
+
 Inputs that are functions of time (the actuator profile, the unknown disturbance) are sampled
 on the period grid t_k = k period_s and held over the period, as in the offline engine.
 """
