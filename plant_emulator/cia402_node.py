@@ -129,7 +129,16 @@ class DriveDictionary:
 
 class _PlantTimeNmt(NmtSlave):
     """LocalNode's NMT slave without its heartbeat thread: Cia402Node produces the heartbeat
-    on plant time; here only the producer time is kept."""
+    on plant time; here only the producer time is kept. `code` is the state as the heartbeat
+    byte carries it (canopen keeps it in `_state`; its public `state` is the name)."""
+
+    @property
+    def code(self) -> int:
+        return self._state
+
+    def enter(self, code: int) -> None:
+        """A state the node enters by itself (boot-up: INITIALISING, then PRE-OPERATIONAL)."""
+        self._state = code
 
     def start_heartbeat(self, heartbeat_time_ms: int) -> None:
         self._heartbeat_time_ms = heartbeat_time_ms
@@ -209,6 +218,7 @@ class Cia402Node:
                                       (faults.leave_operation_at_s, self._leave_operation))
             if at is not None)
         self._heartbeat_stopped = False
+        self._now = t
         self._reset_application(t)
         self._boot(t)
 
@@ -219,7 +229,7 @@ class Cia402Node:
 
     @property
     def operational(self) -> bool:
-        return self.node.nmt._state == NMT_OPERATIONAL
+        return self.node.nmt.code == NMT_OPERATIONAL
 
     @property
     def torque_demand_nm(self) -> float:
@@ -241,7 +251,7 @@ class Cia402Node:
         elif can_id == NMT_COB_ID:
             self._on_nmt(data, t)
         elif can_id == self.sdo_cob_id:
-            if self.node.nmt._state != NMT_STOPPED:
+            if self.node.nmt.code != NMT_STOPPED:
                 self.counts["sdo_requests"] += 1
                 self.network.notify(can_id, data, t)
         else:
@@ -280,7 +290,7 @@ class Cia402Node:
     def _on_nmt(self, data: bytes, t: float) -> None:
         if len(data) != 2 or data[1] not in (0, self.node_id):
             return
-        before = self.node.nmt._state
+        before = self.node.nmt.code
         self.network.notify(NMT_COB_ID, data, t)
         command = data[0]
         self.counts["nmt_commands"] += 1
@@ -293,7 +303,7 @@ class Cia402Node:
                 del self.node.data_store[index]
             self._reset_communication(t)
             self._boot(t)
-        after = self.node.nmt._state
+        after = self.node.nmt.code
         if before == NMT_OPERATIONAL and after != NMT_OPERATIONAL:
             self.drive.disable_voltage()
         if after == NMT_OPERATIONAL and before != NMT_OPERATIONAL:
@@ -320,7 +330,7 @@ class Cia402Node:
         self._send_emcy()
         if (self._heartbeat_period_s > 0.0 and not self._heartbeat_stopped
                 and t >= self._next_heartbeat_s):
-            self.network.send_message(c.HEARTBEAT_BASE + self.node_id, bytes([self.node.nmt._state]))
+            self.network.send_message(c.HEARTBEAT_BASE + self.node_id, bytes([self.node.nmt.code]))
             self.counts["heartbeats_sent"] += 1
             self._next_heartbeat_s += self._heartbeat_period_s
             if self._next_heartbeat_s <= t:
@@ -341,7 +351,7 @@ class Cia402Node:
     def _send_emcy(self) -> None:
         while self.drive.emcy:
             emcy = self.drive.emcy.popleft()
-            if self.node.nmt._state == NMT_STOPPED:
+            if self.node.nmt.code == NMT_STOPPED:
                 self.counts["emcy_suppressed_stopped"] += 1
                 continue
             self.node.emcy.send(emcy.code, emcy.register, emcy.manufacturer)
@@ -350,9 +360,9 @@ class Cia402Node:
     # --- start-up and resets --------------------------------------------------------------
     def _boot(self, t: float) -> None:
         """Boot-up frame, then PRE-OPERATIONAL (CiA 301: a node enters it by itself)."""
-        self.node.nmt._state = NMT_INITIALISING
+        self.node.nmt.enter(NMT_INITIALISING)
         self.network.send_message(c.HEARTBEAT_BASE + self.node_id, b"\x00")
-        self.node.nmt._state = NMT_PRE_OPERATIONAL
+        self.node.nmt.enter(NMT_PRE_OPERATIONAL)
         self._syncs = 0
 
     def _reset_application(self, t: float) -> None:

@@ -40,7 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog=PROG,
         description="Emulate the ELS bench's CAN nodes (LOAD_DRIVE, TORQUE_SENSOR, ACTUATOR of "
-                    "elsd/data/els.dbc) around the simulated plant. Options override the "
+                    "elsd/data/els.dbc; with drive.protocol cia402 a CANopen CiA 402 drive "
+                    "in place of LOAD_DRIVE) around the simulated plant. Options override the "
                     "configuration file.")
     parser.add_argument("--version", action="version", version=f"{PROG} {elsd.__version__}")
     parser.add_argument("--config", metavar="FILE", type=Path,
