@@ -18,6 +18,10 @@ counted, and the drive keeps the command it has. The state machine is the profil
   `sync_timeout_periods` x 0x1006 while enabled, no RPDO for `rpdo_timeout_periods` SYNCs
   while enabled. Each raises one EMCY with its 0x603F code; a fault reset (rising edge of
   controlword bit 7) clears the fault only once its cause is gone, and sends EMCY 0x0000.
+  `deadline` gives the instant the next timeout fires, so a caller on plant time can check it
+  exactly then. From outside the controlword: `raise_fault` (a fault the drive finds by
+  itself; the emulator's test injections) and `disable_voltage` (the power stage switched
+  off: an enable input dropping, or the reaction to NMT leaving OPERATIONAL).
 """
 from __future__ import annotations
 

@@ -159,6 +159,9 @@ def _resolve(v: dict, where: str, base: Path) -> EmulatorConfig:
         except ValueError as exc:
             fail("drive.eds", f"{eds}: {exc}")
     else:
+        if v["drive.eds"] is not None:
+            fail("drive.eds", "the EDS describes a CiA 402 drive: set drive.protocol: cia402, "
+                              "or leave it null")
         for name in ("emcy_at_s.time", "heartbeat_stop_s", "leave_operation_at_s"):
             if v["faults." + name] is not None:
                 fail("faults." + name, "the fault injections act on a CiA 402 drive: set "

@@ -269,6 +269,7 @@ def test_bad_cia402_configurations_are_one_line_and_exit_2(hub, tmp_path):
         ({"drive": {"protocol": "cia402", "node_id": 1}}, "field drive.node_id: 1 is the master's"),
         ({"drive": {"protocol": "cia402", "node_id": 128}}, "field drive.node_id: must be in"),
         ({"drive": {"protocol": "canopen"}}, "field drive.protocol: must be one of"),
+        ({"drive": {"eds": "any.eds"}}, "field drive.eds: the EDS describes a CiA 402 drive"),
         ({"faults": {"heartbeat_stop_s": 0.1}}, "field faults.heartbeat_stop_s: the fault"
                                                 " injections act on a CiA 402 drive"),
         ({"drive": {"protocol": "cia402"}, "faults": {"emcy_at_s": {"time": 0.1, "code": 0}}},
