@@ -58,7 +58,7 @@ _COMMUNICATION = range(0x1000, 0x2000)
 class FaultInjections:
     """Test faults at instants of plant time (None: off); each acts once."""
     emcy_at_s: float | None = None         # the drive raises a fault with EMCY `emcy_code`
-    emcy_code: int = 0x5530
+    emcy_code: int = 0x2310
     heartbeat_stop_s: float | None = None  # the drive's heartbeat producer falls silent
     leave_operation_at_s: float | None = None  # Operation enabled -> Switch on disabled, unasked
 

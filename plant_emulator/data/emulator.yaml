@@ -39,7 +39,7 @@ drive:                     # the loading drive
 faults:                    # cia402 only: test faults at instants of plant time, s; null: off
   emcy_at_s:               # the drive faults by itself with this EMCY (0x603F) code
     time: null
-    code: 0x5530           # 0x1000..0xFFFF; 0x5530: CiA 301 "data storage" (non-volatile memory)
+    code: 0x2310           # 0x1000..0xFFFF; 0x23xx: CiA 301 "current, device output side"
   heartbeat_stop_s: null   # the drive's heartbeat (0x700 + id) falls silent, all else goes on
   leave_operation_at_s: null # Operation enabled -> Switch on disabled, unasked (an enable input drops)
 
