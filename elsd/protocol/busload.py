@@ -110,10 +110,11 @@ class Cia402Bus:
 
     @classmethod
     def cst(cls, node_id: int = 5, tpdo1: tuple[int, ...] = cia402.TPDO1_OBJECTS,
-            tpdo2: tuple[int, ...] = cia402.TPDO2_OBJECTS, tpdo2_every: int = 1,
-            sync_dlc: int = 0) -> Cia402Bus:
-        """RPDO1 of elsd/protocol/cia402.py, TPDO1 and TPDO2 mapping the objects given (by
-        default the module's map), TPDO2 every n-th SYNC (0 or no objects: not sent)."""
+            tpdo2: tuple[int, ...] = cia402.TPDO2_OBJECTS, tpdo2_every: int = cia402.TPDO2_EVERY,
+            sync_dlc: int = 1) -> Cia402Bus:
+        """RPDO1 of elsd/protocol/cia402.py, TPDO1 and TPDO2 mapping the objects given, TPDO2
+        every n-th SYNC (0 or no objects: not sent); by default the map the daemon writes,
+        with the SYNC counter (sync_dlc 1)."""
         od = cia402.default_od(node_id)
         pdos = [(cia402.pdo_layout(od, "RPDO1", cia402.RPDO1_BASE + node_id,
                                    cia402.RPDO1_OBJECTS), 1),
@@ -165,14 +166,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bitrate", type=float, default=1e6, help="CAN bitrate, bit/s (1e6)")
     parser.add_argument("--drive", choices=("dbc", "cia402"), default="dbc",
                         help="loading drive protocol (dbc)")
+    def hex_list(indices: tuple[int, ...]) -> str:
+        return ",".join(f"{i:04X}" for i in indices)
     parser.add_argument("--tpdo1", type=_indices, default=cia402.TPDO1_OBJECTS,
-                        metavar="HEX,...", help="cia402: objects TPDO1 maps (6041,6077,6061)")
+                        metavar="HEX,...", help="cia402: objects TPDO1 maps"
+                                                f" ({hex_list(cia402.TPDO1_OBJECTS)})")
     parser.add_argument("--tpdo2", type=_indices, default=cia402.TPDO2_OBJECTS,
-                        metavar="HEX,...", help="cia402: objects TPDO2 maps (6064,606C)")
-    parser.add_argument("--tpdo2-every", type=int, default=1, metavar="N",
-                        help="cia402: TPDO2 every N-th SYNC, 0: not sent (1)")
-    parser.add_argument("--sync-counter", action="store_true",
-                        help="cia402: SYNC with its 1-byte counter (0x1019)")
+                        metavar="HEX,...", help="cia402: objects TPDO2 maps"
+                                                f" ({hex_list(cia402.TPDO2_OBJECTS)})")
+    parser.add_argument("--tpdo2-every", type=int, default=cia402.TPDO2_EVERY, metavar="N",
+                        help=f"cia402: TPDO2 every N-th SYNC, 0: not sent ({cia402.TPDO2_EVERY})")
+    parser.add_argument("--sync-counter", action=argparse.BooleanOptionalAction, default=True,
+                        help="cia402: SYNC with its 1-byte counter (0x1019; default: with)")
     args = parser.parse_args(argv)
     protocol = default_protocol()
     if args.drive == "cia402":

@@ -38,6 +38,7 @@ SYNC_WINDOW = 0x1007                # us
 CONSUMER_HEARTBEAT = 0x1016
 PRODUCER_HEARTBEAT = 0x1017         # ms
 IDENTITY = 0x1018
+SYNC_COUNTER_OVERFLOW = 0x1019      # the SYNC's 1-byte counter runs 1..this
 ERROR_CODE = 0x603F
 CONTROLWORD = 0x6040
 STATUSWORD = 0x6041
@@ -59,6 +60,8 @@ MODE_CST = 10                       # 0x6060 / 0x6061: cyclic synchronous torque
 SUPPORTS_CST = 1 << 9               # 0x6502 bit 9
 
 SYNC_COB_ID = 0x80
+SYNC_COUNTER_MODULUS = 240          # 0x1019: 240 = 15 x 16, so the counter's cycle nibble
+                                    # (below) stays continuous across its wrap
 EMCY_BASE, RPDO1_BASE, TPDO1_BASE, TPDO2_BASE, HEARTBEAT_BASE = 0x80, 0x200, 0x180, 0x280, 0x700
 
 
@@ -69,6 +72,17 @@ def is_cia402(device_type: int) -> bool:
 
 def supports_cst(supported_modes: int) -> bool:
     return bool(supported_modes & SUPPORTS_CST)
+
+
+def sync_counter(cycle: int) -> int:
+    """The counter the SYNC of control cycle `cycle` carries: 1..240 (CiA 301 0x1019)."""
+    return cycle % SYNC_COUNTER_MODULUS + 1
+
+
+def cycle_nibble(counter: int) -> int:
+    """The control cycle mod 16 of a SYNC with this counter: the E2E counter the DBC nodes
+    answer it with (240 is a multiple of 16, so this equals cycle & 0xF across the wrap)."""
+    return (counter - 1) & 0x0F
 
 
 # --- Statusword -----------------------------------------------------------------------------
@@ -362,19 +376,28 @@ def decode_emcy(data: bytes) -> Emergency:
 _STRUCT_CODE = {datatypes.INTEGER8: "b", datatypes.INTEGER16: "h", datatypes.INTEGER32: "i",
                 datatypes.UNSIGNED8: "B", datatypes.UNSIGNED16: "H", datatypes.UNSIGNED32: "I"}
 
-# what the daemon maps (and the EDS's default mapping): index, in frame order
+# What the daemon maps (and the EDS's default mapping): index, in frame order. The statusword
+# every SYNC is what the loop needs each period; torque actual (a plausibility value, never the
+# feedback: the shaft sensor is) and the speed every TPDO2_EVERY-th SYNC keep the worst-case
+# bus load at 1 kHz, 1 Mbit/s under 60 % with the SYNC counter (docs/protocol.md section 9).
 RPDO1_OBJECTS = (CONTROLWORD, TARGET_TORQUE)
-TPDO1_OBJECTS = (STATUSWORD, TORQUE_ACTUAL, MODES_DISPLAY)
-TPDO2_OBJECTS = (POSITION_ACTUAL, VELOCITY_ACTUAL)
+TPDO1_OBJECTS = (STATUSWORD,)
+TPDO2_OBJECTS = (TORQUE_ACTUAL, VELOCITY_ACTUAL)
+TPDO2_EVERY = 20                    # TPDO2's transmission type: SYNCs 20, 40, ... after NMT start
+# (communication parameter, mapping parameter) of each PDO
+PDO_PARAMETERS = {"RPDO1": (0x1400, 0x1600), "TPDO1": (0x1800, 0x1A00),
+                  "TPDO2": (0x1801, 0x1A01)}
 
 
 @dataclass(frozen=True)
 class PdoLayout:
-    """One PDO resolved for the hot path: COB-ID, the mapped objects, one struct."""
+    """One PDO resolved for the hot path: COB-ID, the mapped objects, one struct, and its
+    transmission type (synchronous: sent or applied every n-th SYNC)."""
     name: str
     cob_id: int
     objects: tuple[int, ...]
     codec: struct.Struct
+    transmission_type: int = 1
 
     @property
     def length(self) -> int:
@@ -387,9 +410,11 @@ class PdoLayout:
                      for index, code in zip(self.objects, self.codec.format[1:]))
 
 
-def pdo_layout(od: ObjectDictionary, name: str, cob_id: int, objects: Sequence[int]
-               ) -> PdoLayout:
+def pdo_layout(od: ObjectDictionary, name: str, cob_id: int, objects: Sequence[int],
+               transmission_type: int = 1) -> PdoLayout:
     """Layout of a PDO mapping `objects` (sub-index 0 each), with their types from `od`."""
+    if not 1 <= transmission_type <= 240:
+        raise ValueError(f"{name}: transmission type must be 1..240 SYNCs, got {transmission_type}")
     codes = []
     for index in objects:
         if index not in od:
@@ -404,13 +429,13 @@ def pdo_layout(od: ObjectDictionary, name: str, cob_id: int, objects: Sequence[i
     codec = struct.Struct("<" + "".join(codes))
     if codec.size > 8:
         raise ValueError(f"{name}: {codec.size} bytes do not fit a classic CAN frame")
-    return PdoLayout(name, cob_id, tuple(objects), codec)
+    return PdoLayout(name, cob_id, tuple(objects), codec, transmission_type)
 
 
 class CstLayouts(NamedTuple):
     rpdo1: PdoLayout        # controlword, target torque
-    tpdo1: PdoLayout        # statusword, torque actual, mode display
-    tpdo2: PdoLayout        # position actual, velocity actual
+    tpdo1: PdoLayout        # statusword, every SYNC
+    tpdo2: PdoLayout        # torque actual, velocity actual, every TPDO2_EVERY-th SYNC
 
 
 def cst_layouts(od: ObjectDictionary, node_id: int) -> CstLayouts:
@@ -418,7 +443,8 @@ def cst_layouts(od: ObjectDictionary, node_id: int) -> CstLayouts:
         raise ValueError(f"CANopen node id must be 1..127, got {node_id}")
     return CstLayouts(pdo_layout(od, "RPDO1", RPDO1_BASE + node_id, RPDO1_OBJECTS),
                       pdo_layout(od, "TPDO1", TPDO1_BASE + node_id, TPDO1_OBJECTS),
-                      pdo_layout(od, "TPDO2", TPDO2_BASE + node_id, TPDO2_OBJECTS))
+                      pdo_layout(od, "TPDO2", TPDO2_BASE + node_id, TPDO2_OBJECTS,
+                                 TPDO2_EVERY))
 
 
 def default_eds_path() -> str:

@@ -2,8 +2,9 @@
 
     python tests/bench/bench_cia402.py [--batches 2000]
 
-One period of the CST path is RPDO1 out (controlword, target torque) and TPDO1 (statusword,
-torque actual, mode display) and TPDO2 (position, velocity) in. `layouts` packs and unpacks
+One period of the CST path is RPDO1 out (controlword, target torque) and TPDO1 (statusword)
+and TPDO2 (torque actual, velocity) in; TPDO2 comes every 20th SYNC, but both are timed in
+every period (the worst period). `layouts` packs and unpacks
 them with the struct of elsd/protocol/cia402.py; `canopen` sets and reads the same variables
 through canopen's PdoMap (`map[index].raw`, `map.data`, `map.on_message` as its receive
 thread calls it), mapping read from the same EDS. The master's per-period logic (torque
@@ -39,7 +40,7 @@ def median_ns(call, batches: int) -> float:
 def ours():
     layouts = c.cst_layouts(c.default_od(NODE_ID), NODE_ID)
     rpdo, tpdo1, tpdo2 = layouts.rpdo1.codec, layouts.tpdo1.codec, layouts.tpdo2.codec
-    in1, in2 = tpdo1.pack(0x1637, -1234, 10), tpdo2.pack(123456, -7890)
+    in1, in2 = tpdo1.pack(0x1637), tpdo2.pack(-1234, 123456)
 
     def period():
         rpdo.pack(0x000F, 1234)
@@ -55,25 +56,25 @@ def theirs():
     node.tpdo.read(from_od=True)
     rpdo, tpdo1, tpdo2 = node.rpdo[1], node.tpdo[1], node.tpdo[2]
     layouts = c.cst_layouts(c.default_od(NODE_ID), NODE_ID)
-    in1 = layouts.tpdo1.codec.pack(0x1637, -1234, 10)
-    in2 = layouts.tpdo2.codec.pack(123456, -7890)
+    in1 = layouts.tpdo1.codec.pack(0x1637)
+    in2 = layouts.tpdo2.codec.pack(-1234, 123456)
     cw, torque = rpdo[c.CONTROLWORD], rpdo[c.TARGET_TORQUE]
-    sw, ta, md = tpdo1[c.STATUSWORD], tpdo1[c.TORQUE_ACTUAL], tpdo1[c.MODES_DISPLAY]
-    pos, vel = tpdo2[c.POSITION_ACTUAL], tpdo2[c.VELOCITY_ACTUAL]
+    sw = tpdo1[c.STATUSWORD]
+    ta, vel = tpdo2[c.TORQUE_ACTUAL], tpdo2[c.VELOCITY_ACTUAL]
 
     def period():
         cw.raw = 0x000F
         torque.raw = 1234
         bytes(rpdo.data)
         tpdo1.on_message(tpdo1.cob_id, in1, 0.0)
-        (sw.raw, ta.raw, md.raw)
+        sw.raw
         tpdo2.on_message(tpdo2.cob_id, in2, 0.0)
-        (pos.raw, vel.raw)
+        (ta.raw, vel.raw)
     return period
 
 
 def master_logic():
-    seq, scale = c.Sequencer(10), c.TorqueScale(3000, 3000)
+    seq, scale = c.Sequencer(10), c.TorqueScale(10000, 3000)
     seq.enable()
     statusword = c.DriveState.OPERATION_ENABLED.pattern | c.SW_REMOTE
 

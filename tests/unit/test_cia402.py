@@ -23,11 +23,11 @@ def test_canopen_loads_the_eds_without_a_warning_or_log_record(caplog):
         with caplog.at_level(logging.DEBUG, logger="canopen"):
             od = canopen.import_od(c.default_eds_path(), NODE_ID)
     assert [r.getMessage() for r in caplog.records] == []
-    assert len(list(od)) == 30
+    assert len(list(od)) == 31
 
 
 @pytest.mark.parametrize("index", [
-    0x1000, 0x1001, 0x1005, 0x1006, 0x1007, 0x1014, 0x1016, 0x1017, 0x1018, 0x1400, 0x1600,
+    0x1000, 0x1001, 0x1005, 0x1006, 0x1007, 0x1014, 0x1016, 0x1017, 0x1018, 0x1019, 0x1400, 0x1600,
     0x1800, 0x1801, 0x1A00, 0x1A01, 0x603F, 0x6040, 0x6041, 0x605A, 0x6060, 0x6061, 0x6064,
     0x606C, 0x6071, 0x6072, 0x6076, 0x6077, 0x6080, 0x60C2, 0x6502])
 def test_the_eds_has_every_object_the_cst_path_uses(index):
@@ -46,7 +46,22 @@ def test_the_eds_cob_ids_follow_the_node_id():
     assert OD[0x1400][1].default == 0x200 + NODE_ID
     assert OD[0x1800][1].default == 0x180 + NODE_ID
     assert OD[0x1801][1].default == 0x280 + NODE_ID
-    assert all(OD[i][2].default == 1 for i in (0x1400, 0x1800, 0x1801))   # every SYNC
+    assert all(OD[i][2].default == 1 for i in (0x1400, 0x1800))   # every SYNC
+    assert OD[0x1801][2].default == c.TPDO2_EVERY == 20
+
+
+def test_the_eds_sync_counter_and_torque_and_speed_limits():
+    assert OD[c.SYNC_COUNTER_OVERFLOW].default == c.SYNC_COUNTER_MODULUS == 240
+    assert OD[c.MOTOR_RATED_TORQUE].default == 10000            # mN*m
+    assert OD[c.MAX_TORQUE].default == 3000                     # 300 % -> 30 N*m
+    assert TorqueScale(10000, 3000).limit_nm == pytest.approx(30.0)
+    # 1.2 x 1500 rad/s, the plant's overspeed trip, in rpm
+    assert OD[c.MAX_MOTOR_SPEED].default == round(1.2 * 1500 * 60 / (2 * 3.141592653589793))
+
+
+def test_the_sync_counter_runs_1_to_240_and_its_nibble_is_the_cycle_s_across_the_wrap():
+    assert [c.sync_counter(k) for k in (0, 1, 239, 240, 241, 480)] == [1, 2, 240, 1, 2, 1]
+    assert all(c.cycle_nibble(c.sync_counter(k)) == k & 0x0F for k in range(3 * 240 + 7))
 
 
 def test_the_eds_default_mapping_is_the_layout_the_daemon_writes():
@@ -60,7 +75,9 @@ def test_the_eds_default_mapping_is_the_layout_the_daemon_writes():
 
 def test_the_eds_types_give_the_expected_frame_lengths():
     layouts = c.cst_layouts(OD, NODE_ID)
-    assert (layouts.rpdo1.length, layouts.tpdo1.length, layouts.tpdo2.length) == (4, 5, 8)
+    assert (layouts.rpdo1.length, layouts.tpdo1.length, layouts.tpdo2.length) == (4, 2, 6)
+    assert (layouts.rpdo1.transmission_type, layouts.tpdo1.transmission_type,
+            layouts.tpdo2.transmission_type) == (1, 1, 20)
     assert (layouts.rpdo1.cob_id, layouts.tpdo1.cob_id, layouts.tpdo2.cob_id) == (
         0x205, 0x185, 0x285)
 
@@ -69,10 +86,13 @@ def test_canopen_pdo_map_from_the_eds_agrees_with_our_layout():
     node = canopen.RemoteNode(NODE_ID, c.default_eds_path())
     canopen.Network().add_node(node)            # no bus: only the mapping is read
     node.tpdo.read(from_od=True)
-    tpdo1 = node.tpdo[1]
-    tpdo1.data = bytearray(c.cst_layouts(OD, NODE_ID).tpdo1.codec.pack(0x1237, -1234, 10))
-    assert (tpdo1[c.STATUSWORD].raw, tpdo1[c.TORQUE_ACTUAL].raw, tpdo1[c.MODES_DISPLAY].raw) \
-        == (0x1237, -1234, 10)
+    layouts = c.cst_layouts(OD, NODE_ID)
+    tpdo1, tpdo2 = node.tpdo[1], node.tpdo[2]
+    tpdo1.data = bytearray(layouts.tpdo1.codec.pack(0x1237))
+    tpdo2.data = bytearray(layouts.tpdo2.codec.pack(-1234, 654321))
+    assert tpdo1[c.STATUSWORD].raw == 0x1237
+    assert (tpdo2[c.TORQUE_ACTUAL].raw, tpdo2[c.VELOCITY_ACTUAL].raw) == (-1234, 654321)
+    assert (tpdo1.trans_type, tpdo2.trans_type) == (1, 20)
 
 
 def test_a_layout_refuses_objects_it_cannot_carry():
@@ -84,6 +104,8 @@ def test_a_layout_refuses_objects_it_cannot_carry():
         c.pdo_layout(OD, "TPDO2", 0x285, (c.POSITION_ACTUAL, c.VELOCITY_ACTUAL, c.MODES_DISPLAY))
     with pytest.raises(ValueError, match="node id must be 1..127"):
         c.cst_layouts(OD, 0)
+    with pytest.raises(ValueError, match="TPDO2: transmission type must be 1..240 SYNCs, got 0"):
+        c.pdo_layout(OD, "TPDO2", 0x285, (c.TORQUE_ACTUAL,), 0)
 
 
 def test_emcy_round_trip_and_length_check():

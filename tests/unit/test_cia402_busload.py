@@ -10,10 +10,17 @@ from elsd.protocol.busload import (
 )
 
 PROTOCOL = default_protocol()
-ISSUE_MAP = Cia402Bus.cst()
-# statusword alone every SYNC; torque actual and velocity every 10th
+# the issue's example map: TPDO1 statusword, torque actual, mode display; TPDO2 position and
+# velocity, both every SYNC; SYNC without its counter
+ISSUE_MAP = Cia402Bus.cst(tpdo1=(cia402.STATUSWORD, cia402.TORQUE_ACTUAL, cia402.MODES_DISPLAY),
+                          tpdo2=(cia402.POSITION_ACTUAL, cia402.VELOCITY_ACTUAL), tpdo2_every=1,
+                          sync_dlc=0)
+# statusword alone every SYNC; torque actual and velocity every 10th; no SYNC counter
 LEAN_MAP = Cia402Bus.cst(tpdo1=(cia402.STATUSWORD,),
-                         tpdo2=(cia402.TORQUE_ACTUAL, cia402.VELOCITY_ACTUAL), tpdo2_every=10)
+                         tpdo2=(cia402.TORQUE_ACTUAL, cia402.VELOCITY_ACTUAL), tpdo2_every=10,
+                         sync_dlc=0)
+# what the daemon writes (elsd/protocol/cia402.py), the SYNC with its counter
+DEFAULT_MAP = Cia402Bus.cst()
 
 
 def test_the_drive_dbc_frames_and_the_dbc_sync_give_way_to_canopen():
@@ -60,7 +67,7 @@ def test_a_transmission_type_beyond_240_is_refused():
 
 def test_the_cli_prints_the_cia402_load(capsys):
     assert main(["--drive", "cia402", "--tpdo1", "6041", "--tpdo2", "6077,606C",
-                 "--tpdo2-every", "10"]) == 0
+                 "--tpdo2-every", "10", "--no-sync-counter"]) == 0
     out = capsys.readouterr().out
     assert "worst-case load at 1000 Hz, 1 Mbit/s: 59.36 %" in out
     assert "RPDO1" in out and "DRIVE_STATUS" not in out
@@ -76,3 +83,22 @@ def test_a_cli_mistake_is_one_line_and_exit_2(argv, message, capsys):
         main(argv)
     assert exit_.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_the_default_map_is_the_contract_s_and_meets_the_design_limit_with_the_sync_counter():
+    layouts = {layout.name: (layout.objects, every) for layout, every in DEFAULT_MAP.pdos}
+    assert layouts == {"RPDO1": ((cia402.CONTROLWORD, cia402.TARGET_TORQUE), 1),
+                       "TPDO1": ((cia402.STATUSWORD,), 1),
+                       "TPDO2": ((cia402.TORQUE_ACTUAL, cia402.VELOCITY_ACTUAL), 20)}
+    assert DEFAULT_MAP.sync_dlc == 1
+    load = total_utilisation(cia402_frame_loads(PROTOCOL, DEFAULT_MAP, 1000.0), 1e6)
+    assert load == pytest.approx(0.5978, abs=5e-5) and load <= DESIGN_LIMIT
+
+
+def test_the_cli_default_is_the_map_the_daemon_writes(capsys):
+    assert main(["--drive", "cia402"]) == 0
+    default = capsys.readouterr().out
+    assert "worst-case load at 1000 Hz, 1 Mbit/s: 59.78 %" in default
+    assert main(["--drive", "cia402", "--tpdo1", "6041", "--tpdo2", "6077,606C",
+                 "--tpdo2-every", "20", "--sync-counter"]) == 0
+    assert capsys.readouterr().out == default

@@ -30,8 +30,8 @@ class Bench:
         """SYNC; the drive answers TPDO1; the master steps and sends RPDO1 inside the window."""
         self.t += PERIOD
         self.drive.sync(self.t)
-        tpdo1 = LAYOUTS.tpdo1.codec.pack(self.drive.statusword, 0, self.drive.mode_display)
-        statusword, _, _ = LAYOUTS.tpdo1.codec.unpack(tpdo1)
+        tpdo1 = LAYOUTS.tpdo1.codec.pack(self.drive.statusword)
+        (statusword,) = LAYOUTS.tpdo1.codec.unpack(tpdo1)
         controlword = self.seq.step(statusword)
         torque = self.scale.target_raw(self.torque_nm) if self.seq.enabled else 0
         if self.rpdo:

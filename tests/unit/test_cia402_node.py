@@ -33,7 +33,7 @@ class Master:
     def period(self, torque_raw: int = 0) -> int:
         """SYNC, the drive's TPDO1, one sequencer step, RPDO1; returns the statusword."""
         self.network.send_message(c.SYNC_COB_ID, b"")
-        statusword, _, _ = self.layouts.tpdo1.codec.unpack(self.tpdo1.get(timeout=WAIT_S))
+        (statusword,) = self.layouts.tpdo1.codec.unpack(self.tpdo1.get(timeout=WAIT_S))
         controlword = self.seq.step(statusword)
         self.network.send_message(self.layouts.rpdo1.cob_id, self.layouts.rpdo1.codec.pack(
             controlword, torque_raw if self.seq.enabled else 0))
@@ -74,7 +74,7 @@ def test_sdo_start_up_reads_the_profile_and_sets_the_drive(bench):
     sdo = master.remote.sdo
     assert sdo[c.DEVICE_TYPE].raw == 0x00020192
     assert sdo[c.IDENTITY][2].raw == 0x402
-    assert sdo[c.MOTOR_RATED_TORQUE].raw == 3000 and sdo[c.MAX_TORQUE].raw == 3000
+    assert sdo[c.MOTOR_RATED_TORQUE].raw == 10000 and sdo[c.MAX_TORQUE].raw == 3000
     sdo[c.MODES_OF_OPERATION].raw = c.MODE_CST
     sdo[c.CYCLE_PERIOD].raw = 1000
     sdo[c.SYNC_WINDOW].raw = 400
@@ -91,7 +91,7 @@ def test_writing_the_mapping_it_has_is_accepted_any_other_refused(bench):
     sdo = master.remote.sdo
     sdo[0x1A00][0].raw = 0
     sdo[0x1A00][1].raw = 0x60410010
-    sdo[0x1A00][0].raw = 3
+    sdo[0x1A00][0].raw = 1
     with pytest.raises(SdoAbortedError) as refused:
         sdo[0x1A00][2].raw = 0x60640020
     assert refused.value.code == 0x06040041
