@@ -1,8 +1,9 @@
 """The DBC drive: frames in, measurements out; commands in, frames out.
 
 `ElsCanDrive` is the frame level of our own protocol (elsd/data/els.dbc, docs/protocol.md) on any
-python-can bus, and the only module of the daemon that knows its messages; `DbcDrive` is the
-drive adapter over it (the lifecycle of elsd/daemon/lifecycle.py: what enable, disable,
+python-can bus, and the only module of the daemon that knows its messages (a CiA 402 drive
+adapter, elsd/daemon/cia402_drive.py, uses it for the torque sensor's and actuator's frames and
+hands it the handlers of its own CANopen frames); `DbcDrive` is the drive adapter over it (the lifecycle of elsd/daemon/lifecycle.py: what enable, disable,
 deactivate, fault and reset mean in SYNC frames). The loop talks to a `DriveAdapter` only; it
 wraps a bare `DbcPort` (ElsCanDrive, or an in-process bench in the tests) in a DbcDrive.
 
@@ -19,7 +20,7 @@ from typing import Protocol
 
 import can
 
-from elsd.daemon.lifecycle import DriveAdapter
+from elsd.daemon.lifecycle import ARMATURE_VOLTAGE, DriveAdapter
 from elsd.daemon.state import DRIVE_NOT_READY, Command, DriveOutput
 from elsd.protocol import Receiver, Transmitter, default_protocol
 from elsd.protocol import values as protocol_values
@@ -38,6 +39,7 @@ CYCLE_MASK = protocol_values.CYCLE_MODULUS - 1
 # normally brings the three answers and, every 100 ms, a heartbeat or e-stop from a node).
 MAX_FRAMES_PER_READ = 64
 _ANSWER_BITS = {"TORQUE": 1, "DRIVE_STATUS": 2, "ACT_FB": 4}
+DRIVE_ANSWER_BIT = _ANSWER_BITS["DRIVE_STATUS"]     # the drive's answer, whatever its protocol
 
 
 class Measurement:
@@ -119,15 +121,22 @@ class ElsCanDrive:
     Send failures (can.CanError) are counted and reported in m.bus_error on the next read, not
     raised: the loop must always get to its next cycle to disable the drive.
     spin: read() polls for the answers without sleeping (realtime.answer_wait: spin).
+    foreign: frames of another protocol on the same bus (a CiA 402 drive's), by arbitration
+    id: read() hands each one to its handler(msg, m, cycle) instead of the DBC decoder, and
+    the handler returns the answer bit it stands for (DRIVE_ANSWER_BIT for the drive's
+    statusword, 0 for none). foreign_kinds: names of the frames sent with `transmit` that are
+    not in the DBC (counted in `sent` like the DBC's).
     """
 
-    def __init__(self, bus: can.BusABC, recorder=None, protocol=None, spin: bool = False):
+    def __init__(self, bus: can.BusABC, recorder=None, protocol=None, spin: bool = False,
+                 foreign: dict | None = None, foreign_kinds: tuple[str, ...] = ()):
         self.bus = bus
         self.protocol = protocol or default_protocol()
         self.tx = Transmitter(self.protocol)
         self.rx = Receiver(self.protocol)
         self.recorder = recorder
-        self.sent = {name: 0 for name in self.protocol.by_name}
+        self.foreign = foreign or {}
+        self.sent = {name: 0 for name in (*self.protocol.by_name, *foreign_kinds)}
         self.received = {name: 0 for name in self.protocol.by_name}
         self.send_failures = 0
         self._send_error: str | None = None
@@ -150,9 +159,7 @@ class ElsCanDrive:
         # ACT_CMD and SYNC leave back to back: on a loopback bus the receiver is woken once per
         # period, not twice (a wake-up of a process on the other CPU costs the sender ~20 us on
         # this VM, docs/performance.md), and the SYNC follows the ACT_CMD it latches.
-        act, self._act_frame = self._act_frame, None
-        if act is not None and act[0] == cycle:
-            self._transmit("ACT_CMD", act[1])
+        self.send_actuator_command(cycle)
         prepared = self._prepared
         self._prepared = None
         if prepared is not None and prepared[0] == (cycle, u_d_v, enable, reset):
@@ -175,6 +182,13 @@ class ElsCanDrive:
         s["DRIVE_ENABLE"] = 1 if enable else 0
         s["U_D"] = u_d_v
         return s
+
+    def send_actuator_command(self, cycle: int) -> None:
+        """The ACT_CMD built for SYNC(cycle) by actuator_command, sent now, just before the
+        SYNC (which a CiA 402 adapter sends itself)."""
+        act, self._act_frame = self._act_frame, None
+        if act is not None and act[0] == cycle:
+            self._transmit("ACT_CMD", act[1])
 
     def actuator_command(self, cycle: int, theta_ref_rad: float, omega_ref_rad_s: float,
                          enable: bool) -> None:
@@ -205,6 +219,10 @@ class ElsCanDrive:
             return
         self._transmit(name, msg)
 
+    def transmit(self, name: str, msg: can.Message) -> None:
+        """Send a frame built elsewhere (a foreign kind's), recorded and counted as `name`."""
+        self._transmit(name, msg)
+
     def _transmit(self, name: str, msg: can.Message) -> None:
         msg.timestamp = time.time()
         msg.is_rx = False
@@ -226,6 +244,7 @@ class ElsCanDrive:
         if self._send_error is not None and m.bus_error is None:
             m.bus_error = self._send_error
         bus, decode, recorder, received = self.bus, self.rx.decode, self.recorder, self.received
+        foreign = self.foreign
         monotonic_ns = time.monotonic_ns
         fd = self._fd
         taken = 0
@@ -261,6 +280,14 @@ class ElsCanDrive:
                 # which on vcan is all of them; the CAN log's direction must not depend on that.
                 msg.is_rx = True
                 recorder(msg)
+            if foreign:
+                handler = foreign.get(msg.arbitration_id)
+                if handler is not None:
+                    bit = handler(msg, m, cycle)
+                    if seen & bit:
+                        m.backlog = True
+                    seen |= bit
+                    continue
             record = decode(msg)
             if record is None:
                 continue
@@ -323,7 +350,7 @@ class DbcDrive(DriveAdapter):
     DRIVE_ENABLE = 0 and ACT_ENABLE = 0 and is the last. reset: DRIVE_MODE = FAULT_RESET in the
     next SYNC (the emulated drive clears its latched fault on it)."""
 
-    command_quantity = "armature voltage U_d, V"
+    command_quantity = ARMATURE_VOLTAGE     # U_d, V
 
     def __init__(self, port: DbcPort):
         super().__init__()

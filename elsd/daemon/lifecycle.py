@@ -55,6 +55,11 @@ import enum
 
 from elsd.daemon.state import DRIVE_DISABLED
 
+# The command quantities, the names plant_emulator/params.py gives the model's inputs: what an
+# adapter's write takes.
+ARMATURE_VOLTAGE = "armature_voltage"   # the DBC drive: U_d, V
+MOTOR_TORQUE = "motor_torque"           # a CiA 402 CST drive: T_m at the motor shaft, N*m
+
 NEVER_ENABLED = 1 << 62      # enabled_cycle of an activation that has not enabled the drive
 
 
@@ -117,7 +122,7 @@ class DriveAdapter:
     enabled_cycle: its first period with the power stage on (NEVER_ENABLED before).
     deactivating: deactivate was asked; the exchange's last period is still to go out."""
 
-    command_quantity = "armature voltage U_d, V"   # what write's command is
+    command_quantity = ARMATURE_VOLTAGE     # what write's command is (COMMAND_QUANTITIES)
 
     def __init__(self) -> None:
         self._set(DriveState.UNCONFIGURED)

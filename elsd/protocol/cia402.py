@@ -164,6 +164,7 @@ CW_HALT = 0x100
 class Target(enum.Enum):
     """What the master asks of the drive."""
     DISABLED = "disabled"               # Switch on disabled, no voltage on the motor
+    SWITCHED_ON = "switched on"         # ready: power stage on, no torque (the daemon's ACTIVE)
     OPERATION_ENABLED = "enabled"       # torque follows the target
     QUICK_STOP = "quick stop"           # drive's quick-stop reaction, then Switch on disabled
 
@@ -177,6 +178,11 @@ _STEP: dict[tuple[DriveState, Target], tuple[int, DriveState | None]] = {
     (S.OPERATION_ENABLED, Target.OPERATION_ENABLED): (CW_ENABLE_OPERATION, None),
     # from quick stop a master goes back through Switch on disabled, never straight back on
     (S.QUICK_STOP_ACTIVE, Target.OPERATION_ENABLED): (CW_DISABLE_VOLTAGE, S.SWITCH_ON_DISABLED),
+    (S.SWITCH_ON_DISABLED, Target.SWITCHED_ON): (CW_SHUTDOWN, S.READY_TO_SWITCH_ON),
+    (S.READY_TO_SWITCH_ON, Target.SWITCHED_ON): (CW_SWITCH_ON, S.SWITCHED_ON),
+    (S.SWITCHED_ON, Target.SWITCHED_ON): (CW_SWITCH_ON, None),
+    (S.OPERATION_ENABLED, Target.SWITCHED_ON): (CW_SWITCH_ON, S.SWITCHED_ON),   # disable operation
+    (S.QUICK_STOP_ACTIVE, Target.SWITCHED_ON): (CW_DISABLE_VOLTAGE, S.SWITCH_ON_DISABLED),
     (S.SWITCH_ON_DISABLED, Target.DISABLED): (CW_DISABLE_VOLTAGE, None),
     (S.READY_TO_SWITCH_ON, Target.DISABLED): (CW_DISABLE_VOLTAGE, S.SWITCH_ON_DISABLED),
     (S.SWITCHED_ON, Target.DISABLED): (CW_DISABLE_VOLTAGE, S.SWITCH_ON_DISABLED),
@@ -193,13 +199,14 @@ del S
 # a state the drive leaves by itself: the master only waits (with the same timeout)
 _TRANSIENT = {DriveState.NOT_READY_TO_SWITCH_ON: DriveState.SWITCH_ON_DISABLED}
 _FAULT_STATES = (DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT)
+_NEEDS_REMOTE = (Target.SWITCHED_ON, Target.OPERATION_ENABLED)    # the drive must obey
 
 
 class Sequencer:
     """The master's half of the CiA 402 state machine: one `step(statusword)` per period.
 
     `step` returns the controlword to send in this period's RPDO. The target is set by
-    `enable()`, `disable()`, `quick_stop()`; `reset_fault()` asks for one fault reset (bit 7
+    `enable()`, `switch_on()`, `disable()`, `quick_stop()`; `reset_fault()` asks for one fault reset (bit 7
     low for a period, then high until the drive leaves Fault). Anything the drive does that
     was not asked for ends with the target DISABLED and `refusal` set to one line saying why:
     a transition not made within `timeout_periods`, an undefined statusword, the drive in local
@@ -225,6 +232,9 @@ class Sequencer:
     def enable(self) -> None:
         self._request(Target.OPERATION_ENABLED)
 
+    def switch_on(self) -> None:
+        self._request(Target.SWITCHED_ON)
+
     def disable(self) -> None:
         self._request(Target.DISABLED)
 
@@ -238,6 +248,11 @@ class Sequencer:
     def _request(self, target: Target) -> None:
         self.target = target
         self.refusal = None
+
+    @property
+    def resetting(self) -> bool:
+        """A fault reset was asked for and the drive has not left Fault yet."""
+        return self._reset_requested
 
     @property
     def enabled(self) -> bool:
@@ -268,7 +283,7 @@ class Sequencer:
             self._reset_edge_sent = True
             return self._send(CW_FAULT_RESET, DriveState.SWITCH_ON_DISABLED, "fault reset")
         self._reset_requested = self._reset_edge_sent = False
-        if self.target is Target.OPERATION_ENABLED and not statusword & SW_REMOTE:
+        if self.target in _NEEDS_REMOTE and not statusword & SW_REMOTE:
             self._refuse("drive in local control (statusword bit 9 remote = 0)")
         if (previous is DriveState.OPERATION_ENABLED and state is not previous
                 and self.target is Target.OPERATION_ENABLED):
@@ -455,3 +470,39 @@ def default_eds_path() -> str:
 def default_od(node_id: int) -> ObjectDictionary:
     """The emulated drive's object dictionary, shared read-only: copy it to change it."""
     return canopen.import_od(default_eds_path(), node_id)
+
+
+# --- What a drive's EDS must have --------------------------------------------------------------
+# the objects the master's SDO start-up reads or writes (the mapped ones: the PDO layouts)
+STARTUP_OBJECTS = (DEVICE_TYPE, IDENTITY, SUPPORTED_DRIVE_MODES, MOTOR_RATED_TORQUE, MAX_TORQUE,
+                   MODES_OF_OPERATION, CYCLE_PERIOD, SYNC_WINDOW, INTERPOLATION_PERIOD,
+                   PRODUCER_HEARTBEAT, CONSUMER_HEARTBEAT,
+                   *(index for pair in PDO_PARAMETERS.values() for index in pair))
+
+
+def check_od(od: ObjectDictionary, node_id: int) -> CstLayouts:
+    """The CST layouts of a drive's object dictionary, or ValueError naming what is wrong: an
+    object the start-up needs is missing, 0x1000 or 0x6502 (where the EDS gives a value) say
+    it is not a CiA 402 drive or has no CST, a mapped object cannot be carried."""
+    for index in STARTUP_OBJECTS:
+        if index not in od:
+            raise ValueError(f"object 0x{index:04X} ({_OBJECT_NAMES.get(index, 'PDO parameter')})"
+                             f" is not in the object dictionary")
+    device_type = getattr(od[DEVICE_TYPE], "default", None)
+    if isinstance(device_type, int) and not is_cia402(device_type):
+        raise ValueError(f"0x1000 device type 0x{device_type:08X} is not a CiA 402 drive"
+                         f" (profile {device_type & 0xFFFF}, expected {PROFILE_NUMBER})")
+    modes = getattr(od[SUPPORTED_DRIVE_MODES], "default", None)
+    if isinstance(modes, int) and not supports_cst(modes):
+        raise ValueError(f"0x6502 supported drive modes 0x{modes:08X} has no cyclic synchronous"
+                         f" torque (bit 9)")
+    return cst_layouts(od, node_id)
+
+
+_OBJECT_NAMES = {DEVICE_TYPE: "device type", IDENTITY: "identity",
+                 SUPPORTED_DRIVE_MODES: "supported drive modes",
+                 MOTOR_RATED_TORQUE: "motor rated torque", MAX_TORQUE: "max torque",
+                 MODES_OF_OPERATION: "modes of operation", CYCLE_PERIOD: "cycle period",
+                 SYNC_WINDOW: "synchronous window", INTERPOLATION_PERIOD: "interpolation period",
+                 PRODUCER_HEARTBEAT: "producer heartbeat time",
+                 CONSUMER_HEARTBEAT: "consumer heartbeat time"}
