@@ -1,5 +1,6 @@
 schema: els-gains/1
 controller: pid
+command_quantity: armature_voltage
 gains:
   Kp:
     value: 0.05578726102164943
@@ -15,7 +16,7 @@ scenario: rated-sine-1hz
 cost:
   metric: iae
   value: 8.980864794063622
-plant_params_sha256: 9954ac30301114ce
+plant_params_sha256: de1ac6771af63cad
 seed: null
 method: zn
 package_version: 0.1.0
