@@ -96,16 +96,6 @@ def emcy_text(code: int) -> str:
     return f"EMCY 0x{code:04X} ({name})"
 
 
-def interpolation_period(period_s: float) -> tuple[int, int]:
-    """0x60C2 (value, index): period = value x 10^index s, value 1..255 (ms to us)."""
-    for index in (-3, -4, -5, -6):
-        value = period_s / 10.0 ** index
-        if abs(value - round(value)) < 1e-6 and 1 <= round(value) <= 255:
-            return round(value), index
-    raise ValueError(f"period {period_s:g} s is not a whole number of ms, 100 us, 10 us or us"
-                     f" up to 255 (0x60C2)")
-
-
 class Cia402Drive(DriveAdapter):
     """The drive adapter of a CiA 402 CST drive on `bus`, configured by `config`
     (elsd.daemon.config.DriveConfig, protocol cia402: node id, object dictionary, identity,
@@ -218,7 +208,7 @@ class Cia402Drive(DriveAdapter):
         sdo.write(c.CYCLE_PERIOD, None, period_us, "communication cycle period, us")
         sdo.write(c.SYNC_WINDOW, None, round(SYNC_WINDOW_FRACTION * period_us),
                   "synchronous window, us")
-        value, index = interpolation_period(self.period_s)
+        value, index = c.interpolation_period(self.period_s)
         sdo.write(c.INTERPOLATION_PERIOD, 2, index, "interpolation time index")
         sdo.write(c.INTERPOLATION_PERIOD, 1, value, "interpolation time period")
         sdo.write(c.PRODUCER_HEARTBEAT, None, PRODUCER_HEARTBEAT_MS, "producer heartbeat, ms")
@@ -290,7 +280,7 @@ class Cia402Drive(DriveAdapter):
     def disable(self) -> None:
         was_enabled = self.enabled
         super().disable()
-        if was_enabled:
+        if was_enabled and not self.deactivating:  # (deactivating: disable voltage)
             self.sequencer.switch_on()
 
     def fault(self) -> None:

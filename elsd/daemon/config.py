@@ -6,7 +6,12 @@ subset of it, and whatever it leaves out takes the default below. Refused, with
 values out of range, a gain or parameter file that does not load, or a gain file for another
 controller. Nothing is started before the whole configuration has loaded.
 
-Relative paths: input files (`controller.gain_file`, `plant_params`) are relative to the
+The loading drive (`drive`): the DBC drive by default; a CiA 402 drive's EDS is read and
+checked here (the objects the start-up needs, 0x1000 CiA 402, 0x6502 CST, the PDO layouts), so a
+bad EDS is refused before the bus opens, and the gain file must be tuned for the drive's
+command quantity (motor torque for CiA 402, armature voltage for the DBC drive).
+
+Relative paths: input files (`controller.gain_file`, `plant_params`, `drive.eds`) are relative to the
 configuration file's folder, so a configuration and its gain file travel together; output paths
 (`output_dir`, `control_socket`) are relative to the working directory.
 """
@@ -16,14 +21,16 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+import canopen
 
 from elsd.bus import interface_problem
 from elsd.control import COMPENSATIONS, CONTROLLERS, OBSERVERS, ControlOptions
 from elsd.gains import GainFile, OBSERVER_BANDWIDTH_MAX_PERIODS, OBSERVER_BANDWIDTH_MIN_HZ, default_gain_path, load_gain_file
+from elsd.protocol import cia402
 from elsd.schema import (
     ConfigError, Field, between, checked_fields, input_path, one_of, read_mapping, refusal,
 )
-from plant_emulator.params import TORQUE_MARGIN, PlantParams, load_params
+from plant_emulator.params import DRIVE_COMMANDS, TORQUE_MARGIN, PlantParams, load_params
 
 SCHEMA = "elsd-config/1"
 DEFAULT_PATH = Path(resources.files("elsd").joinpath("data", "elsd.yaml"))
@@ -68,7 +75,32 @@ class RealtimeConfig:
 @dataclass(frozen=True)
 class LimitsConfig:
     torque_max_nm: float        # |T| above this faults: T_rated x torque_margin
-    command_max_v: float        # |U_d| above this faults, and the controller saturates here: U_d_max
+    command_max_v: float        # |command| above this faults, and the controller saturates here:
+                                # U_d_max (V) for the DBC drive; T_m_max (N*m) for a CiA 402
+                                # drive, which the daemon replaces with the drive's 0x6072 limit
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """The loading drive. protocol: dbc (elsd/data/els.dbc) or cia402 (a CANopen CiA 402 drive
+    in cyclic synchronous torque mode); the rest is cia402's (docs/protocol.md section 9).
+    identity: (vendor id, product code) checked against 0x1018, None (or either None): not
+    checked. od, layouts: the EDS read and checked at load."""
+    protocol: str
+    node_id: int = 5
+    eds_path: Path | None = None
+    identity: tuple[int | None, int | None] | None = None
+    heartbeat_timeout_s: float = 0.5
+    tpdo_timeout_periods: int = 3
+    transition_timeout_s: float = 0.1
+    sdo_timeout_s: float = 0.5
+    od: object = None
+    layouts: cia402.CstLayouts | None = None
+
+    @property
+    def command(self) -> str:
+        """The command quantity this drive takes (plant_emulator.params.COMMAND_QUANTITIES)."""
+        return DRIVE_COMMANDS[self.protocol]
 
 
 @dataclass(frozen=True)
@@ -108,6 +140,7 @@ class DaemonConfig:
     output_dir: Path
     control_socket: Path | None  # None: <run dir>/elsd.sock
     can_log: bool
+    drive: DriveConfig = DriveConfig("dbc")
 
 
 def control_options(config: DaemonConfig, gain_file: GainFile) -> ControlOptions:
@@ -158,7 +191,20 @@ _FIELDS: tuple[Field, ...] = (
     Field("output_dir", "str", None, "runs"),
     Field("control_socket", "str?"),
     Field("can_log", "bool", None, True),
+    Field("drive.protocol", "str", one_of(*DRIVE_COMMANDS), "dbc"),
+    Field("drive.node_id", "int", lambda v: None if 2 <= v <= 127 else
+          f"must be a CANopen node id 2..127 (1 is the daemon's own), got {v}", 5),
+    Field("drive.eds", "str?"),
+    Field("drive.identity.vendor_id", "int?", between(0, 0xFFFF_FFFF)),
+    Field("drive.identity.product_code", "int?", between(0, 0xFFFF_FFFF)),
+    Field("drive.heartbeat_timeout_s", "float", between(0.15, 10.0, " s"), 0.5),
+    Field("drive.tpdo_timeout_periods", "int", between(1, 1000), 3),
+    Field("drive.transition_timeout_s", "float", between(1e-3, 10.0, " s"), 0.1),
+    Field("drive.sdo_timeout_s", "float", between(0.01, 10.0, " s"), 0.5),
 )
+# the cia402 drive's fields: refused with protocol dbc (they would be silently ignored)
+_CIA402_FIELDS = tuple(f.path for f in _FIELDS
+                       if f.path.startswith("drive.") and f.path != "drive.protocol")
 
 
 def load_config(path: str | Path | None = None) -> DaemonConfig:
@@ -171,9 +217,15 @@ def load_config(path: str | Path | None = None) -> DaemonConfig:
 
 def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
     """Validate a parsed document and load the files it names; `base` anchors relative input paths."""
-    v = _values(doc, where)
+    v, given = _values(doc, where)
 
     fail = refusal(where)
+    drive = v["drive.protocol"]
+    if drive == "dbc":
+        for path in _CIA402_FIELDS:
+            if path in given:
+                fail(path, "is a CiA 402 drive's setting; set drive.protocol: cia402 or leave it out")
+    command = DRIVE_COMMANDS[drive]
 
     period = v["period_s"]
     if not v["realtime.spin_s"] < period:
@@ -186,12 +238,12 @@ def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
                                     f"{v['bus.interface']} {v['bus.channel']}: real drives run in real time")
     controller = v["controller.type"]
     # the shipped gain file of the controller's spec unless controller.gain_file names another
-    gain_path = (default_gain_path(CONTROLLERS[controller].default_gain_file) if v["controller.gain_file"] is None
-                 else input_path(base, v["controller.gain_file"]))
+    gain_path = (default_gain_path(CONTROLLERS[controller].default_gain_file, command=command)
+                 if v["controller.gain_file"] is None else input_path(base, v["controller.gain_file"]))
     try:
-        gain_file = load_gain_file(gain_path, expect_controller=controller)
+        gain_file = load_gain_file(gain_path, expect_controller=controller, expect_command=command)
     except ConfigError as exc:
-        fail("controller.gain_file", str(exc))
+        fail("controller.gain_file", f"{exc} (drive.protocol: {drive})")
     bandwidth = v["controller.observer_bandwidth_hz"]
     if bandwidth is not None and not (OBSERVER_BANDWIDTH_MIN_HZ <= bandwidth
                                       <= OBSERVER_BANDWIDTH_MAX_PERIODS / period):
@@ -213,6 +265,8 @@ def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
     socket_path = None if v["control_socket"] is None else Path(v["control_socket"])
     if socket_path is not None and len(str(socket_path.absolute())) > SOCKET_PATH_MAX:
         fail("control_socket", f"path longer than {SOCKET_PATH_MAX} bytes (the Unix socket limit)")
+    drive_config = (_cia402_drive(v, base, period, fail) if drive == "cia402"
+                    else DriveConfig("dbc"))
     return DaemonConfig(
         source=where,
         bus=BusConfig(v["bus.interface"], v["bus.channel"], v["bus.bitrate"]),
@@ -229,17 +283,49 @@ def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
         observer_bandwidth_hz=bandwidth,
         plant_params_path=params_path,
         params=params,
-        limits=LimitsConfig(params.torque_limit_nm(v["limits.torque_margin"]), params.U_d_max),
+        limits=LimitsConfig(params.torque_limit_nm(v["limits.torque_margin"]),
+                            params.command_limit(command)),
         supervisor=SupervisorConfig(v["supervisor.torque_timeout_periods"], v["supervisor.ramp_down_s"]),
         telemetry=TelemetryConfig(v["telemetry.rrd"], v["telemetry.spawn"], v["telemetry.connect"],
                                   v["telemetry.optional"]),
         output_dir=Path(v["output_dir"]),
         control_socket=socket_path,
         can_log=v["can_log"],
+        drive=drive_config,
     )
 
 
-def _values(doc: dict, where: str) -> dict[str, object]:
-    """Every schema field's value (the document's or the default), type- and range-checked."""
+def _cia402_drive(v: dict, base: Path, period_s: float, fail) -> DriveConfig:
+    """The CiA 402 drive's settings with its EDS read and checked (nothing is sent yet)."""
+    try:
+        cia402.interpolation_period(period_s)
+    except ValueError as exc:
+        fail("period_s", f"a CiA 402 drive's 0x60C2 cannot hold it: {exc}")
+    node_id = v["drive.node_id"]
+    eds = (Path(cia402.default_eds_path()) if v["drive.eds"] is None
+           else input_path(base, v["drive.eds"]))
+    if not eds.is_file():
+        fail("drive.eds", f"{eds}: no such file")
+    try:
+        od = canopen.import_od(str(eds), node_id)
+    except Exception as exc:        # canopen's EDS parser raises what its parsing hits
+        fail("drive.eds", f"{eds}: not a readable EDS/DCF: {type(exc).__name__}: {exc}")
+    try:
+        layouts = cia402.check_od(od, node_id)
+    except ValueError as exc:
+        fail("drive.eds", f"{eds}: {exc}")
+    vendor, product = v["drive.identity.vendor_id"], v["drive.identity.product_code"]
+    return DriveConfig("cia402", node_id, eds,
+                       None if vendor is None and product is None else (vendor, product),
+                       v["drive.heartbeat_timeout_s"], v["drive.tpdo_timeout_periods"],
+                       v["drive.transition_timeout_s"], v["drive.sdo_timeout_s"], od, layouts)
+
+
+def _values(doc: dict, where: str) -> tuple[dict[str, object], dict[str, object]]:
+    """Every schema field's value (the document's or the default), type- and range-checked, and
+    the fields the document gives. `drive.identity: null` is the same as leaving it out."""
+    drive = doc.get("drive")
+    if isinstance(drive, dict) and "identity" in drive and drive["identity"] is None:
+        doc = {**doc, "drive": {k: x for k, x in drive.items() if k != "identity"}}
     given = checked_fields(doc, where, _FIELDS)
-    return {f.path: given.get(f.path, f.default) for f in _FIELDS}
+    return {f.path: given.get(f.path, f.default) for f in _FIELDS}, given

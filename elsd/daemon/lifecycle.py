@@ -54,11 +54,8 @@ from __future__ import annotations
 import enum
 
 from elsd.daemon.state import DRIVE_DISABLED
-
-# The command quantities, the names plant_emulator/params.py gives the model's inputs: what an
-# adapter's write takes.
-ARMATURE_VOLTAGE = "armature_voltage"   # the DBC drive: U_d, V
-MOTOR_TORQUE = "motor_torque"           # a CiA 402 CST drive: T_m at the motor shaft, N*m
+# what an adapter's write takes: the DBC drive U_d (V), a CiA 402 CST drive T_m (N*m)
+from plant_emulator.params import ARMATURE_VOLTAGE, MOTOR_TORQUE  # noqa: F401  (the adapters')
 
 NEVER_ENABLED = 1 << 62      # enabled_cycle of an activation that has not enabled the drive
 

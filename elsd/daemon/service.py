@@ -29,6 +29,7 @@ import can
 
 from elsd.bus import open_bus
 from elsd.control import Controller, actuator_model
+from elsd.daemon.cia402_drive import Cia402Drive
 from elsd.daemon.config import SOCKET_PATH_MAX, DaemonConfig, control_options
 from elsd.daemon.control_socket import ControlServer
 from elsd.daemon.drive import DbcDrive, ElsCanDrive
@@ -126,18 +127,28 @@ class Service:
             self.log(f"recorders ready in {time.monotonic() - start:.1f} s" if not late else
                      f"recorders not ready after {RECORDER_READY_S:g} s: {', '.join(late)}; what "
                      f"they miss is counted as lost")
-        drive = DbcDrive(ElsCanDrive(self.bus, recorder=self.recorder.canlog.record
-                                     if self.recorder and self.recorder.canlog else None,
-                                     spin=c.realtime.answer_wait == "spin"))
-        drive.configure()
+        record = self.recorder.canlog.record if self.recorder and self.recorder.canlog else None
+        spin = c.realtime.answer_wait == "spin"
+        if c.drive.protocol == "cia402":
+            drive = Cia402Drive(self.bus, c.drive, c.period_s, recorder=record, spin=spin,
+                                where=f"{c.source}: drive")
+        else:
+            drive = DbcDrive(ElsCanDrive(self.bus, recorder=record, spin=spin))
+        drive.configure()       # a CiA 402 drive's SDO start-up: ConfigError on a refusal
+        # the command's limit: a CiA 402 drive's own (0x6072 x 0x6076, read at start-up)
+        command_max = drive.command_limit if c.drive.protocol == "cia402" else c.limits.command_max_v
+        if c.drive.protocol == "cia402":
+            self.log(f"CiA 402 drive node {c.drive.node_id} ({c.drive.eds_path}): configured in"
+                     f" cyclic synchronous torque, motor torque limit {command_max:g} N*m"
+                     f" (plant_params T_m_max {c.params.T_m_max:g} N*m)")
         params = c.params
-        controller = Controller(c.controller, c.gain_file.gains, params.loading_model(),
-                                c.limits.command_max_v, c.period_s,
-                                options=control_options(c, c.gain_file), actuator=actuator_model(params))
+        controller = Controller(c.controller, c.gain_file.gains,
+                                params.loading_model(drive.command_quantity), command_max,
+                                c.period_s, options=control_options(c, c.gain_file),
+                                actuator=actuator_model(params))
         controller.step(0.0, 0.0, 0.0, 0.0)      # compile / load the kernel now, not in the loop
         controller.reset()
-        limits = Limits(c.limits.torque_max_nm, c.limits.command_max_v,
-                        c.supervisor.torque_timeout_periods)
+        limits = Limits(c.limits.torque_max_nm, command_max, c.supervisor.torque_timeout_periods)
         self.loop = ControlLoop(drive, controller, limits, c.period_s, c.supervisor.ramp_down_s,
                                 c.realtime.answer_wait_fraction, c.gain_file_path, c.params.N,
                                 ring=self.recorder.ring if self.recorder else None, t0_ns=self.t0_ns,
@@ -239,11 +250,16 @@ def run(config: DaemonConfig, options: RunOptions) -> int:
     session = Session(service)
     try:
         service.open(session.handle)
-    except BusUnavailable as exc:
-        service.log(str(exc))
+    except (BusUnavailable, ConfigError) as exc:
+        # BusUnavailable: exit 1; ConfigError (a CiA 402 drive refused its start-up, nothing
+        # enabled): exit 2, the CLI prints the one line
+        if isinstance(exc, BusUnavailable):
+            service.log(str(exc))
         service.close()
         if created is not None:       # a refused run leaves no folder behind (the reason: stderr)
             shutil.rmtree(created)
+        if isinstance(exc, ConfigError):
+            raise
         return 1
     try:
         return session.serve()

@@ -85,6 +85,16 @@ def cycle_nibble(counter: int) -> int:
     return (counter - 1) & 0x0F
 
 
+def interpolation_period(period_s: float) -> tuple[int, int]:
+    """0x60C2 (value, index): period = value x 10^index s, value 1..255 (ms to us)."""
+    for index in (-3, -4, -5, -6):
+        value = period_s / 10.0 ** index
+        if abs(value - round(value)) < 1e-6 and 1 <= round(value) <= 255:
+            return round(value), index
+    raise ValueError(f"period {period_s:g} s is not a whole number of ms, 100 us, 10 us or us"
+                     f" up to 255 (0x60C2)")
+
+
 # --- Statusword -----------------------------------------------------------------------------
 class DriveState(enum.Enum):
     """The CiA 402 device states with the statusword (mask, value) that identifies each."""

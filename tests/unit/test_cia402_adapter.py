@@ -1,0 +1,359 @@
+"""The daemon's CiA 402 drive adapter (elsd/daemon/cia402_drive.py) against an in-process
+CiA 402 bench on a python-can virtual bus (tests/support/cia402_bench.py): the SDO start-up and
+each of its refusals, every lifecycle transition and refusal, the supervision faults, torque
+scaling and saturation, the SYNC counter's wrap, no SDO after NMT start."""
+from __future__ import annotations
+
+import pytest
+
+from elsd.daemon import cia402_drive as a
+from elsd.daemon.lifecycle import NEVER_ENABLED, DriveState, LifecycleRefused
+from elsd.daemon.state import (
+    DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULTED, DRIVE_NOT_READY, Command, DriveOutput,
+)
+from elsd.protocol import cia402 as c
+from elsd.schema import ConfigError
+from tests.support.cia402_bench import Harness, drive_config
+
+NODE = 5
+SDO_IDS = (0x580 + NODE, 0x600 + NODE)
+ARMING = DriveOutput(Command.ZERO, False, True)
+CONTROL = DriveOutput(Command.CONTROL, True, True)
+OFF = DriveOutput(Command.NONE, False, False)
+
+
+@pytest.fixture
+def harness():
+    made = []
+
+    def make(**kwargs) -> Harness:
+        h = Harness(**kwargs)
+        made.append(h)
+        return h
+    yield make
+    for h in made:
+        h.close()
+
+
+def configured(make, **kwargs) -> Harness:
+    h = make(**kwargs)
+    h.drive.configure()
+    return h
+
+
+def switched_on(make, **kwargs) -> Harness:
+    """Configured, activated, the drive walked to Switched on (DRIVE_DISABLED)."""
+    h = configured(make, **kwargs)
+    h.drive.activate(h.cycle + 1)
+    h.write(out=ARMING)
+    h.run_until(lambda: h.m.drive_state == DRIVE_DISABLED)
+    h.write(out=ARMING)
+    return h
+
+
+def enabled(make, **kwargs) -> Harness:
+    h = switched_on(make, **kwargs)
+    h.drive.enable(h.cycle + 1)
+    h.write(out=CONTROL)
+    h.run_until(lambda: h.m.drive_state == DRIVE_ENABLED)
+    h.write(out=CONTROL)
+    return h
+
+
+def last_rpdo(h: Harness) -> tuple[int, int]:
+    rpdo = [f for f in h.frames if f.arbitration_id == 0x200 + NODE][-1]
+    return c.cst_layouts(c.default_od(NODE), NODE).rpdo1.codec.unpack(rpdo.data)
+
+
+# --- the start-up --------------------------------------------------------------------------
+
+def test_the_start_up_writes_the_cst_set_up_and_reads_the_torque_limit(harness):
+    h = configured(harness)
+    w = h.bench.written
+    assert w[c.MODES_OF_OPERATION, 0] == c.MODE_CST
+    assert (w[c.CYCLE_PERIOD, 0], w[c.SYNC_WINDOW, 0]) == (5000, 4000)     # 5 ms, 0.8 of it
+    assert (w[c.INTERPOLATION_PERIOD, 1], w[c.INTERPOLATION_PERIOD, 2]) == (5, -3)
+    assert w[c.PRODUCER_HEARTBEAT, 0] == 100
+    assert w[c.CONSUMER_HEARTBEAT, 1] == 1 << 16 | 500
+    assert (w[0x1A00, 0], w[0x1A00, 1]) == (1, 0x60410010)
+    assert (w[0x1A01, 0], w[0x1A01, 1], w[0x1A01, 2]) == (2, 0x60770010, 0x606C0020)
+    assert (w[0x1600, 1], w[0x1600, 2], w[0x1801, 2]) == (0x60400010, 0x60710010, 20)
+    assert h.drive.command_limit == pytest.approx(30.0)     # 300 % of 10 N*m
+    assert h.drive.state is DriveState.INACTIVE
+
+
+def test_the_pdo_map_is_written_the_cia_301_way(harness):
+    h = make_recording(harness)
+    h.drive.configure()
+    tpdo2 = [(i, s, v) for i, s, v in h.bench.writes if i in (0x1801, 0x1A01)]
+    assert tpdo2 == [(0x1801, 1, 0x80000285), (0x1A01, 0, 0), (0x1A01, 1, 0x60770010),
+                     (0x1A01, 2, 0x606C0020), (0x1A01, 0, 2), (0x1801, 2, 20), (0x1801, 1, 0x285)]
+
+
+def make_recording(make) -> Harness:
+    h = make()
+    bench = h.bench
+    bench.writes = []
+    original = bench._write
+
+    def write(index, subindex, od, data):
+        original(index, subindex, od, data)
+        bench.writes.append((index, subindex, od.decode_raw(data)))
+    bench.node._write_callbacks = [write]
+    return h
+
+
+def test_every_start_up_frame_is_in_the_can_log_and_counted(harness):
+    h = configured(harness)
+    assert h.frames[0].arbitration_id == 0x000 and list(h.frames[0].data) == [0x80, NODE]
+    sent = [f for f in h.frames if f.arbitration_id == 0x600 + NODE]
+    received = [f for f in h.frames if f.arbitration_id == 0x580 + NODE]
+    counts = h.drive.frame_counts()["cia402"]["sdo_startup"]
+    assert counts == {"sent": len(sent), "received": len(received)} and len(sent) > 20
+    assert all(not f.is_rx for f in sent) and all(f.is_rx for f in received)
+    assert h.bench.sdo_requests == len(sent)
+
+
+@pytest.mark.parametrize("bench, config, message", [
+    ({"device_type": 0x00020191}, {},
+     "node 5: 0x1000: device type 0x00020191 is not a CiA 402 drive (profile 401, expected 402)"),
+    ({"supported_modes": 0x00000008}, {},
+     "node 5: 0x6502: supported drive modes 0x00000008 without cyclic synchronous torque (bit 9)"),
+    ({}, {"identity": (0x1234, None)},
+     "node 5: 0x1018 sub 1: vendor id 0x00000000, the configuration (drive.identity) expects"
+     " 0x00001234"),
+    ({}, {"identity": (None, 0x999)},
+     "node 5: 0x1018 sub 2: product code 0x00000402, the configuration (drive.identity)"
+     " expects 0x00000999"),
+], ids=["device type", "no CST", "vendor id", "product code"])
+def test_a_drive_that_is_not_the_configured_cst_drive_is_refused(harness, bench, config, message):
+    h = harness(config=drive_config(**config), **bench)
+    with pytest.raises(ConfigError) as refused:
+        h.drive.configure()
+    assert str(refused.value) == f"drive: {message}"
+    assert h.drive.state is DriveState.UNCONFIGURED
+
+
+def test_a_pdo_mapping_the_drive_aborts_is_refused_with_the_abort_code(harness):
+    h = harness()
+    h.bench.refuse[0x1A00, 1] = 0x06040041
+    with pytest.raises(ConfigError) as refused:
+        h.drive.configure()
+    assert str(refused.value) == ("drive: node 5: 0x1A00 sub 1: writing TPDO1 mapped object 1 ="
+                                  " 0x60410010: SDO aborted: Code 0x06040041, Object cannot be"
+                                  " mapped to the PDO")
+
+
+def test_a_drive_that_does_not_answer_sdo_is_a_timeout(harness):
+    h = harness(config=drive_config(sdo_timeout_s=0.05))
+    h.bench.silent = True
+    with pytest.raises(ConfigError) as refused:
+        h.drive.configure()
+    assert str(refused.value) == ("drive: node 5: 0x1000: reading device type: no SDO answer"
+                                  " within 0.05 s")
+    assert "\n" not in str(refused.value)
+
+
+# --- the lifecycle over the bus ------------------------------------------------------------
+
+def test_activate_starts_the_node_and_the_sequencer_walks_to_switched_on(harness):
+    h = configured(harness)
+    h.drive.activate(h.cycle + 1)
+    nmt = [list(f.data) for f in h.frames if f.arbitration_id == 0x000]
+    assert nmt[-1] == [0x01, NODE]
+    h.write(out=ARMING)
+    states = []
+    for _ in range(8):
+        h.period(out=ARMING)
+        states.append(h.m.drive_state)
+    assert states[0] == DRIVE_NOT_READY and states[-1] == DRIVE_DISABLED
+    assert c.drive_state(h.drive.statusword) is c.DriveState.SWITCHED_ON
+    controlwords = [cw for cw, _ in h.bench.rpdos]
+    assert controlwords[:1] == [0x00] and 0x06 in controlwords and controlwords[-1] == 0x07
+    assert all(torque == 0 for _, torque in h.bench.rpdos)
+
+
+def test_enable_is_refused_until_the_drive_is_switched_on(harness):
+    h = configured(harness)
+    h.drive.activate(h.cycle + 1)
+    h.write(out=ARMING)
+    h.sync_read()
+    assert h.m.drive_state == DRIVE_NOT_READY
+    with pytest.raises(LifecycleRefused, match="not ready"):
+        h.drive.enable(h.cycle + 1)
+
+
+def test_enable_reaches_operation_enabled_and_the_torque_follows_in_drive_units(harness):
+    h = switched_on(harness)
+    h.drive.enable(h.cycle + 1)
+    assert h.drive.enabled_cycle == NEVER_ENABLED           # until the statusword shows it
+    h.write(12.345, CONTROL)
+    assert last_rpdo(h) == (0x0F, 1234)                     # 0.01 N*m units, rounded
+    h.run_until(lambda: h.m.drive_state == DRIVE_ENABLED)
+    assert h.drive.enabled_cycle == h.cycle and h.m.drive_cycle == h.cycle
+    h.write(12.345, CONTROL)
+    h.period(12.345, CONTROL)
+    assert h.bench.drive.torque_demand_nm == pytest.approx(12.34)
+    assert h.drive.max_rounding_nm == pytest.approx(0.005, abs=1e-9)
+
+
+def test_a_torque_beyond_0x6072_is_sent_at_the_limit_and_counted(harness):
+    h = enabled(harness)
+    h.period(45.0, CONTROL)
+    h.period(-45.0, CONTROL)
+    assert last_rpdo(h) == (0x0F, -3000)
+    assert h.drive.frame_counts()["cia402"]["torque"]["saturations"] == 2
+    h.period(45.0, CONTROL)
+    assert h.bench.drive.torque_demand_nm == pytest.approx(-30.0)
+
+
+def test_disable_goes_back_to_switched_on_with_zero_torque(harness):
+    h = enabled(harness)
+    h.sync_read()
+    h.write(10.0, ARMING)                                   # the output no longer enables
+    assert h.drive.state is DriveState.ACTIVE and last_rpdo(h) == (0x07, 0)
+    h.run_until(lambda: h.m.drive_state == DRIVE_DISABLED)
+    h.write(out=ARMING)
+    assert c.drive_state(h.drive.statusword) is c.DriveState.SWITCHED_ON
+    assert h.m.drive_faults == 0
+
+
+def test_fault_is_a_quick_stop(harness):
+    h = enabled(harness)
+    h.sync_read()
+    h.drive.fault()
+    h.write(10.0, CONTROL)
+    assert h.drive.state is DriveState.FAULTED and last_rpdo(h) == (0x02, 0)
+    h.run_until(lambda: c.drive_state(h.drive.statusword) in (c.DriveState.QUICK_STOP_ACTIVE,
+                                                              c.DriveState.SWITCH_ON_DISABLED))
+    h.write()
+    assert h.bench.drive.torque_demand_nm == 0.0
+
+
+def test_a_fault_reset_is_a_rising_edge_of_bit_7_and_brings_the_drive_back(harness):
+    h = enabled(harness)
+    h.bench.emcy(c.EMCY_SPEED)
+    h.run_until(lambda: h.m.drive_state == DRIVE_FAULTED)
+    h.drive.fault()
+    h.write(out=CONTROL)
+    h.run_until(lambda: c.drive_state(h.drive.statusword) is c.DriveState.FAULT)
+    h.write()
+    sent = len(h.bench.rpdos)
+    h.drive.reset()
+    assert h.drive.state is DriveState.ACTIVE
+    h.write(out=ARMING)
+    h.run_until(lambda: h.m.drive_state == DRIVE_DISABLED)
+    h.write(out=ARMING)
+    words = [cw for cw, _ in h.bench.rpdos[sent - 1:]]
+    edge = words.index(0x80)
+    assert edge > 0 and not words[edge - 1] & 0x80          # low, then high: a rising edge
+    assert h.m.drive_faults == 0 and h.bench.drive.error_code == 0
+
+
+def test_deactivate_disables_the_voltage_then_the_node_leaves_operational(harness):
+    h = enabled(harness)
+    h.sync_read()
+    h.write(5.0, OFF)                                       # Command.NONE: the exchange ends
+    assert h.drive.deactivating and last_rpdo(h) == (0x00, 0)
+    h.sync_read()                                           # its SYNC, then NMT pre-operational
+    assert h.drive.state is DriveState.INACTIVE
+    sent = [f for f in h.frames if not f.is_rx]
+    assert [f.arbitration_id for f in sent[-2:]] == [c.SYNC_COB_ID, 0x000]
+    assert list(sent[-1].data) == [0x80, NODE]
+
+
+# --- supervision ---------------------------------------------------------------------------
+
+def faulted(h: Harness, periods: int = 100) -> str:
+    h.run_until(lambda: h.m.drive_state == DRIVE_FAULTED, periods, command=1.0)
+    return h.drive.fault_names(h.m.drive_faults)
+
+
+def test_an_emcy_faults_with_its_code(harness):
+    h = enabled(harness)
+    h.bench.emcy(c.EMCY_SPEED)
+    names = faulted(h)
+    assert h.m.drive_faults & 0xFFFF == 0x8400 and h.m.drive_faults & a.FAULT_EMCY
+    assert names.startswith("EMCY 0x8400 (speed controller (overspeed))")
+    assert h.drive.frame_counts()["cia402"]["emcy_codes"] == ["0x8400"]
+
+
+def test_the_drive_heartbeat_lost_faults(harness):
+    h = enabled(harness)
+    h.bench.node.nmt.stop_heartbeat()
+    assert "drive heartbeat lost (none for 0.3 s)" in faulted(h, 200)
+    assert h.m.drive_faults & a.FAULT_HEARTBEAT_LOST
+
+
+def test_an_nmt_state_change_faults(harness):
+    h = enabled(harness)
+    h.run_until(lambda: h.drive.nmt_state == a.NMT_OPERATIONAL, 200)
+    h.write(1.0, CONTROL)
+    h.bench.heartbeat(0x7F)
+    assert "drive left NMT operational for pre-operational" in faulted(h)
+
+
+def test_a_missing_tpdo_faults(harness):
+    h = enabled(harness)
+    h.bench.pdos = False
+    assert "TPDO1 missing for more than 3 periods" in faulted(h, 10)
+
+
+def test_a_statusword_leaving_operation_enabled_faults(harness):
+    h = enabled(harness)
+    with h.bench.lock:          # and stays there: enable operation refused outside CST
+        h.bench.drive.state, h.bench.drive.mode = c.DriveState.SWITCHED_ON, 0
+    names = faulted(h, 10)
+    assert "statusword 0x" in names and "left Operation enabled" in names
+    assert h.m.drive_faults & a.FAULT_LEFT_OPERATION
+
+
+def test_a_refused_transition_faults_with_the_sequencer_s_line(harness):
+    h = switched_on(harness)
+    h.bench.drive.mode = 0          # the drive refuses enable operation outside CST
+    h.drive.enable(h.cycle + 1)
+    h.write(1.0, CONTROL)
+    names = faulted(h, 40)
+    assert ("CiA 402 sequencer: controlword 0x000F refused: drive still in SWITCHED_ON after 20"
+            " periods, expected OPERATION_ENABLED") in names
+    assert h.drive.enabled_cycle == h.cycle           # the loop sees the enable answered: faulted
+
+
+# --- the SYNC and the per-period path ------------------------------------------------------
+
+def test_the_sync_counter_wraps_at_240_and_the_dbc_answers_follow_it(harness):
+    h = configured(harness, first_cycle=228)
+    h.drive.activate(h.cycle + 1)
+    h.write(out=ARMING)
+    answered = []
+    for _ in range(24):
+        h.period(out=ARMING)
+        answered.append(h.m.answered(h.cycle - 1))
+    assert h.bench.sync_counters == [c.sync_counter(k) for k in range(229, 253)]
+    assert h.bench.sync_counters[10:12] == [240, 1]
+    assert answered[-12:] == [True] * 12                  # across the wrap
+
+
+def test_no_sdo_between_nmt_start_and_the_end(harness):
+    h = enabled(harness)
+    for _ in range(30):
+        h.period(3.0, CONTROL)
+    h.sync_read()
+    h.write(out=OFF)
+    h.sync_read()
+    start = max(i for i, f in enumerate(h.frames)
+                if f.arbitration_id == 0 and list(f.data) == [0x01, NODE])
+    assert [f for f in h.frames[start:] if f.arbitration_id in SDO_IDS] == []
+    assert h.bench.sdo_requests_after_start == 0
+    assert h.drive.frame_counts()["cia402"]["sdo_after_nmt_start"] == {"sent": 0, "received": 0}
+
+
+def test_tpdo2_gives_the_motor_speed_every_20th_sync(harness):
+    h = enabled(harness)
+    h.bench.speed_inc_s = 65536 * 10          # 10 turns/s
+    h.run_until(lambda: h.m.omega_m_rad_s != 0.0, 25)
+    assert h.m.omega_m_rad_s == pytest.approx(20 * 3.141592653589793)
+
+
+def test_the_command_quantity_is_motor_torque():
+    assert a.Cia402Drive.command_quantity == "motor_torque"
