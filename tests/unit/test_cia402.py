@@ -356,3 +356,69 @@ def test_a_max_torque_beyond_int16_clamps_to_the_int16_range():
 def test_torque_scale_refuses_bad_drive_values(rated, limit, message):
     with pytest.raises(ValueError, match=re.escape(message)):
         TorqueScale(rated, limit)
+
+
+# --- Switched on: the target of the daemon's ACTIVE (power stage on, no torque) -------------
+
+def test_switch_on_walks_to_switched_on_and_holds_it():
+    seq = Sequencer(3)
+    seq.switch_on()
+    assert seq.step(sw(DriveState.SWITCH_ON_DISABLED)) == 0x06
+    assert seq.step(sw(DriveState.READY_TO_SWITCH_ON)) == 0x07
+    assert [seq.step(sw(DriveState.SWITCHED_ON)) for _ in range(5)] == [0x07] * 5
+    assert seq.refusal is None and not seq.enabled
+
+
+def test_switch_on_from_operation_enabled_is_disable_operation():
+    seq = Sequencer(3)
+    seq.enable()
+    seq.step(sw(DriveState.OPERATION_ENABLED))
+    seq.switch_on()
+    assert seq.step(sw(DriveState.OPERATION_ENABLED)) == 0x07
+    assert seq.step(sw(DriveState.SWITCHED_ON)) == 0x07 and seq.refusal is None
+
+
+def test_switch_on_from_quick_stop_goes_through_switch_on_disabled():
+    seq = Sequencer(3)
+    seq.switch_on()
+    assert seq.step(sw(DriveState.QUICK_STOP_ACTIVE)) == 0x00
+    assert seq.step(sw(DriveState.SWITCH_ON_DISABLED)) == 0x06
+
+
+@pytest.mark.parametrize("state", [DriveState.SWITCH_ON_DISABLED, DriveState.READY_TO_SWITCH_ON,
+                                   DriveState.OPERATION_ENABLED])
+def test_every_switch_on_transition_has_its_timeout(state):
+    seq = Sequencer(2)
+    seq.switch_on()
+    for _ in range(3):
+        seq.step(sw(state))
+    goal = c._STEP[state, Target.SWITCHED_ON][1]
+    assert seq.refusal.endswith(f"still in {state.name} after 2 periods, expected {goal.name}")
+    assert seq.target is Target.DISABLED and seq.step(sw(state)) == 0x00
+
+
+def test_switch_on_refuses_a_drive_in_local_control():
+    seq = Sequencer(3)
+    seq.switch_on()
+    assert seq.step(DriveState.SWITCH_ON_DISABLED.pattern) == 0x00
+    assert seq.refusal == "drive in local control (statusword bit 9 remote = 0)"
+
+
+def test_resetting_lasts_until_the_drive_leaves_fault():
+    seq = Sequencer(5)
+    seq.step(sw(DriveState.FAULT))
+    assert not seq.resetting
+    seq.reset_fault()
+    seq.step(sw(DriveState.FAULT))
+    assert seq.resetting
+    seq.step(sw(DriveState.SWITCH_ON_DISABLED))
+    assert not seq.resetting
+
+
+def test_the_interpolation_period_is_the_control_period_in_its_smallest_unit():
+    assert c.interpolation_period(1e-3) == (1, -3)
+    assert c.interpolation_period(5e-3) == (5, -3)
+    assert c.interpolation_period(2e-4) == (2, -4)
+    assert c.interpolation_period(2.5e-4) == (25, -5)
+    with pytest.raises(ValueError, match="0x60C2"):
+        c.interpolation_period(0.3)

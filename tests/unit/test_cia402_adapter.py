@@ -357,3 +357,73 @@ def test_tpdo2_gives_the_motor_speed_every_20th_sync(harness):
 
 def test_the_command_quantity_is_motor_torque():
     assert a.Cia402Drive.command_quantity == "motor_torque"
+
+
+# --- in the control loop -------------------------------------------------------------------
+
+def cia402_loop(h: Harness, samples: int):
+    """A ControlLoop (stsmc, torque model, the drive's own limit) on the harness's drive, with
+    a start request for `samples` flat samples queued."""
+    from elsd.control import Controller
+    from elsd.daemon.loop import ControlLoop, Profile, Request, RunRecord
+    from elsd.daemon.state import Limits
+    from elsd.gains import load_gain_file
+    from elsd.rt import LoopStats
+    from plant_emulator.params import load_params
+    from tests.support.cia402_bench import torque_gain_file
+    import tempfile
+    from pathlib import Path
+    params = load_params()
+    h.drive.configure()
+    limit = h.drive.command_limit
+    gains = load_gain_file(torque_gain_file(Path(tempfile.mkdtemp()) / "g.yaml")).gains
+    ctrl = Controller("stsmc", gains, params.loading_model(h.drive.command_quantity), limit,
+                      h.period_s)
+    loop = ControlLoop(h.drive, ctrl, Limits(150.0, limit, 3), h.period_s, 0.01, 0.5, "g.yaml",
+                       params.N)
+    zeros = [0.0] * samples
+    run = RunRecord(Profile("flat", zeros, zeros, zeros, zeros, zeros),
+                    LoopStats(h.period_s), LoopStats(h.period_s), [])
+    loop.commands.append(Request("start", run))
+    return loop, run
+
+
+def step_loop(h: Harness, loop, periods: int, until=None) -> None:
+    import time
+    for _ in range(periods):
+        time.sleep(h.period_s)
+        loop.step(h.cycle, time.monotonic_ns())
+        h.cycle += 1
+        if until is not None and until():
+            return
+
+
+def test_a_run_in_the_loop_enables_the_drive_plays_and_switches_it_off(harness):
+    from elsd.daemon.state import State
+    h = harness(torque_nm=0.0)
+    loop, run = cia402_loop(h, 40)
+    step_loop(h, loop, 200, until=lambda: run.outcome and not h.drive.cyclic)
+    assert [t.target for t in loop.transitions] == [State.ARMED, State.RUNNING, State.STOPPING,
+                                                    State.IDLE]
+    assert run.outcome == "completed" and run.samples == 40 and loop.fault is None
+    assert h.drive.state is DriveState.INACTIVE
+    step_loop(h, loop, 3)                                     # (the bench takes the NMT frame)
+    controlwords = [cw for cw, _ in h.bench.rpdos]
+    assert 0x0F in controlwords and controlwords[-1] == 0x00
+    assert not h.bench.started                                # NMT pre-operational again
+    assert h.bench.sdo_requests_after_start == 0
+
+
+def test_an_emcy_while_running_faults_the_loop_with_its_code_and_quick_stops(harness):
+    from elsd.daemon.state import Fault, State
+    from elsd.daemon.summary import describe
+    h = harness(torque_nm=0.0)
+    loop, run = cia402_loop(h, 400)
+    step_loop(h, loop, 200, until=lambda: loop.state is State.RUNNING)
+    h.bench.emcy(c.EMCY_SPEED)
+    step_loop(h, loop, 50, until=lambda: loop.state is State.FAULT)
+    assert loop.fault is Fault.DRIVE_FAULT
+    assert "drive_faults = EMCY 0x8400 (speed controller (overspeed))" in describe(
+        loop.transitions[-1], loop)
+    step_loop(h, loop, 5)
+    assert all(torque == 0 for cw, torque in h.bench.rpdos[-5:])

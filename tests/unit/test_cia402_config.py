@@ -1,0 +1,169 @@
+"""The daemon's `drive` section (elsd/daemon/config.py) and what `elsd run` does with a CiA 402
+drive before its loop starts: the EDS checked at load (one line, exit 2, nothing on the bus),
+the gain file's command quantity, the start-up refusal as exit 2, the drive's torque limit as
+the controller's."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import can
+import pytest
+import yaml
+
+from elsd import cli
+from elsd.daemon.config import load_config
+from elsd.protocol import cia402 as c
+from elsd.schema import ConfigError
+from tests.support.cia402_bench import FakeCia402Bench, torque_gain_file, virtual_channel
+
+
+def write(tmp_path: Path, doc: dict) -> Path:
+    path = tmp_path / "elsd.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def cia402_doc(tmp_path: Path, **drive) -> dict:
+    gains = torque_gain_file(tmp_path / "stsmc_torque.yaml")
+    return {"controller": {"gain_file": str(gains)}, "drive": {"protocol": "cia402", **drive}}
+
+
+def eds_without(tmp_path: Path, index: int) -> Path:
+    """The shipped EDS with one object taken out (its sections and its list entry)."""
+    text = Path(c.default_eds_path()).read_text()
+    name = f"{index:04X}"
+    kept, skip = [], False
+    for line in text.splitlines():
+        if line.startswith("["):
+            skip = line[1:].split("]")[0].split("sub")[0].upper() == name
+        if not skip and not re.fullmatch(rf"\d+=0x{name}", line.strip()):
+            kept.append(line)
+    path = tmp_path / f"without_{name}.eds"
+    path.write_text("\n".join(kept) + "\n")
+    return path
+
+
+def test_the_default_drive_is_the_dbc_drive():
+    config = load_config()
+    assert config.drive.protocol == "dbc" and config.drive.command == "armature_voltage"
+
+
+def test_a_cia402_drive_loads_its_eds_and_layouts(tmp_path):
+    doc = cia402_doc(tmp_path, node_id=7, identity={"vendor_id": 0x9A, "product_code": 0x402},
+                     heartbeat_timeout_s=0.25, tpdo_timeout_periods=5)
+    config = load_config(write(tmp_path, doc))
+    d = config.drive
+    assert (d.protocol, d.node_id, d.identity, d.command) == ("cia402", 7, (0x9A, 0x402),
+                                                              "motor_torque")
+    assert (d.heartbeat_timeout_s, d.tpdo_timeout_periods) == (0.25, 5)
+    assert d.layouts.tpdo1.cob_id == 0x187 and d.layouts.tpdo2.transmission_type == 20
+    assert str(d.eds_path) == c.default_eds_path()
+    # the controller's limit until the drive says its own: plant_params' T_m_max
+    assert config.limits.command_max_v == config.params.T_m_max
+
+
+def test_identity_null_is_no_identity_check(tmp_path):
+    config = load_config(write(tmp_path, cia402_doc(tmp_path, identity=None)))
+    assert config.drive.identity is None
+
+
+@pytest.mark.parametrize("drive, message", [
+    ({"protocol": "canopen"}, "field drive.protocol: must be one of dbc, cia402, got 'canopen'"),
+    ({"protocol": "cia402", "node_id": 1},
+     "field drive.node_id: must be a CANopen node id 2..127 (1 is the daemon's own), got 1"),
+    ({"protocol": "cia402", "node_id": 128}, "must be a CANopen node id 2..127"),
+    ({"protocol": "cia402", "heartbeat_timeout_s": 0.1},
+     "field drive.heartbeat_timeout_s: must be in [0.15, 10] s, got 0.1"),
+    ({"protocol": "cia402", "sdo_timout_s": 0.1}, "unknown key 'drive.sdo_timout_s'"),
+    ({"protocol": "cia402", "identity": {"vendor": 1}}, "unknown key 'drive.identity.vendor'"),
+    ({"protocol": "cia402", "eds": "nowhere.eds"}, "field drive.eds: "),
+    ({"protocol": "dbc", "node_id": 5},
+     "field drive.node_id: is a CiA 402 drive's setting; set drive.protocol: cia402"),
+])
+def test_a_bad_drive_section_is_one_line(tmp_path, drive, message):
+    doc = cia402_doc(tmp_path) | {"drive": drive}
+    if drive["protocol"] == "dbc":
+        doc.pop("controller")
+    with pytest.raises(ConfigError) as refused:
+        load_config(write(tmp_path, doc))
+    assert message in str(refused.value) and "\n" not in str(refused.value)
+
+
+@pytest.mark.parametrize("index, name", [(c.INTERPOLATION_PERIOD, "interpolation period"),
+                                         (c.MAX_TORQUE, "max torque"),
+                                         (0x1A01, "PDO parameter")])
+def test_an_eds_missing_an_object_is_refused_at_load(tmp_path, index, name):
+    eds = eds_without(tmp_path, index)
+    with pytest.raises(ConfigError) as refused:
+        load_config(write(tmp_path, cia402_doc(tmp_path, eds=str(eds))))
+    assert str(refused.value).endswith(f"field drive.eds: {eds}: object 0x{index:04X} ({name})"
+                                       f" is not in the object dictionary")
+
+
+def test_an_eds_whose_mapped_object_is_missing_is_refused(tmp_path):
+    eds = eds_without(tmp_path, c.VELOCITY_ACTUAL)
+    with pytest.raises(ConfigError, match=r"TPDO2: object 0x606C is not in the object dictionary"):
+        load_config(write(tmp_path, cia402_doc(tmp_path, eds=str(eds))))
+
+
+def test_an_eds_of_another_profile_is_refused(tmp_path):
+    eds = tmp_path / "io.eds"
+    eds.write_text(Path(c.default_eds_path()).read_text().replace(
+        "DefaultValue=0x00020192", "DefaultValue=0x00000191"))
+    with pytest.raises(ConfigError, match=r"0x1000 device type 0x00000191 is not a CiA 402 drive"):
+        load_config(write(tmp_path, cia402_doc(tmp_path, eds=str(eds))))
+
+
+def test_a_gain_file_for_the_other_drive_is_refused(tmp_path):
+    # the shipped (voltage) gain file with a CiA 402 drive, a torque file with the DBC drive
+    with pytest.raises(ConfigError, match=r"field controller.gain_file: .*gains tuned for"
+                                          r" armature_voltage .* the drive takes motor_torque"):
+        load_config(write(tmp_path, {"controller": {"gain_file": str(
+            Path(load_config().gain_file_path))}, "drive": {"protocol": "cia402"}}))
+    gains = torque_gain_file(tmp_path / "t.yaml")
+    with pytest.raises(ConfigError, match=r"gains tuned for motor_torque \(a CiA 402 CST drive\),"
+                                          r" the drive takes armature_voltage"):
+        load_config(write(tmp_path, {"controller": {"gain_file": str(gains)}}))
+
+
+def run_args(config: Path, out: Path) -> list[str]:
+    return ["run", "--config", str(config), "--out", str(out), "--duration", "0.1"]
+
+
+def quiet_doc(tmp_path: Path, channel: str, **drive) -> dict:
+    """No recorder process, no telemetry: `elsd run` in this process up to its loop."""
+    return cia402_doc(tmp_path, **drive) | {
+        "bus": {"interface": "virtual", "channel": channel}, "can_log": False,
+        "telemetry": {"rrd": False}, "period_s": 0.005, "realtime": {"priority": None,
+                                                                     "lock_memory": False}}
+
+
+def test_elsd_run_with_a_bad_eds_exits_2_before_any_frame(tmp_path, capsys):
+    channel = virtual_channel()
+    listener = can.Bus(interface="virtual", channel=channel)
+    try:
+        eds = eds_without(tmp_path, c.SUPPORTED_DRIVE_MODES)
+        config = write(tmp_path, quiet_doc(tmp_path, channel, eds=str(eds)))
+        assert cli.main(run_args(config, tmp_path / "run")) == 2
+        assert listener.recv(0.2) is None
+    finally:
+        listener.shutdown()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "object 0x6502 (supported drive modes)" in err[0]
+    assert not (tmp_path / "run").exists()
+
+
+def test_elsd_run_with_a_drive_that_refuses_its_start_up_exits_2(tmp_path, capsys):
+    channel = virtual_channel()
+    bench = FakeCia402Bench(channel, supported_modes=0x8)
+    try:
+        config = write(tmp_path, quiet_doc(tmp_path, channel))
+        assert cli.main(run_args(config, tmp_path / "run")) == 2
+        assert bench.sdo_requests > 0 and not bench.started      # never NMT-started
+    finally:
+        bench.close()
+    err = capsys.readouterr().err
+    assert "drive: node 5: 0x6502: supported drive modes 0x00000008 without cyclic synchronous" \
+        " torque (bit 9)" in err
+    assert not (tmp_path / "run").exists()
