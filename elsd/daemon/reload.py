@@ -35,12 +35,15 @@ class PreparedGains:
 
 
 def prepare(path: Path, controller: str, loading_model, u_max: float, dt: float,
-            options_for=None, actuator=None) -> PreparedGains:
+            options_for=None, actuator=None, command: str | None = None,
+            drive_lag_s: float = 0.0) -> PreparedGains:
     """Load and check a gain file for `controller`; ConfigError says why it cannot be used.
 
     options_for(gain_file) -> ControlOptions: the switches to run it with (default: the file's,
-    the daemon's configuration may override them); actuator: `actuator_model(params)`."""
-    gain_file = load_gain_file(path)
+    the daemon's configuration may override them); actuator: `actuator_model(params)`;
+    command: the drive's command quantity (a file tuned for the other is refused);
+    loading_model, u_max, drive_lag_s: the drive's (elsd.control.drive_model)."""
+    gain_file = load_gain_file(path, expect_command=command)
     if gain_file.controller != controller:
         raise ConfigError(f"{path}: field 'controller' is '{gain_file.controller}', but the daemon "
                           f"runs '{controller}'; a reload cannot change the controller type "
@@ -48,7 +51,7 @@ def prepare(path: Path, controller: str, loading_model, u_max: float, dt: float,
     options = gain_file.options if options_for is None else options_for(gain_file)
     try:
         coef = coefficients(controller, gain_file.gains, loading_model, u_max, dt,
-                            options=options, actuator=actuator)
+                            options=options, actuator=actuator, drive_lag_s=drive_lag_s)
     except ValueError as exc:
         raise ConfigError(f"{path}: {exc}") from None
     return PreparedGains(Path(path), gain_file, coef)

@@ -28,7 +28,7 @@ from pathlib import Path
 import can
 
 from elsd.bus import open_bus
-from elsd.control import Controller, actuator_model
+from elsd.control import Controller, actuator_model, drive_model
 from elsd.daemon.cia402_drive import Cia402Drive
 from elsd.daemon.config import SOCKET_PATH_MAX, DaemonConfig, control_options
 from elsd.daemon.control_socket import ControlServer
@@ -141,11 +141,10 @@ class Service:
             self.log(f"CiA 402 drive node {c.drive.node_id} ({c.drive.eds_path}): configured in"
                      f" cyclic synchronous torque, motor torque limit {command_max:g} N*m"
                      f" (plant_params T_m_max {c.params.T_m_max:g} N*m)")
-        params = c.params
-        controller = Controller(c.controller, c.gain_file.gains,
-                                params.loading_model(drive.command_quantity), command_max,
+        model = drive_model(c.params, drive.command_quantity)
+        controller = Controller(c.controller, c.gain_file.gains, model.loading_model, command_max,
                                 c.period_s, options=control_options(c, c.gain_file),
-                                actuator=actuator_model(params))
+                                actuator=actuator_model(c.params), drive_lag_s=model.drive_lag_s)
         controller.step(0.0, 0.0, 0.0, 0.0)      # compile / load the kernel now, not in the loop
         controller.reset()
         limits = Limits(c.limits.torque_max_nm, command_max, c.supervisor.torque_timeout_periods)

@@ -17,7 +17,7 @@ import sys
 import threading
 import time
 
-from elsd.control import actuator_model
+from elsd.control import actuator_model, drive_model
 from elsd.daemon import reload as gain_reload
 from elsd.daemon.config import DaemonConfig, control_options
 from elsd.daemon.loop import Profile, Request, RunRecord
@@ -216,10 +216,14 @@ class Session:
         c = self.config
         old = self.loop.gain_file_path
         try:
-            prepared = gain_reload.prepare(c.gain_file_path, c.controller, c.params.loading_model(),
-                                           c.limits.command_max_v, c.period_s,
+            # the drive's model and the loop's command limit (a CiA 402 drive's own 0x6072)
+            command = self.loop.drive.command_quantity
+            model = drive_model(c.params, command)
+            prepared = gain_reload.prepare(c.gain_file_path, c.controller, model.loading_model,
+                                           self.loop.limits.command_max_v, c.period_s,
                                            lambda gain_file: control_options(c, gain_file),
-                                           actuator_model(c.params))
+                                           actuator_model(c.params), command=command,
+                                           drive_lag_s=model.drive_lag_s)
         except ConfigError as exc:
             self.log(f"reload refused, keeping the gains of {old}: {exc}")
             return {"ok": False, "error": str(exc), "gain_file": str(old)}
