@@ -2,9 +2,13 @@
 
     python tests/bench/bench_daemon.py                    # 60 s at 1 kHz, then 10 s at 5 kHz
     python tests/bench/bench_daemon.py --only 1khz --seconds 20
+    python tests/bench/bench_daemon.py --drive cia402     # one drive protocol (default: both)
 
 Each case is one `elsd run --autostart` of rated-sine-1hz against `plant-emulator` (real time)
-through the hub, as `elsd demo` runs them; the figures come from the run's summary.json.
+through the hub, as `elsd demo` runs them, once per drive protocol (`--drive dbc cia402`, the
+default: the DBC drive and a CiA 402 CST drive, the emulator's and the daemon's `drive.protocol`;
+the two alternate case by case); the figures come from the run's summary.json. With both, the
+last line compares their compute medians (target of issue 12: the CiA 402 path's <= the DBC's).
 Targets (from the daemon's brief): 1 kHz: 0 deadline misses, wake-up jitter p99.9 <= 20 us and
 max <= 200 us, compute p99 <= 100 us; 5 kHz: 0 deadline misses. Compute is the loop's own work
 per period, without its wait for the three answers (reported separately as SYNC -> answers).
@@ -33,21 +37,27 @@ CASES = {
 }
 # --relaxed-watchdogs: SYNC watchdog 1 s, heartbeat 5 s, CYCLE gap 15 (the setting's maximum)
 RELAXED_DRIVE = {"watchdog_timeout_s": 1.0, "heartbeat_timeout_s": 5.0, "max_cycle_gap": 15}
+# ... and a CiA 402 drive's statusword may be missing 15 periods (the daemon's drive section)
+RELAXED_CIA402 = {"tpdo_timeout_periods": 15}
+DRIVES = ("dbc", "cia402")
 
 
 def run_case(name: str, period_s: float, seconds: float, spin_s: float, cpu: int | None,
              keep: Path | None, relaxed: bool, answer_wait: str = "spin",
-             isolate: bool = True, cpu_latency_us: int | None = 0) -> dict:
-    out = Path(tempfile.mkdtemp(prefix=f"bench-daemon-{name}-", dir=keep))
-    bus = {"interface": "unix", "channel": f"@elsd-bench-{os.getpid()}-{name}"}
-    emulator = {"mode": "real-time", "period_s": period_s}
-    daemon = {"period_s": period_s,
+             isolate: bool = True, cpu_latency_us: int | None = 0, drive: str = "dbc") -> dict:
+    out = Path(tempfile.mkdtemp(prefix=f"bench-daemon-{name}-{drive}-", dir=keep))
+    bus = {"interface": "unix", "channel": f"@elsd-bench-{os.getpid()}-{name}-{drive}"}
+    emulator = {"mode": "real-time", "period_s": period_s, "drive": {"protocol": drive}}
+    daemon = {"period_s": period_s, "drive": {"protocol": drive},
               "realtime": {"spin_s": spin_s, "cpu": cpu, "answer_wait": answer_wait,
                            "cpu_latency_us": cpu_latency_us}}
     # the hub and the emulator on the other CPUs: the loop's CPU is its own
     nodes = set(range(os.cpu_count() or 1)) - {cpu} if isolate and cpu is not None else None
     if relaxed:     # a stall of the machine costs samples, not the run: the figures cover it all
-        emulator["drive"] = RELAXED_DRIVE
+        if drive == "dbc":
+            emulator["drive"] |= RELAXED_DRIVE
+        else:
+            daemon["drive"] |= RELAXED_CIA402
         daemon["supervisor"] = {"torque_timeout_periods": 1000}
     with LocalBench(out / "bench", bus, emulator, cpus=nodes or None):
         config = daemon_config(out / "elsd.yaml", bus, **daemon)
@@ -60,7 +70,7 @@ def run_case(name: str, period_s: float, seconds: float, spin_s: float, cpu: int
     run = summary["runs"][0]
     loop = run["loop"]
     return {
-        "case": name, "period_s": period_s, "seconds": seconds, "exit_status": status,
+        "case": name, "drive": drive, "period_s": period_s, "seconds": seconds, "exit_status": status,
         "outcome": run["outcome"], "samples": run["samples"], "wall_s": round(wall, 1),
         "cycles": loop["cycles"], "deadline_misses": loop["deadline_misses"],
         "jitter_us": loop["jitter_us"], "compute_us": loop["compute_us"],
@@ -89,6 +99,8 @@ def check(result: dict, targets: dict) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", choices=sorted(CASES), action="append")
+    parser.add_argument("--drive", choices=DRIVES, nargs="+", default=list(DRIVES),
+                        help="drive protocols to run each case with (default: both)")
     parser.add_argument("--seconds", type=float, default=None, help="override each case's length")
     parser.add_argument("--cpu", type=int, default=split_cpus()[0],
                         help="CPU for the loop thread (default: the last one, as elsd demo)")
@@ -112,31 +124,46 @@ def main(argv: list[str] | None = None) -> int:
           f"{'on the other CPUs' if not args.no_isolate else 'on any CPU'}, CPU latency request "
           f"{'none' if args.no_cpu_latency else '0 us'}")
     results, status = [], 0
-    for name in args.only or list(CASES):
+    drives = list(dict.fromkeys(args.drive))
+    for number, name in enumerate(args.only or list(CASES)):
         period, seconds, spin, targets = CASES[name]
-        result = run_case(name, period, args.seconds or seconds, spin, args.cpu, args.keep,
-                          args.relaxed_watchdogs, args.answer_wait, not args.no_isolate,
-                          None if args.no_cpu_latency else 0)
-        results.append(result)
-        j, c, a = result["jitter_us"], result["compute_us"], result["answer_latency_us"]
-        print(f"{name}: {result['outcome']}, {result['cycles']} cycles in {result['seconds']:g} s; "
-              f"deadline misses {result['deadline_misses']}")
-        print(f"  wake-up jitter us: p50 {j['p50']:.1f}  p99 {j['p99']:.1f}  p99.9 {j['p99.9']:.1f}  "
-              f"max {j['max']:.1f}")
-        print(f"  compute us:        p50 {c['p50']:.1f}  p99 {c['p99']:.1f}  p99.9 {c['p99.9']:.1f}  "
-              f"max {c['max']:.1f}")
-        print(f"  SYNC -> answers us: p50 {a['p50']:.0f}  p99 {a['p99']:.0f}  max {a['max']:.0f}; "
-              f"periods with late answers {result['answers_missing']}")
-        print(f"  IAE {result['iae_nm_s']:.4g} N*m*s, max |e| {result['max_abs_error_nm']:.4g} N*m; "
-              f"telemetry samples dropped {result['telemetry_dropped']}")
-        for warning in result["realtime_warnings"]:
-            print(f"  real-time warning: {warning}")
-        failed = check(result, targets)
-        print(f"  targets {targets}: " + ("met" if not failed else "NOT met: " + "; ".join(failed)))
-        status |= bool(failed)
+        for drive in drives[::-1] if number % 2 else drives:   # alternate which goes first
+            result = run_case(name, period, args.seconds or seconds, spin, args.cpu, args.keep,
+                              args.relaxed_watchdogs, args.answer_wait, not args.no_isolate,
+                              None if args.no_cpu_latency else 0, drive)
+            results.append(result)
+            status |= report(result, targets)
+    if len(drives) == 2:
+        for name in args.only or list(CASES):
+            p50 = {r["drive"]: r["compute_us"]["p50"] for r in results if r["case"] == name}
+            met = p50["cia402"] <= p50["dbc"]
+            print(f"{name}: compute p50 dbc {p50['dbc']:.1f} us, cia402 {p50['cia402']:.1f} us:"
+                  f" target cia402 <= dbc {'met' if met else 'NOT met'}")
+            status |= not met
     if args.json:
         print(json.dumps(results, indent=2))
     return status
+
+
+def report(result: dict, targets: dict) -> bool:
+    """Print one run's figures; True if a target is not met."""
+    name = f"{result['case']} {result['drive']}"
+    j, c, a = result["jitter_us"], result["compute_us"], result["answer_latency_us"]
+    print(f"{name}: {result['outcome']}, {result['cycles']} cycles in {result['seconds']:g} s; "
+          f"deadline misses {result['deadline_misses']}")
+    print(f"  wake-up jitter us: p50 {j['p50']:.1f}  p99 {j['p99']:.1f}  p99.9 {j['p99.9']:.1f}  "
+          f"max {j['max']:.1f}")
+    print(f"  compute us:        p50 {c['p50']:.1f}  p99 {c['p99']:.1f}  p99.9 {c['p99.9']:.1f}  "
+          f"max {c['max']:.1f}")
+    print(f"  SYNC -> answers us: p50 {a['p50']:.0f}  p99 {a['p99']:.0f}  max {a['max']:.0f}; "
+          f"periods with late answers {result['answers_missing']}")
+    print(f"  IAE {result['iae_nm_s']:.4g} N*m*s, max |e| {result['max_abs_error_nm']:.4g} N*m; "
+          f"telemetry samples dropped {result['telemetry_dropped']}")
+    for warning in result["realtime_warnings"]:
+        print(f"  real-time warning: {warning}")
+    failed = check(result, targets)
+    print(f"  targets {targets}: " + ("met" if not failed else "NOT met: " + "; ".join(failed)))
+    return bool(failed)
 
 
 if __name__ == "__main__":

@@ -185,12 +185,13 @@ def test_enable_is_refused_until_the_drive_is_switched_on(harness):
 
 def test_enable_reaches_operation_enabled_and_the_torque_follows_in_drive_units(harness):
     h = switched_on(harness)
-    h.drive.enable(h.cycle + 1)
+    asked = h.cycle + 1
+    h.drive.enable(asked)
     assert h.drive.enabled_cycle == NEVER_ENABLED           # until the statusword shows it
     h.write(12.345, CONTROL)
     assert last_rpdo(h) == (0x0F, 1234)                     # 0.01 N*m units, rounded
     h.run_until(lambda: h.m.drive_state == DRIVE_ENABLED)
-    assert h.drive.enabled_cycle == h.cycle and h.m.drive_cycle == h.cycle
+    assert h.drive.enabled_cycle == h.cycle == asked and h.m.drive_cycle == h.cycle
     h.write(12.345, CONTROL)
     h.period(12.345, CONTROL)
     assert h.bench.drive.torque_demand_nm == pytest.approx(12.34)
