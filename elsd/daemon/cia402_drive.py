@@ -87,8 +87,10 @@ _ENABLE_OPERATION = c.CW_ENABLE_OPERATION
 _NONE = Command.NONE
 # the frames this adapter sends that the DBC does not have
 KINDS_SENT = ("CANopen SYNC", "RPDO1", "NMT", "master heartbeat", "SDO")
-_SYNC_DATA = tuple(bytes([c.sync_counter(k)]) for k in range(c.SYNC_COUNTER_MODULUS))
-_HEARTBEAT_DATA = bytes([NMT_OPERATIONAL])
+
+
+def _frame(cob_id: int, data: bytes) -> can.Message:
+    return can.Message(arbitration_id=cob_id, is_extended_id=False, data=data, check=False)
 
 
 def emcy_text(code: int) -> str:
@@ -123,8 +125,14 @@ class Cia402Drive(DriveAdapter):
         self.tpdo_timeout_periods = config.tpdo_timeout_periods
         self.sequencer = c.Sequencer(max(1, round(config.transition_timeout_s / period_s)))
         self.scale: c.TorqueScale | None = None     # from 0x6076 and 0x6072, at configure
-        self._rpdo1_id = self.layouts.rpdo1.cob_id
-        self._rpdo1_pack = self.layouts.rpdo1.codec.pack
+        # The per-period frames, built once and sent again and again: every bus and the CAN
+        # log copy a frame when it is sent, so a frame object can be reused (RPDO1's data is
+        # packed into it in place) and the period allocates no frame at all.
+        self._syncs = tuple(_frame(c.SYNC_COB_ID, bytes([c.sync_counter(k)]))
+                            for k in range(c.SYNC_COUNTER_MODULUS))
+        self._rpdo1 = _frame(self.layouts.rpdo1.cob_id, bytes(self.layouts.rpdo1.length))
+        self._rpdo1_pack_into = self.layouts.rpdo1.codec.pack_into
+        self._heartbeat = _frame(c.HEARTBEAT_BASE + MASTER_NODE_ID, bytes([NMT_OPERATIONAL]))
         self._tpdo1_unpack = self.layouts.tpdo1.codec.unpack
         self._tpdo1_size = self.layouts.tpdo1.length
         self._tpdo2_unpack = self.layouts.tpdo2.codec.unpack
@@ -255,9 +263,7 @@ class Cia402Drive(DriveAdapter):
                 self.recorder(msg)
 
     def _send_nmt(self, command: int) -> None:
-        msg = can.Message(arbitration_id=0x000, is_extended_id=False,
-                          data=bytes([command, self.node_id]), check=False)
-        self.port.transmit("NMT", msg)
+        self.port.transmit("NMT", _frame(0x000, bytes([command, self.node_id])))
 
     # --- lifecycle hooks --------------------------------------------------------------------
 
@@ -308,9 +314,7 @@ class Cia402Drive(DriveAdapter):
             return
         port = self.port
         port.send_actuator_command(cycle)
-        port.transmit("CANopen SYNC", can.Message(
-            arbitration_id=c.SYNC_COB_ID, is_extended_id=False,
-            data=_SYNC_DATA[cycle % c.SYNC_COUNTER_MODULUS], check=False))
+        port.transmit("CANopen SYNC", self._syncs[cycle % c.SYNC_COUNTER_MODULUS])
         if self.deactivating:                       # its RPDO said disable voltage
             self._send_nmt(NMT_PRE_OPERATIONAL)
             self._deactivated()
@@ -384,15 +388,14 @@ class Cia402Drive(DriveAdapter):
                     self.max_rounding_nm = rounding
             else:
                 self.not_finite += 1
-        port.transmit("RPDO1", can.Message(arbitration_id=self._rpdo1_id, is_extended_id=False,
-                                           data=self._rpdo1_pack(controlword, raw), check=False))
+        rpdo1 = self._rpdo1
+        self._rpdo1_pack_into(rpdo1.data, 0, controlword, raw)
+        port.transmit("RPDO1", rpdo1)
 
     def heartbeat(self, state: int) -> None:
         port = self.port
         port.heartbeat(state)
-        port.transmit("master heartbeat", can.Message(
-            arbitration_id=c.HEARTBEAT_BASE + MASTER_NODE_ID, is_extended_id=False,
-            data=_HEARTBEAT_DATA, check=False))
+        port.transmit("master heartbeat", self._heartbeat)
 
     def estop(self, reason: int) -> None:
         self.port.estop(reason)

@@ -1,0 +1,172 @@
+"""Per-period cost of the two drive adapters alone: DbcDrive (over ElsCanDrive) and Cia402Drive.
+
+    python tests/bench/bench_drive_adapters.py [--periods 20000] [--repeats 3] [--bus unix]
+
+One period of each, as the loop calls it: begin_cycle (ACT_CMD and SYNC out), read (the
+period's answers taken: TORQUE, ACT_FB and DRIVE_STATUS, or TORQUE, ACT_FB and TPDO1, plus
+TPDO2 every 20th), write (the next command: the DBC SYNC prepared, or RPDO1 sent). The
+answers are built once, before the timing, and sent from the bench's end of the bus before
+the period; the time read spends waiting for them on an empty bus is left out, as the loop's
+compute figure leaves it out: what remains is the adapter's own work, encoding, decoding,
+sends and receives included. The frames the adapter sent are drained outside the timing. Bus:
+`unix` (the loopback hub, a child process: the daemon's bus in the tests and the demo) or
+`virtual` (python-can's in-process bus, whose send deep-copies every frame). Both drives run
+enabled (the CiA 402 one in Operation enabled, torque commanded). Median over the periods of
+each repeat, GC off; the repeats alternate the two adapters.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import gc
+import os
+import platform
+import statistics
+import time
+import uuid
+
+import can
+
+from elsd.bus import open_bus
+from elsd.daemon.cia402_drive import Cia402Drive
+from elsd.daemon.drive import DbcDrive, ElsCanDrive, Measurement
+from elsd.daemon.state import Command, DriveOutput, DRIVE_DISABLED, DRIVE_ENABLED
+from elsd.protocol import Transmitter
+from elsd.protocol import cia402 as c
+from tests.support.cia402_bench import drive_config
+from tests.support.cia402_master import unix_hub
+
+CONTROL = DriveOutput(Command.CONTROL, True, True)
+PERIOD_S = 1e-3
+
+
+def answers_dbc(tx: Transmitter, k: int, enabled: bool) -> list[can.Message]:
+    nibble = k & 0x0F
+    return [tx.encode("TORQUE", {"COUNTER": nibble, "OVERRANGE": 0, "SENSOR_FAULT": 0, "T_S": 12.5}),
+            tx.encode("DRIVE_STATUS", {"COUNTER": nibble, "STATE": DRIVE_ENABLED if enabled else
+                                       DRIVE_DISABLED, "OMEGA_M": 3.0, **{f: 0 for f in (
+                                           "FAULT_WATCHDOG", "FAULT_ESTOP", "FAULT_OVERCURRENT",
+                                           "FAULT_OVERSPEED", "FAULT_BAD_CMD")}}),
+            tx.encode("ACT_FB", {"COUNTER": nibble, "THETA_A": 0.25, "OMEGA_A": -1.0})]
+
+
+def answers_cia402(tx: Transmitter, k: int, statusword: int) -> list[can.Message]:
+    layouts = c.cst_layouts(c.default_od(5), 5)
+    nibble = k & 0x0F
+    frames = [tx.encode("TORQUE", {"COUNTER": nibble, "OVERRANGE": 0, "SENSOR_FAULT": 0, "T_S": 12.5}),
+              can.Message(arbitration_id=layouts.tpdo1.cob_id, is_extended_id=False,
+                          data=layouts.tpdo1.codec.pack(statusword)),
+              tx.encode("ACT_FB", {"COUNTER": nibble, "THETA_A": 0.25, "OMEGA_A": -1.0})]
+    if k % c.TPDO2_EVERY == 0:
+        frames.append(can.Message(arbitration_id=layouts.tpdo2.cob_id, is_extended_id=False,
+                                  data=layouts.tpdo2.codec.pack(1234, 65536)))
+    return frames
+
+
+PARTS = ("period", "begin_cycle", "read", "write")
+
+
+def time_adapter(drive, bench: can.BusABC, answers, periods: int, first: int) -> dict[str, float]:
+    """Median ns of begin_cycle + read + write (less read's wait) over `periods` periods, and
+    of each of the three."""
+    m = Measurement()
+    samples = {part: [] for part in PARTS}
+    monotonic_ns = time.monotonic_ns
+    for k in range(first, first + periods):
+        for msg in answers[k % len(answers)]:
+            bench.send(msg)
+        t0 = monotonic_ns()
+        drive.begin_cycle(k)
+        t1 = monotonic_ns()
+        idle_ns = drive.read(m, k, t1 + 50_000_000)
+        t2 = monotonic_ns()
+        drive.write(k + 1, 1.0, CONTROL, 0.0, 0.0)
+        t3 = monotonic_ns()
+        for part, ns in zip(PARTS, (t3 - t0 - idle_ns, t1 - t0, t2 - t1 - idle_ns, t3 - t2)):
+            samples[part].append(ns)
+        while bench.recv(0.0) is not None:     # what the adapter sent: drained, not timed
+            pass
+        if not m.answered(k):
+            raise RuntimeError(f"period {k}: the answers were not taken")
+    return {part: statistics.median(values) for part, values in samples.items()}
+
+
+def open_end(config: dict) -> can.BusABC:
+    return open_bus(dict(config), source="bench_drive_adapters")
+
+
+def dbc_setup(config: dict):
+    bus = open_end(config)
+    drive = DbcDrive(ElsCanDrive(bus))
+    drive.configure()
+    drive.activate(0)
+    drive.report = DRIVE_DISABLED
+    drive.enable(0)
+    tx = Transmitter()
+    # the E2E counters must run on: one answer set per cycle nibble, built in cycle order
+    answers = [answers_dbc(tx, k, True) for k in range(16 * 16)]
+    return drive, bus, answers
+
+
+class Configured(Cia402Drive):
+    """No drive on the bus: the start-up's result (the emulated drive's torque scale) given."""
+
+    def _configured(self) -> None:
+        self.scale = c.TorqueScale(10000, 3000)
+
+
+def cia402_setup(config: dict):
+    bus = open_end(config)
+    drive = Configured(bus, drive_config(), PERIOD_S)
+    drive.configure()
+    drive.activate(0)
+    statusword = c.DriveState.OPERATION_ENABLED.pattern | c.SW_REMOTE | c.SW_FOLLOWS_TARGET
+    drive.statusword = statusword
+    drive.report = DRIVE_DISABLED
+    drive.enable(0)
+    tx = Transmitter()
+    answers = [answers_cia402(tx, k, statusword) for k in range(16 * 16 * 5)]
+    return drive, bus, answers
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--periods", type=int, default=20000)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--bus", choices=("unix", "virtual"), default="unix")
+    args = parser.parse_args()
+    print(f"# bench_drive_adapters {time.strftime('%Y-%m-%d %H:%M:%S %Z')}, Linux"
+          f" {platform.release()}, Python {platform.python_version()},"
+          f" load {os.getloadavg()[0]:.2f}, {args.bus} bus, {args.repeats} x {args.periods}"
+          f" periods each")
+    with contextlib.ExitStack() as stack:
+        if args.bus == "unix":
+            config = {"interface": "unix", "channel": stack.enter_context(unix_hub())}
+        else:
+            config = {"interface": "virtual", "channel": f"bench-adapters-{uuid.uuid4().hex}"}
+        results = run(config, args.repeats, args.periods)
+    print("median us per period, each repeat:")
+    for name, repeats in results.items():
+        for part in PARTS:
+            print(f"  {name:<7}{part + (':' if part != 'period' else ' (all three):'):<22}"
+                  f"{' '.join(f'{r[part] / 1e3:6.1f}' for r in repeats)}")
+
+
+def run(config: dict, repeats: int, periods: int) -> dict[str, list[dict[str, float]]]:
+    gc.disable()
+    results = {"dbc": [], "cia402": []}
+    for repeat in range(repeats):
+        order = ("dbc", "cia402") if repeat % 2 == 0 else ("cia402", "dbc")
+        for name in order:
+            bench = open_end(config)
+            drive, bus, answers = (dbc_setup if name == "dbc" else cia402_setup)(config)
+            time.sleep(0.1)                     # both ends connected to the hub
+            results[name].append(time_adapter(drive, bench, answers, periods, 0))
+            bus.shutdown()
+            bench.shutdown()
+    gc.enable()
+    return results
+
+
+if __name__ == "__main__":
+    main()
