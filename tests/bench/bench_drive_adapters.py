@@ -28,12 +28,10 @@ import uuid
 import can
 
 from elsd.bus import open_bus
-from elsd.daemon.cia402_drive import Cia402Drive
 from elsd.daemon.drive import DbcDrive, ElsCanDrive, Measurement
 from elsd.daemon.state import Command, DriveOutput, DRIVE_DISABLED, DRIVE_ENABLED
 from elsd.protocol import Transmitter
-from elsd.protocol import cia402 as c
-from tests.support.cia402_bench import drive_config
+from tests.support.cia402_bench import enabled_cia402_drive
 from tests.support.cia402_master import unix_hub
 
 CONTROL = DriveOutput(Command.CONTROL, True, True)
@@ -48,19 +46,6 @@ def answers_dbc(tx: Transmitter, k: int, enabled: bool) -> list[can.Message]:
                                            "FAULT_WATCHDOG", "FAULT_ESTOP", "FAULT_OVERCURRENT",
                                            "FAULT_OVERSPEED", "FAULT_BAD_CMD")}}),
             tx.encode("ACT_FB", {"COUNTER": nibble, "THETA_A": 0.25, "OMEGA_A": -1.0})]
-
-
-def answers_cia402(tx: Transmitter, k: int, statusword: int) -> list[can.Message]:
-    layouts = c.cst_layouts(c.default_od(5), 5)
-    nibble = k & 0x0F
-    frames = [tx.encode("TORQUE", {"COUNTER": nibble, "OVERRANGE": 0, "SENSOR_FAULT": 0, "T_S": 12.5}),
-              can.Message(arbitration_id=layouts.tpdo1.cob_id, is_extended_id=False,
-                          data=layouts.tpdo1.codec.pack(statusword)),
-              tx.encode("ACT_FB", {"COUNTER": nibble, "THETA_A": 0.25, "OMEGA_A": -1.0})]
-    if k % c.TPDO2_EVERY == 0:
-        frames.append(can.Message(arbitration_id=layouts.tpdo2.cob_id, is_extended_id=False,
-                                  data=layouts.tpdo2.codec.pack(1234, 65536)))
-    return frames
 
 
 PARTS = ("period", "begin_cycle", "read", "write")
@@ -108,24 +93,9 @@ def dbc_setup(config: dict):
     return drive, bus, answers
 
 
-class Configured(Cia402Drive):
-    """No drive on the bus: the start-up's result (the emulated drive's torque scale) given."""
-
-    def _configured(self) -> None:
-        self.scale = c.TorqueScale(10000, 3000)
-
-
 def cia402_setup(config: dict):
     bus = open_end(config)
-    drive = Configured(bus, drive_config(), PERIOD_S)
-    drive.configure()
-    drive.activate(0)
-    statusword = c.DriveState.OPERATION_ENABLED.pattern | c.SW_REMOTE | c.SW_FOLLOWS_TARGET
-    drive.statusword = statusword
-    drive.report = DRIVE_DISABLED
-    drive.enable(0)
-    tx = Transmitter()
-    answers = [answers_cia402(tx, k, statusword) for k in range(16 * 16 * 5)]
+    drive, answers = enabled_cia402_drive(bus, PERIOD_S)
     return drive, bus, answers
 
 

@@ -244,3 +244,48 @@ class Harness:
         raise AssertionError(f"not reached in {periods} periods: m.drive_state"
                              f" {self.m.drive_state}, statusword 0x{self.drive.statusword:04X},"
                              f" faults {self.drive.fault_names(self.m.drive_faults)}")
+
+
+class _Configured:
+    """Mixed into Cia402Drive: no drive on the bus, the start-up's result (the emulated
+    drive's torque scale) given."""
+
+    def _configured(self) -> None:
+        self.scale = c.TorqueScale(10000, 3000)
+
+
+def enabled_cia402_drive(bus: can.BusABC, period_s: float = 1e-3):
+    """A Cia402Drive on `bus` in ENABLED with no drive behind it (its statusword set to
+    Operation enabled), and the answers of a drive and the DBC nodes for cycles 0..1279, built
+    once: TORQUE, TPDO1, ACT_FB, TPDO2 on every 20th, the drive's heartbeat on every 100th
+    (for the per-period benchmarks and the allocation test)."""
+    from elsd.daemon.cia402_drive import Cia402Drive
+    from elsd.daemon.state import DRIVE_DISABLED
+
+    class Configured(_Configured, Cia402Drive):
+        pass
+    drive = Configured(bus, drive_config(), period_s)
+    drive.configure()
+    drive.activate(0)
+    statusword = c.DriveState.OPERATION_ENABLED.pattern | c.SW_REMOTE | c.SW_FOLLOWS_TARGET
+    drive.statusword = statusword
+    drive.report = DRIVE_DISABLED
+    drive.enable(0)
+    tx = Transmitter()
+    layouts = drive.layouts
+    answers = []
+    for k in range(16 * 16 * 5):
+        nibble = k & 0x0F
+        frames = [tx.encode("TORQUE", {"COUNTER": nibble, "OVERRANGE": 0, "SENSOR_FAULT": 0,
+                                       "T_S": 12.5}),
+                  can.Message(arbitration_id=layouts.tpdo1.cob_id, is_extended_id=False,
+                              data=layouts.tpdo1.codec.pack(statusword)),
+                  tx.encode("ACT_FB", {"COUNTER": nibble, "THETA_A": 0.25, "OMEGA_A": -1.0})]
+        if k % c.TPDO2_EVERY == 0:
+            frames.append(can.Message(arbitration_id=layouts.tpdo2.cob_id, is_extended_id=False,
+                                      data=layouts.tpdo2.codec.pack(1234, 65536)))
+        if k % 100 == 0:                    # the drive's heartbeat, OPERATIONAL
+            frames.append(can.Message(arbitration_id=c.HEARTBEAT_BASE + drive.node_id,
+                                      is_extended_id=False, data=bytes([0x05])))
+        answers.append(frames)
+    return drive, answers

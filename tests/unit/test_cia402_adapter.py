@@ -428,3 +428,43 @@ def test_an_emcy_while_running_faults_the_loop_with_its_code_and_quick_stops(har
         loop.transitions[-1], loop)
     step_loop(h, loop, 5)
     assert all(torque == 0 for cw, torque in h.bench.rpdos[-5:])
+
+
+def test_an_enabled_period_keeps_nothing_it_allocates():
+    # begin_cycle, read (the answers queued), write, 5,000 times after a warm-up: the traced
+    # memory stays where it was (the bus's copies of the frames drained).
+    import tracemalloc
+    import can
+    from elsd.daemon.drive import Measurement
+    from tests.support.cia402_bench import enabled_cia402_drive, virtual_channel
+    channel = virtual_channel()
+    bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    bench = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    try:
+        drive, answers = enabled_cia402_drive(bus)
+        m = Measurement()
+
+        def period(k):
+            for msg in answers[k % len(answers)]:
+                bench.send(msg)
+            drive.begin_cycle(k)
+            drive.read(m, k, 0)
+            drive.write(k + 1, 1.0, CONTROL, 0.0, 0.0)
+            while bench.recv(0.0) is not None:
+                pass
+        for k in range(2000):
+            period(k)
+        assert m.drive_state == DRIVE_ENABLED and m.answered(1999) and m.drive_faults == 0
+        tracemalloc.start()
+        try:
+            before, _ = tracemalloc.get_traced_memory()
+            for k in range(2000, 7000):
+                period(k)
+            after, peak = tracemalloc.get_traced_memory()
+        finally:
+            tracemalloc.stop()
+        assert m.drive_state == DRIVE_ENABLED and m.drive_faults == 0
+    finally:
+        bus.shutdown()
+        bench.shutdown()
+    assert after - before < 1024 and peak - before < 4096, (after - before, peak - before)
