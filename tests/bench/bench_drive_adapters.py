@@ -63,7 +63,7 @@ def time_adapter(drive, bench: can.BusABC, answers, periods: int, first: int) ->
         t0 = monotonic_ns()
         drive.begin_cycle(k)
         t1 = monotonic_ns()
-        idle_ns = drive.read(m, k, t1 + 50_000_000)
+        idle_ns = drive.read(m, k, t1 + 1_000_000_000)     # (a stalled hub: up to 1 s)
         t2 = monotonic_ns()
         drive.write(k + 1, 1.0, CONTROL, 0.0, 0.0)
         t3 = monotonic_ns()
