@@ -1,6 +1,7 @@
 """Per-period cost of the two drive adapters alone: DbcDrive (over ElsCanDrive) and Cia402Drive.
 
     python tests/bench/bench_drive_adapters.py [--periods 20000] [--repeats 3] [--bus unix]
+    python tests/bench/bench_drive_adapters.py --sends      # also each send's cost, by frame
 
 One period of each, as the loop calls it: begin_cycle (ACT_CMD and SYNC out), read (the
 period's answers taken: TORQUE, ACT_FB and DRIVE_STATUS, or TORQUE, ACT_FB and TPDO1, plus
@@ -46,6 +47,14 @@ def answers_dbc(tx: Transmitter, k: int, enabled: bool) -> list[can.Message]:
                                            "FAULT_WATCHDOG", "FAULT_ESTOP", "FAULT_OVERCURRENT",
                                            "FAULT_OVERSPEED", "FAULT_BAD_CMD")}}),
             tx.encode("ACT_FB", {"COUNTER": nibble, "THETA_A": 0.25, "OMEGA_A": -1.0})]
+
+
+def timed_send(send, times: dict[int, list[int]]):
+    def timed(msg, timeout=None):
+        t0 = time.monotonic_ns()
+        send(msg, timeout)
+        times.setdefault(msg.arbitration_id, []).append(time.monotonic_ns() - t0)
+    return timed
 
 
 PARTS = ("period", "begin_cycle", "read", "write")
@@ -104,6 +113,9 @@ def main() -> None:
     parser.add_argument("--periods", type=int, default=20000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--bus", choices=("unix", "virtual"), default="unix")
+    parser.add_argument("--sends", action="store_true",
+                        help="time every bus.send of the adapters too, by COB-ID (a timer around"
+                             " each send, inside the period's figures)")
     args = parser.parse_args()
     print(f"# bench_drive_adapters {time.strftime('%Y-%m-%d %H:%M:%S %Z')}, Linux"
           f" {platform.release()}, Python {platform.python_version()},"
@@ -114,15 +126,22 @@ def main() -> None:
             config = {"interface": "unix", "channel": stack.enter_context(unix_hub())}
         else:
             config = {"interface": "virtual", "channel": f"bench-adapters-{uuid.uuid4().hex}"}
-        results = run(config, args.repeats, args.periods)
+        sends: dict[str, dict[int, list[int]]] = {"dbc": {}, "cia402": {}}
+        results = run(config, args.repeats, args.periods, sends if args.sends else None)
     print("median us per period, each repeat:")
     for name, repeats in results.items():
         for part in PARTS:
             print(f"  {name:<7}{part + (':' if part != 'period' else ' (all three):'):<22}"
                   f"{' '.join(f'{r[part] / 1e3:6.1f}' for r in repeats)}")
+    if args.sends:
+        print("median us per send, all repeats:")
+        for name, by_id in sends.items():
+            print(f"  {name:<7}" + "  ".join(f"0x{cob:03X} {statistics.median(ns) / 1e3:.1f}"
+                                            for cob, ns in sorted(by_id.items())))
 
 
-def run(config: dict, repeats: int, periods: int) -> dict[str, list[dict[str, float]]]:
+def run(config: dict, repeats: int, periods: int,
+        sends: dict | None = None) -> dict[str, list[dict[str, float]]]:
     gc.disable()
     results = {"dbc": [], "cia402": []}
     for repeat in range(repeats):
@@ -130,6 +149,8 @@ def run(config: dict, repeats: int, periods: int) -> dict[str, list[dict[str, fl
         for name in order:
             bench = open_end(config)
             drive, bus, answers = (dbc_setup if name == "dbc" else cia402_setup)(config)
+            if sends is not None:
+                bus.send = timed_send(bus.send, sends[name])
             time.sleep(0.1)                     # both ends connected to the hub
             results[name].append(time_adapter(drive, bench, answers, periods, 0))
             bus.shutdown()
