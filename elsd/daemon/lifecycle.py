@@ -36,18 +36,20 @@ m.drive_state is DRIVE_NOT_READY (no answer yet, or a drive still switching on),
 (ready, power off), DRIVE_ENABLED or DRIVE_FAULTED, m.drive_faults the reason (the adapter's own
 code, which `fault_names` turns into text outside the loop).
 
-How a CANopen CiA 402 drive maps onto it (issue 12; not implemented here): configure is the SDO
-set-up in PRE-OPERATIONAL (0x1000/0x1018 checked, PDO mapping written, 0x6060 = 10 CST,
+How a CANopen CiA 402 drive maps onto it (elsd/daemon/cia402_drive.py, docs/protocol.md
+section 9): configure is the SDO start-up in PRE-OPERATIONAL (0x1000/0x1018/0x6502 checked,
+0x6076/0x6072 read, PDO mapping written, 0x6060 = 10 CST, cycle period, sync window,
 heartbeats), activate the NMT start with the CANopen SYNC every period and the controlword
 "shutdown" (0x06) then "switch on" (0x07) sent in successive RPDOs while the statusword walks
 Switch on disabled -> Ready to switch on -> Switched on (m.drive_state = DRIVE_NOT_READY until
 Switched on, then DRIVE_DISABLED); enable sends "enable operation" (0x0F), Operation enabled
-reads as DRIVE_ENABLED; disable sends 0x07 again, deactivate "disable voltage" and NMT stop;
-fault a quick stop; reset a rising edge of controlword bit 7; a statusword in Fault reads as
-DRIVE_FAULTED with the EMCY / 0x603F code in m.drive_faults. The per-period write packs the
-controlword and the target torque (0x6071, the command in N*m scaled to 0.1 % of 0x6076) into
-RPDO1, the read unpacks TPDO1/TPDO2. The loop does not change: it sees the same lifecycle, the
-same DriveOutput and the same Measurement.
+with bit 12 reads as DRIVE_ENABLED; disable sends 0x07 again, deactivate "disable voltage" in
+its last RPDO and then NMT enter pre-operational; fault a quick stop; reset a rising edge of
+controlword bit 7; a statusword in Fault or a supervision fault reads as DRIVE_FAULTED with the
+EMCY / 0x603F code and the adapter's causes in m.drive_faults. The per-period write packs the
+controlword and the target torque (0x6071, the command: motor torque in N*m, in 0.1 % of
+0x6076) into RPDO1 and sends it at once, the read unpacks TPDO1/TPDO2. The loop does not
+change: it sees the same lifecycle, the same DriveOutput and the same Measurement.
 """
 from __future__ import annotations
 

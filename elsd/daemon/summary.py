@@ -64,6 +64,11 @@ class SummaryWriter:
             "controller": c.controller,
             "gain_file": str(c.gain_file_path),
             "period_s": c.period_s,
+            # the loading drive: its protocol and what the controller commands it
+            "drive": {"protocol": c.drive.protocol, "command_quantity": loop.drive.command_quantity,
+                      "command_limit": loop.limits.command_max_v}
+            | ({"node_id": c.drive.node_id, "eds": str(c.drive.eds_path)}
+               if c.drive.protocol == "cia402" else {}),
             "bus": {"interface": c.bus.interface, "channel": c.bus.channel, "bitrate": c.bus.bitrate},
             "realtime": {"priority": c.realtime.priority, "cpu": c.realtime.cpu,
                          "lock_memory": c.realtime.lock_memory,
