@@ -32,7 +32,7 @@ from elsd.bus import open_bus
 from elsd.daemon.drive import DbcDrive, ElsCanDrive, Measurement
 from elsd.daemon.state import Command, DriveOutput, DRIVE_DISABLED, DRIVE_ENABLED
 from elsd.protocol import Transmitter
-from tests.support.cia402_bench import enabled_cia402_drive
+from tests.support.cia402_bench import cia402_answers, enabled_cia402_drive
 from tests.support.cia402_master import unix_hub
 
 CONTROL = DriveOutput(Command.CONTROL, True, True)
@@ -104,8 +104,8 @@ def dbc_setup(config: dict):
 
 def cia402_setup(config: dict):
     bus = open_end(config)
-    drive, answers = enabled_cia402_drive(bus, PERIOD_S)
-    return drive, bus, answers
+    drive = enabled_cia402_drive(bus, PERIOD_S)
+    return drive, bus, cia402_answers(drive)
 
 
 def main() -> None:

@@ -256,9 +256,7 @@ class _Configured:
 
 def enabled_cia402_drive(bus: can.BusABC, period_s: float = 1e-3):
     """A Cia402Drive on `bus` in ENABLED with no drive behind it (its statusword set to
-    Operation enabled), and the answers of a drive and the DBC nodes for cycles 0..1279, built
-    once: TORQUE, TPDO1, ACT_FB, TPDO2 on every 20th, the drive's heartbeat on every 100th
-    (for the per-period benchmarks and the allocation test)."""
+    Operation enabled)."""
     from elsd.daemon.cia402_drive import Cia402Drive
     from elsd.daemon.state import DRIVE_DISABLED
 
@@ -271,8 +269,16 @@ def enabled_cia402_drive(bus: can.BusABC, period_s: float = 1e-3):
     drive.statusword = statusword
     drive.report = DRIVE_DISABLED
     drive.enable(0)
+    return drive
+
+
+def cia402_answers(drive) -> list[list[can.Message]]:
+    """The answers of an enabled drive and the DBC nodes for cycles 0..1279, built once:
+    TORQUE, TPDO1, ACT_FB, TPDO2 on every 20th, the drive's heartbeat on every 100th (for the
+    per-period benchmarks and the allocation test)."""
     tx = Transmitter()
     layouts = drive.layouts
+    statusword = drive.statusword
     answers = []
     for k in range(16 * 16 * 5):
         nibble = k & 0x0F
@@ -288,4 +294,4 @@ def enabled_cia402_drive(bus: can.BusABC, period_s: float = 1e-3):
             frames.append(can.Message(arbitration_id=c.HEARTBEAT_BASE + drive.node_id,
                                       is_extended_id=False, data=bytes([0x05])))
         answers.append(frames)
-    return drive, answers
+    return answers

@@ -7,7 +7,9 @@ from __future__ import annotations
 import pytest
 
 from elsd.daemon import cia402_drive as a
-from elsd.daemon.lifecycle import NEVER_ENABLED, DriveState, LifecycleRefused
+from elsd.daemon.lifecycle import (
+    NEVER_ENABLED, Change, DriveState, LifecycleRefused, lifecycle_transition,
+)
 from elsd.daemon.state import (
     DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULTED, DRIVE_NOT_READY, Command, DriveOutput,
 )
@@ -390,10 +392,12 @@ def cia402_loop(h: Harness, samples: int):
 
 
 def step_loop(h: Harness, loop, periods: int, until=None) -> None:
+    """Periods of the loop, each waiting for its answers up to 0.2 s (a loaded host must not
+    turn into a torque timeout: the bench answers in its own thread)."""
     import time
     for _ in range(periods):
         time.sleep(h.period_s)
-        loop.step(h.cycle, time.monotonic_ns())
+        loop.step(h.cycle, time.monotonic_ns() + 200_000_000)
         h.cycle += 1
         if until is not None and until():
             return
@@ -436,12 +440,13 @@ def test_an_enabled_period_keeps_nothing_it_allocates():
     import tracemalloc
     import can
     from elsd.daemon.drive import Measurement
-    from tests.support.cia402_bench import enabled_cia402_drive, virtual_channel
+    from tests.support.cia402_bench import cia402_answers, enabled_cia402_drive, virtual_channel
     channel = virtual_channel()
     bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
     bench = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
     try:
-        drive, answers = enabled_cia402_drive(bus)
+        drive = enabled_cia402_drive(bus)
+        answers = cia402_answers(drive)
         m = Measurement()
 
         def period(k):
@@ -468,3 +473,61 @@ def test_an_enabled_period_keeps_nothing_it_allocates():
         bus.shutdown()
         bench.shutdown()
     assert after - before < 1024 and peak - before < 4096, (after - before, peak - before)
+
+
+# --- every lifecycle request, and what the Sequencer is then asked for ---------------------
+
+def adapter_in(state: DriveState):
+    """A Cia402Drive with no drive behind it (tests/support: the start-up's result given) brought
+    to `state` by the requests the loop makes."""
+    import can
+    from tests.support.cia402_bench import enabled_cia402_drive, virtual_channel
+    bus = can.Bus(interface="virtual", channel=virtual_channel(), receive_own_messages=False)
+    drive = enabled_cia402_drive(bus)               # ENABLED
+    if state is DriveState.FAULTED:
+        drive.fault()
+    elif state is DriveState.ACTIVE:
+        drive.disable()
+    elif state in (DriveState.INACTIVE, DriveState.UNCONFIGURED):
+        drive.deactivate()
+        drive.begin_cycle(1)                        # its last period
+        if state is DriveState.UNCONFIGURED:
+            drive._set(DriveState.UNCONFIGURED)
+    assert drive.state is state
+    return drive, bus
+
+
+TARGET_AFTER = {DriveState.ACTIVE: c.Target.SWITCHED_ON,
+                DriveState.ENABLED: c.Target.OPERATION_ENABLED,
+                DriveState.FAULTED: c.Target.QUICK_STOP}
+
+
+@pytest.mark.parametrize("change", list(Change), ids=lambda ch: ch.name)
+@pytest.mark.parametrize("state", list(DriveState), ids=lambda s: s.name)
+def test_every_lifecycle_request_leads_where_the_table_says_and_asks_the_drive_for_it(state, change):
+    drive, bus = adapter_in(state)
+    try:
+        expected = lifecycle_transition(state, change)
+        request = {Change.CONFIGURE: drive.configure, Change.ACTIVATE: lambda: drive.activate(5),
+                   Change.ENABLE: lambda: drive.enable(5), Change.DISABLE: drive.disable,
+                   Change.DEACTIVATE: drive.deactivate, Change.FAULT: drive.fault,
+                   Change.RESET: drive.reset}[change]
+        drive.report = DRIVE_DISABLED
+        if expected is None:
+            with pytest.raises(LifecycleRefused, match=f"{change.value} refused in state"):
+                request()
+            assert drive.state is state
+            return
+        request()
+        if change is Change.DEACTIVATE and drive.cyclic:
+            assert drive.deactivating and drive.sequencer.target is c.Target.DISABLED
+            drive.begin_cycle(6)
+            assert drive.state is DriveState.INACTIVE
+        else:
+            assert drive.state is expected
+            if expected in TARGET_AFTER and state is not expected:
+                assert drive.sequencer.target is TARGET_AFTER[expected]
+        if change is Change.RESET:
+            assert drive.faults == 0 and drive.refusal is None
+    finally:
+        bus.shutdown()
