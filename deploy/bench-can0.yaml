@@ -52,3 +52,16 @@ telemetry:
 output_dir: /var/lib/elsd/runs           # StateDirectory=elsd of elsd.service
 control_socket: /run/elsd/elsd.sock      # RuntimeDirectory=elsd: group elsd may connect
 can_log: true
+
+drive:
+  protocol: dbc            # dbc: the DBC loading drive | cia402: a CANopen CiA 402 servo drive in
+                           # cyclic synchronous torque (docs/protocol.md section 9), with:
+  node_id: 5               # its node id (2..127)
+  eds: null                # its vendor's EDS/DCF, e.g. /etc/elsd/drive.eds; null: the emulated drive's
+  identity:                # 0x1018 sub 1, 2 must match these; null: not checked
+    vendor_id: null        # e.g. 0x000000FB
+    product_code: null
+  heartbeat_timeout_s: 0.5
+  tpdo_timeout_periods: 3
+  transition_timeout_s: 0.1
+  sdo_timeout_s: 0.5

@@ -41,12 +41,13 @@ import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from elsd.daemon.drive import DRIVE_ANSWER_BIT, NEVER, ElsCanDrive, Measurement
-from elsd.daemon.lifecycle import MOTOR_TORQUE, NEVER_ENABLED, DriveAdapter
+from elsd.daemon.lifecycle import NEVER_ENABLED, DriveAdapter
 from elsd.daemon.state import (
     DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULTED, DRIVE_NOT_READY, Command, DriveOutput,
 )
 from elsd.protocol import cia402 as c
 from elsd.schema import ConfigError
+from plant_emulator.params import MOTOR_TORQUE
 
 MASTER_NODE_ID = 1
 PRODUCER_HEARTBEAT_MS = 100             # 0x1017: the drive's heartbeat

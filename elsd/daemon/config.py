@@ -202,9 +202,6 @@ _FIELDS: tuple[Field, ...] = (
     Field("drive.transition_timeout_s", "float", between(1e-3, 10.0, " s"), 0.1),
     Field("drive.sdo_timeout_s", "float", between(0.01, 10.0, " s"), 0.5),
 )
-# the cia402 drive's fields: refused with protocol dbc (they would be silently ignored)
-_CIA402_FIELDS = tuple(f.path for f in _FIELDS
-                       if f.path.startswith("drive.") and f.path != "drive.protocol")
 
 
 def load_config(path: str | Path | None = None) -> DaemonConfig:
@@ -217,14 +214,10 @@ def load_config(path: str | Path | None = None) -> DaemonConfig:
 
 def resolve(doc: dict, where: str, base: Path) -> DaemonConfig:
     """Validate a parsed document and load the files it names; `base` anchors relative input paths."""
-    v, given = _values(doc, where)
+    v = _values(doc, where)
 
     fail = refusal(where)
-    drive = v["drive.protocol"]
-    if drive == "dbc":
-        for path in _CIA402_FIELDS:
-            if path in given:
-                fail(path, "is a CiA 402 drive's setting; set drive.protocol: cia402 or leave it out")
+    drive = v["drive.protocol"]           # (the other drive.* fields: cia402's, checked always)
     command = DRIVE_COMMANDS[drive]
 
     period = v["period_s"]
@@ -321,11 +314,11 @@ def _cia402_drive(v: dict, base: Path, period_s: float, fail) -> DriveConfig:
                        v["drive.transition_timeout_s"], v["drive.sdo_timeout_s"], od, layouts)
 
 
-def _values(doc: dict, where: str) -> tuple[dict[str, object], dict[str, object]]:
-    """Every schema field's value (the document's or the default), type- and range-checked, and
-    the fields the document gives. `drive.identity: null` is the same as leaving it out."""
+def _values(doc: dict, where: str) -> dict[str, object]:
+    """Every schema field's value (the document's or the default), type- and range-checked.
+    `drive.identity: null` is the same as leaving it out."""
     drive = doc.get("drive")
     if isinstance(drive, dict) and "identity" in drive and drive["identity"] is None:
         doc = {**doc, "drive": {k: x for k, x in drive.items() if k != "identity"}}
     given = checked_fields(doc, where, _FIELDS)
-    return {f.path: given.get(f.path, f.default) for f in _FIELDS}, given
+    return {f.path: given.get(f.path, f.default) for f in _FIELDS}

@@ -20,10 +20,11 @@ from typing import Protocol
 
 import can
 
-from elsd.daemon.lifecycle import ARMATURE_VOLTAGE, DriveAdapter
+from elsd.daemon.lifecycle import DriveAdapter
 from elsd.daemon.state import DRIVE_NOT_READY, Command, DriveOutput
 from elsd.protocol import Receiver, Transmitter, default_protocol
 from elsd.protocol import values as protocol_values
+from plant_emulator.params import ARMATURE_VOLTAGE
 
 NEVER = -(1 << 62)          # cycle number of a value never received
 # From els.dbc (elsd/protocol/values.py): plain ints and names, compared every period

@@ -56,8 +56,7 @@ from __future__ import annotations
 import enum
 
 from elsd.daemon.state import DRIVE_DISABLED
-# what an adapter's write takes: the DBC drive U_d (V), a CiA 402 CST drive T_m (N*m)
-from plant_emulator.params import ARMATURE_VOLTAGE, MOTOR_TORQUE  # noqa: F401  (the adapters')
+from plant_emulator.params import ARMATURE_VOLTAGE
 
 NEVER_ENABLED = 1 << 62      # enabled_cycle of an activation that has not enabled the drive
 

@@ -61,11 +61,12 @@ can_log: true              # candump -L log of every frame sent and received: <r
 drive:
   protocol: dbc            # the loading drive: dbc (elsd/data/els.dbc, U_d commanded) | cia402 (a
                            # CANopen CiA 402 drive in cyclic synchronous torque, T_m commanded;
-                           # docs/protocol.md section 9). With cia402 also (refused with dbc):
-  # node_id: 5             # the drive's CANopen node id, 2..127 (1 is the daemon's own)
-  # eds: null              # the drive's EDS/DCF; null: the emulated drive's (elsd/data/cia402_drive.eds)
-  # identity: null         # {vendor_id: 0x..., product_code: 0x...} checked against 0x1018; null: not
-  # heartbeat_timeout_s: 0.5   # the drive's heartbeat (0x1017 = 100 ms) missing this long: FAULT
-  # tpdo_timeout_periods: 3    # TPDO1 (statusword) missing this many periods: FAULT
-  # transition_timeout_s: 0.1  # each CiA 402 state-machine transition must be made within this
-  # sdo_timeout_s: 0.5         # each SDO request of the start-up must be answered within this
+                           # docs/protocol.md section 9). The rest is the cia402 drive's (checked,
+                           # unused with dbc):
+  node_id: 5               # the drive's CANopen node id, 2..127 (1 is the daemon's own)
+  eds: null                # the drive's EDS/DCF; null: the emulated drive's (elsd/data/cia402_drive.eds)
+  identity: null           # {vendor_id: 0x..., product_code: 0x...} checked against 0x1018; null: not
+  heartbeat_timeout_s: 0.5 # the drive's heartbeat (0x1017 = 100 ms) missing this long: FAULT
+  tpdo_timeout_periods: 3  # TPDO1 (statusword) missing this many periods: FAULT
+  transition_timeout_s: 0.1  # each CiA 402 state-machine transition must be made within this
+  sdo_timeout_s: 0.5       # each SDO request of the start-up must be answered within this

@@ -49,6 +49,18 @@ def test_the_default_drive_is_the_dbc_drive():
     assert config.drive.protocol == "dbc" and config.drive.command == "armature_voltage"
 
 
+def test_the_cia402_settings_are_checked_but_not_used_with_the_dbc_drive(tmp_path):
+    config = load_config(write(tmp_path, {"drive": {"protocol": "dbc", "node_id": 9,
+                                                    "eds": "no-such.eds"}}))
+    assert config.drive.protocol == "dbc" and config.drive.od is None
+
+
+def test_a_cia402_drive_takes_the_shipped_torque_gains_by_default(tmp_path):
+    config = load_config(write(tmp_path, {"drive": {"protocol": "cia402"}}))
+    assert config.gain_file_path.parent.name == "motor_torque"
+    assert config.gain_file.command_quantity == "motor_torque"
+
+
 def test_a_cia402_drive_loads_its_eds_and_layouts(tmp_path):
     doc = cia402_doc(tmp_path, node_id=7, identity={"vendor_id": 0x9A, "product_code": 0x402},
                      heartbeat_timeout_s=0.25, tpdo_timeout_periods=5)
@@ -78,8 +90,8 @@ def test_identity_null_is_no_identity_check(tmp_path):
     ({"protocol": "cia402", "sdo_timout_s": 0.1}, "unknown key 'drive.sdo_timout_s'"),
     ({"protocol": "cia402", "identity": {"vendor": 1}}, "unknown key 'drive.identity.vendor'"),
     ({"protocol": "cia402", "eds": "nowhere.eds"}, "field drive.eds: "),
-    ({"protocol": "dbc", "node_id": 5},
-     "field drive.node_id: is a CiA 402 drive's setting; set drive.protocol: cia402"),
+    ({"protocol": "dbc", "node_id": 1},
+     "field drive.node_id: must be a CANopen node id 2..127"),     # checked with dbc too
 ])
 def test_a_bad_drive_section_is_one_line(tmp_path, drive, message):
     doc = cia402_doc(tmp_path) | {"drive": drive}
