@@ -179,3 +179,25 @@ def test_elsd_run_with_a_drive_that_refuses_its_start_up_exits_2(tmp_path, capsy
     assert "drive: node 5: 0x6502: supported drive modes 0x00000008 without cyclic synchronous" \
         " torque (bit 9)" in err
     assert not (tmp_path / "run").exists()
+
+
+def test_the_shipped_drive_section_is_the_built_in_default(tmp_path):
+    from elsd.daemon.config import DEFAULT_PATH
+    assert load_config(DEFAULT_PATH).drive == load_config(write(tmp_path, {})).drive
+
+
+def test_a_reload_refuses_gains_for_the_other_drive(tmp_path):
+    from elsd.control import actuator_model, drive_model
+    from elsd.daemon.reload import prepare
+    from elsd.gains import default_gain_path
+    from plant_emulator.params import MOTOR_TORQUE, load_params
+    model = drive_model(load_params(), MOTOR_TORQUE)
+    with pytest.raises(ConfigError, match="gains tuned for armature_voltage .* the drive takes"
+                                          " motor_torque"):
+        prepare(default_gain_path("stsmc_gwo"), "stsmc", model.loading_model, model.u_max, 1e-3,
+                command=MOTOR_TORQUE, drive_lag_s=model.drive_lag_s)
+    params = load_params()
+    prepared = prepare(default_gain_path("stsmc_gwo", command=MOTOR_TORQUE), "stsmc",
+                       model.loading_model, model.u_max, 1e-3, actuator=actuator_model(params),
+                       command=MOTOR_TORQUE, drive_lag_s=model.drive_lag_s)
+    assert prepared.gain_file.command_quantity == MOTOR_TORQUE
