@@ -38,6 +38,7 @@ SYNC_WINDOW = 0x1007                # us
 CONSUMER_HEARTBEAT = 0x1016
 PRODUCER_HEARTBEAT = 0x1017         # ms
 IDENTITY = 0x1018
+SYNC_COUNTER_OVERFLOW = 0x1019      # the SYNC's 1-byte counter runs 1..this
 ERROR_CODE = 0x603F
 CONTROLWORD = 0x6040
 STATUSWORD = 0x6041
@@ -59,6 +60,8 @@ MODE_CST = 10                       # 0x6060 / 0x6061: cyclic synchronous torque
 SUPPORTS_CST = 1 << 9               # 0x6502 bit 9
 
 SYNC_COB_ID = 0x80
+SYNC_COUNTER_MODULUS = 240          # 0x1019: 240 = 15 x 16, so the counter's cycle nibble
+                                    # (below) stays continuous across its wrap
 EMCY_BASE, RPDO1_BASE, TPDO1_BASE, TPDO2_BASE, HEARTBEAT_BASE = 0x80, 0x200, 0x180, 0x280, 0x700
 
 
@@ -69,6 +72,27 @@ def is_cia402(device_type: int) -> bool:
 
 def supports_cst(supported_modes: int) -> bool:
     return bool(supported_modes & SUPPORTS_CST)
+
+
+def sync_counter(cycle: int) -> int:
+    """The counter the SYNC of control cycle `cycle` carries: 1..240 (CiA 301 0x1019)."""
+    return cycle % SYNC_COUNTER_MODULUS + 1
+
+
+def cycle_nibble(counter: int) -> int:
+    """The control cycle mod 16 of a SYNC with this counter: the E2E counter the DBC nodes
+    answer it with (240 is a multiple of 16, so this equals cycle & 0xF across the wrap)."""
+    return (counter - 1) & 0x0F
+
+
+def interpolation_period(period_s: float) -> tuple[int, int]:
+    """0x60C2 (value, index): period = value x 10^index s, value 1..255 (ms to us)."""
+    for index in (-3, -4, -5, -6):
+        value = period_s / 10.0 ** index
+        if abs(value - round(value)) < 1e-6 and 1 <= round(value) <= 255:
+            return round(value), index
+    raise ValueError(f"period {period_s:g} s is not a whole number of ms, 100 us, 10 us or us"
+                     f" up to 255 (0x60C2)")
 
 
 # --- Statusword -----------------------------------------------------------------------------
@@ -150,6 +174,7 @@ CW_HALT = 0x100
 class Target(enum.Enum):
     """What the master asks of the drive."""
     DISABLED = "disabled"               # Switch on disabled, no voltage on the motor
+    SWITCHED_ON = "switched on"         # ready: power stage on, no torque (the daemon's ACTIVE)
     OPERATION_ENABLED = "enabled"       # torque follows the target
     QUICK_STOP = "quick stop"           # drive's quick-stop reaction, then Switch on disabled
 
@@ -163,6 +188,11 @@ _STEP: dict[tuple[DriveState, Target], tuple[int, DriveState | None]] = {
     (S.OPERATION_ENABLED, Target.OPERATION_ENABLED): (CW_ENABLE_OPERATION, None),
     # from quick stop a master goes back through Switch on disabled, never straight back on
     (S.QUICK_STOP_ACTIVE, Target.OPERATION_ENABLED): (CW_DISABLE_VOLTAGE, S.SWITCH_ON_DISABLED),
+    (S.SWITCH_ON_DISABLED, Target.SWITCHED_ON): (CW_SHUTDOWN, S.READY_TO_SWITCH_ON),
+    (S.READY_TO_SWITCH_ON, Target.SWITCHED_ON): (CW_SWITCH_ON, S.SWITCHED_ON),
+    (S.SWITCHED_ON, Target.SWITCHED_ON): (CW_SWITCH_ON, None),
+    (S.OPERATION_ENABLED, Target.SWITCHED_ON): (CW_SWITCH_ON, S.SWITCHED_ON),   # disable operation
+    (S.QUICK_STOP_ACTIVE, Target.SWITCHED_ON): (CW_DISABLE_VOLTAGE, S.SWITCH_ON_DISABLED),
     (S.SWITCH_ON_DISABLED, Target.DISABLED): (CW_DISABLE_VOLTAGE, None),
     (S.READY_TO_SWITCH_ON, Target.DISABLED): (CW_DISABLE_VOLTAGE, S.SWITCH_ON_DISABLED),
     (S.SWITCHED_ON, Target.DISABLED): (CW_DISABLE_VOLTAGE, S.SWITCH_ON_DISABLED),
@@ -179,13 +209,14 @@ del S
 # a state the drive leaves by itself: the master only waits (with the same timeout)
 _TRANSIENT = {DriveState.NOT_READY_TO_SWITCH_ON: DriveState.SWITCH_ON_DISABLED}
 _FAULT_STATES = (DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT)
+_NEEDS_REMOTE = (Target.SWITCHED_ON, Target.OPERATION_ENABLED)    # the drive must obey
 
 
 class Sequencer:
     """The master's half of the CiA 402 state machine: one `step(statusword)` per period.
 
     `step` returns the controlword to send in this period's RPDO. The target is set by
-    `enable()`, `disable()`, `quick_stop()`; `reset_fault()` asks for one fault reset (bit 7
+    `enable()`, `switch_on()`, `disable()`, `quick_stop()`; `reset_fault()` asks for one fault reset (bit 7
     low for a period, then high until the drive leaves Fault). Anything the drive does that
     was not asked for ends with the target DISABLED and `refusal` set to one line saying why:
     a transition not made within `timeout_periods`, an undefined statusword, the drive in local
@@ -211,6 +242,9 @@ class Sequencer:
     def enable(self) -> None:
         self._request(Target.OPERATION_ENABLED)
 
+    def switch_on(self) -> None:
+        self._request(Target.SWITCHED_ON)
+
     def disable(self) -> None:
         self._request(Target.DISABLED)
 
@@ -224,6 +258,11 @@ class Sequencer:
     def _request(self, target: Target) -> None:
         self.target = target
         self.refusal = None
+
+    @property
+    def resetting(self) -> bool:
+        """A fault reset was asked for and the drive has not left Fault yet."""
+        return self._reset_requested
 
     @property
     def enabled(self) -> bool:
@@ -254,7 +293,7 @@ class Sequencer:
             self._reset_edge_sent = True
             return self._send(CW_FAULT_RESET, DriveState.SWITCH_ON_DISABLED, "fault reset")
         self._reset_requested = self._reset_edge_sent = False
-        if self.target is Target.OPERATION_ENABLED and not statusword & SW_REMOTE:
+        if self.target in _NEEDS_REMOTE and not statusword & SW_REMOTE:
             self._refuse("drive in local control (statusword bit 9 remote = 0)")
         if (previous is DriveState.OPERATION_ENABLED and state is not previous
                 and self.target is Target.OPERATION_ENABLED):
@@ -362,19 +401,28 @@ def decode_emcy(data: bytes) -> Emergency:
 _STRUCT_CODE = {datatypes.INTEGER8: "b", datatypes.INTEGER16: "h", datatypes.INTEGER32: "i",
                 datatypes.UNSIGNED8: "B", datatypes.UNSIGNED16: "H", datatypes.UNSIGNED32: "I"}
 
-# what the daemon maps (and the EDS's default mapping): index, in frame order
+# What the daemon maps (and the EDS's default mapping): index, in frame order. The statusword
+# every SYNC is what the loop needs each period; torque actual (a plausibility value, never the
+# feedback: the shaft sensor is) and the speed every TPDO2_EVERY-th SYNC keep the worst-case
+# bus load at 1 kHz, 1 Mbit/s under 60 % with the SYNC counter (docs/protocol.md section 9).
 RPDO1_OBJECTS = (CONTROLWORD, TARGET_TORQUE)
-TPDO1_OBJECTS = (STATUSWORD, TORQUE_ACTUAL, MODES_DISPLAY)
-TPDO2_OBJECTS = (POSITION_ACTUAL, VELOCITY_ACTUAL)
+TPDO1_OBJECTS = (STATUSWORD,)
+TPDO2_OBJECTS = (TORQUE_ACTUAL, VELOCITY_ACTUAL)
+TPDO2_EVERY = 20                    # TPDO2's transmission type: SYNCs 20, 40, ... after NMT start
+# (communication parameter, mapping parameter) of each PDO
+PDO_PARAMETERS = {"RPDO1": (0x1400, 0x1600), "TPDO1": (0x1800, 0x1A00),
+                  "TPDO2": (0x1801, 0x1A01)}
 
 
 @dataclass(frozen=True)
 class PdoLayout:
-    """One PDO resolved for the hot path: COB-ID, the mapped objects, one struct."""
+    """One PDO resolved for the hot path: COB-ID, the mapped objects, one struct, and its
+    transmission type (synchronous: sent or applied every n-th SYNC)."""
     name: str
     cob_id: int
     objects: tuple[int, ...]
     codec: struct.Struct
+    transmission_type: int = 1
 
     @property
     def length(self) -> int:
@@ -387,9 +435,11 @@ class PdoLayout:
                      for index, code in zip(self.objects, self.codec.format[1:]))
 
 
-def pdo_layout(od: ObjectDictionary, name: str, cob_id: int, objects: Sequence[int]
-               ) -> PdoLayout:
+def pdo_layout(od: ObjectDictionary, name: str, cob_id: int, objects: Sequence[int],
+               transmission_type: int = 1) -> PdoLayout:
     """Layout of a PDO mapping `objects` (sub-index 0 each), with their types from `od`."""
+    if not 1 <= transmission_type <= 240:
+        raise ValueError(f"{name}: transmission type must be 1..240 SYNCs, got {transmission_type}")
     codes = []
     for index in objects:
         if index not in od:
@@ -404,13 +454,13 @@ def pdo_layout(od: ObjectDictionary, name: str, cob_id: int, objects: Sequence[i
     codec = struct.Struct("<" + "".join(codes))
     if codec.size > 8:
         raise ValueError(f"{name}: {codec.size} bytes do not fit a classic CAN frame")
-    return PdoLayout(name, cob_id, tuple(objects), codec)
+    return PdoLayout(name, cob_id, tuple(objects), codec, transmission_type)
 
 
 class CstLayouts(NamedTuple):
     rpdo1: PdoLayout        # controlword, target torque
-    tpdo1: PdoLayout        # statusword, torque actual, mode display
-    tpdo2: PdoLayout        # position actual, velocity actual
+    tpdo1: PdoLayout        # statusword, every SYNC
+    tpdo2: PdoLayout        # torque actual, velocity actual, every TPDO2_EVERY-th SYNC
 
 
 def cst_layouts(od: ObjectDictionary, node_id: int) -> CstLayouts:
@@ -418,7 +468,8 @@ def cst_layouts(od: ObjectDictionary, node_id: int) -> CstLayouts:
         raise ValueError(f"CANopen node id must be 1..127, got {node_id}")
     return CstLayouts(pdo_layout(od, "RPDO1", RPDO1_BASE + node_id, RPDO1_OBJECTS),
                       pdo_layout(od, "TPDO1", TPDO1_BASE + node_id, TPDO1_OBJECTS),
-                      pdo_layout(od, "TPDO2", TPDO2_BASE + node_id, TPDO2_OBJECTS))
+                      pdo_layout(od, "TPDO2", TPDO2_BASE + node_id, TPDO2_OBJECTS,
+                                 TPDO2_EVERY))
 
 
 def default_eds_path() -> str:
@@ -429,3 +480,39 @@ def default_eds_path() -> str:
 def default_od(node_id: int) -> ObjectDictionary:
     """The emulated drive's object dictionary, shared read-only: copy it to change it."""
     return canopen.import_od(default_eds_path(), node_id)
+
+
+# --- What a drive's EDS must have --------------------------------------------------------------
+# the objects the master's SDO start-up reads or writes (the mapped ones: the PDO layouts)
+STARTUP_OBJECTS = (DEVICE_TYPE, IDENTITY, SUPPORTED_DRIVE_MODES, MOTOR_RATED_TORQUE, MAX_TORQUE,
+                   MODES_OF_OPERATION, CYCLE_PERIOD, SYNC_WINDOW, INTERPOLATION_PERIOD,
+                   PRODUCER_HEARTBEAT, CONSUMER_HEARTBEAT,
+                   *(index for pair in PDO_PARAMETERS.values() for index in pair))
+
+
+def check_od(od: ObjectDictionary, node_id: int) -> CstLayouts:
+    """The CST layouts of a drive's object dictionary, or ValueError naming what is wrong: an
+    object the start-up needs is missing, 0x1000 or 0x6502 (where the EDS gives a value) say
+    it is not a CiA 402 drive or has no CST, a mapped object cannot be carried."""
+    for index in STARTUP_OBJECTS:
+        if index not in od:
+            raise ValueError(f"object 0x{index:04X} ({_OBJECT_NAMES.get(index, 'PDO parameter')})"
+                             f" is not in the object dictionary")
+    device_type = getattr(od[DEVICE_TYPE], "default", None)
+    if isinstance(device_type, int) and not is_cia402(device_type):
+        raise ValueError(f"0x1000 device type 0x{device_type:08X} is not a CiA 402 drive"
+                         f" (profile {device_type & 0xFFFF}, expected {PROFILE_NUMBER})")
+    modes = getattr(od[SUPPORTED_DRIVE_MODES], "default", None)
+    if isinstance(modes, int) and not supports_cst(modes):
+        raise ValueError(f"0x6502 supported drive modes 0x{modes:08X} has no cyclic synchronous"
+                         f" torque (bit 9)")
+    return cst_layouts(od, node_id)
+
+
+_OBJECT_NAMES = {DEVICE_TYPE: "device type", IDENTITY: "identity",
+                 SUPPORTED_DRIVE_MODES: "supported drive modes",
+                 MOTOR_RATED_TORQUE: "motor rated torque", MAX_TORQUE: "max torque",
+                 MODES_OF_OPERATION: "modes of operation", CYCLE_PERIOD: "cycle period",
+                 SYNC_WINDOW: "synchronous window", INTERPOLATION_PERIOD: "interpolation period",
+                 PRODUCER_HEARTBEAT: "producer heartbeat time",
+                 CONSUMER_HEARTBEAT: "consumer heartbeat time"}

@@ -1,0 +1,533 @@
+"""The daemon's CiA 402 drive adapter (elsd/daemon/cia402_drive.py) against an in-process
+CiA 402 bench on a python-can virtual bus (tests/support/cia402_bench.py): the SDO start-up and
+each of its refusals, every lifecycle transition and refusal, the supervision faults, torque
+scaling and saturation, the SYNC counter's wrap, no SDO after NMT start."""
+from __future__ import annotations
+
+import pytest
+
+from elsd.daemon import cia402_drive as a
+from elsd.daemon.lifecycle import (
+    NEVER_ENABLED, Change, DriveState, LifecycleRefused, lifecycle_transition,
+)
+from elsd.daemon.state import (
+    DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULTED, DRIVE_NOT_READY, Command, DriveOutput,
+)
+from elsd.protocol import cia402 as c
+from elsd.schema import ConfigError
+from tests.support.cia402_bench import Harness, drive_config
+
+NODE = 5
+SDO_IDS = (0x580 + NODE, 0x600 + NODE)
+ARMING = DriveOutput(Command.ZERO, False, True)
+CONTROL = DriveOutput(Command.CONTROL, True, True)
+OFF = DriveOutput(Command.NONE, False, False)
+
+
+@pytest.fixture
+def harness():
+    made = []
+
+    def make(**kwargs) -> Harness:
+        h = Harness(**kwargs)
+        made.append(h)
+        return h
+    yield make
+    for h in made:
+        h.close()
+
+
+def configured(make, **kwargs) -> Harness:
+    h = make(**kwargs)
+    h.drive.configure()
+    return h
+
+
+def switched_on(make, **kwargs) -> Harness:
+    """Configured, activated, the drive walked to Switched on (DRIVE_DISABLED)."""
+    h = configured(make, **kwargs)
+    h.drive.activate(h.cycle + 1)
+    h.write(out=ARMING)
+    h.run_until(lambda: h.m.drive_state == DRIVE_DISABLED)
+    h.write(out=ARMING)
+    return h
+
+
+def enabled(make, **kwargs) -> Harness:
+    h = switched_on(make, **kwargs)
+    h.drive.enable(h.cycle + 1)
+    h.write(out=CONTROL)
+    h.run_until(lambda: h.m.drive_state == DRIVE_ENABLED)
+    h.write(out=CONTROL)
+    return h
+
+
+def last_rpdo(h: Harness) -> tuple[int, int]:
+    rpdo = [f for f in h.frames if f.arbitration_id == 0x200 + NODE][-1]
+    return c.cst_layouts(c.default_od(NODE), NODE).rpdo1.codec.unpack(rpdo.data)
+
+
+# --- the start-up --------------------------------------------------------------------------
+
+def test_the_start_up_writes_the_cst_set_up_and_reads_the_torque_limit(harness):
+    h = configured(harness)
+    w = h.bench.written
+    assert w[c.MODES_OF_OPERATION, 0] == c.MODE_CST
+    assert (w[c.CYCLE_PERIOD, 0], w[c.SYNC_WINDOW, 0]) == (5000, 4000)     # 5 ms, 0.8 of it
+    assert (w[c.INTERPOLATION_PERIOD, 1], w[c.INTERPOLATION_PERIOD, 2]) == (5, -3)
+    assert w[c.PRODUCER_HEARTBEAT, 0] == 100
+    assert w[c.CONSUMER_HEARTBEAT, 1] == 1 << 16 | 500
+    assert (w[0x1A00, 0], w[0x1A00, 1]) == (1, 0x60410010)
+    assert (w[0x1A01, 0], w[0x1A01, 1], w[0x1A01, 2]) == (2, 0x60770010, 0x606C0020)
+    assert (w[0x1600, 1], w[0x1600, 2], w[0x1801, 2]) == (0x60400010, 0x60710010, 20)
+    assert h.drive.command_limit == pytest.approx(30.0)     # 300 % of 10 N*m
+    assert h.drive.state is DriveState.INACTIVE
+
+
+def test_the_pdo_map_is_written_the_cia_301_way(harness):
+    h = make_recording(harness)
+    h.drive.configure()
+    tpdo2 = [(i, s, v) for i, s, v in h.bench.writes if i in (0x1801, 0x1A01)]
+    assert tpdo2 == [(0x1801, 1, 0x80000285), (0x1A01, 0, 0), (0x1A01, 1, 0x60770010),
+                     (0x1A01, 2, 0x606C0020), (0x1A01, 0, 2), (0x1801, 2, 20), (0x1801, 1, 0x285)]
+
+
+def make_recording(make) -> Harness:
+    h = make()
+    bench = h.bench
+    bench.writes = []
+    original = bench._write
+
+    def write(index, subindex, od, data):
+        original(index, subindex, od, data)
+        bench.writes.append((index, subindex, od.decode_raw(data)))
+    bench.node._write_callbacks = [write]
+    return h
+
+
+def test_every_start_up_frame_is_in_the_can_log_and_counted(harness):
+    h = configured(harness)
+    assert h.frames[0].arbitration_id == 0x000 and list(h.frames[0].data) == [0x80, NODE]
+    sent = [f for f in h.frames if f.arbitration_id == 0x600 + NODE]
+    received = [f for f in h.frames if f.arbitration_id == 0x580 + NODE]
+    counts = h.drive.frame_counts()["cia402"]["sdo_startup"]
+    assert counts == {"sent": len(sent), "received": len(received)} and len(sent) > 20
+    assert all(not f.is_rx for f in sent) and all(f.is_rx for f in received)
+    assert h.bench.sdo_requests == len(sent)
+
+
+@pytest.mark.parametrize("bench, config, message", [
+    ({"device_type": 0x00020191}, {},
+     "node 5: 0x1000: device type 0x00020191 is not a CiA 402 drive (profile 401, expected 402)"),
+    ({"supported_modes": 0x00000008}, {},
+     "node 5: 0x6502: supported drive modes 0x00000008 without cyclic synchronous torque (bit 9)"),
+    ({}, {"identity": (0x1234, None)},
+     "node 5: 0x1018 sub 1: vendor id 0x00000000, the configuration (drive.identity) expects"
+     " 0x00001234"),
+    ({}, {"identity": (None, 0x999)},
+     "node 5: 0x1018 sub 2: product code 0x00000402, the configuration (drive.identity)"
+     " expects 0x00000999"),
+], ids=["device type", "no CST", "vendor id", "product code"])
+def test_a_drive_that_is_not_the_configured_cst_drive_is_refused(harness, bench, config, message):
+    h = harness(config=drive_config(**config), **bench)
+    with pytest.raises(ConfigError) as refused:
+        h.drive.configure()
+    assert str(refused.value) == f"drive: {message}"
+    assert h.drive.state is DriveState.UNCONFIGURED
+
+
+def test_a_pdo_mapping_the_drive_aborts_is_refused_with_the_abort_code(harness):
+    h = harness()
+    h.bench.refuse[0x1A00, 1] = 0x06040041
+    with pytest.raises(ConfigError) as refused:
+        h.drive.configure()
+    assert str(refused.value) == ("drive: node 5: 0x1A00 sub 1: writing TPDO1 mapped object 1 ="
+                                  " 0x60410010: SDO aborted: Code 0x06040041, Object cannot be"
+                                  " mapped to the PDO")
+
+
+def test_a_drive_that_does_not_answer_sdo_is_a_timeout(harness):
+    h = harness(config=drive_config(sdo_timeout_s=0.05))
+    h.bench.silent = True
+    with pytest.raises(ConfigError) as refused:
+        h.drive.configure()
+    assert str(refused.value) == ("drive: node 5: 0x1000: reading device type: no SDO answer"
+                                  " within 0.05 s")
+    assert "\n" not in str(refused.value)
+
+
+# --- the lifecycle over the bus ------------------------------------------------------------
+
+def test_activate_starts_the_node_and_the_sequencer_walks_to_switched_on(harness):
+    h = configured(harness)
+    h.drive.activate(h.cycle + 1)
+    nmt = [list(f.data) for f in h.frames if f.arbitration_id == 0x000]
+    assert nmt[-1] == [0x01, NODE]
+    h.write(out=ARMING)
+    states = []
+    for _ in range(8):
+        h.period(out=ARMING)
+        states.append(h.m.drive_state)
+    assert states[0] == DRIVE_NOT_READY and states[-1] == DRIVE_DISABLED
+    assert c.drive_state(h.drive.statusword) is c.DriveState.SWITCHED_ON
+    controlwords = [cw for cw, _ in h.bench.rpdos]
+    assert controlwords[:1] == [0x00] and 0x06 in controlwords and controlwords[-1] == 0x07
+    assert all(torque == 0 for _, torque in h.bench.rpdos)
+
+
+def test_enable_is_refused_until_the_drive_is_switched_on(harness):
+    h = configured(harness)
+    h.drive.activate(h.cycle + 1)
+    h.write(out=ARMING)
+    h.sync_read()
+    assert h.m.drive_state == DRIVE_NOT_READY
+    with pytest.raises(LifecycleRefused, match="not ready"):
+        h.drive.enable(h.cycle + 1)
+
+
+def test_enable_reaches_operation_enabled_and_the_torque_follows_in_drive_units(harness):
+    h = switched_on(harness)
+    asked = h.cycle + 1
+    h.drive.enable(asked)
+    assert h.drive.enabled_cycle == NEVER_ENABLED           # until the statusword shows it
+    h.write(12.345, CONTROL)
+    assert last_rpdo(h) == (0x0F, 1234)                     # 0.01 N*m units, rounded
+    h.run_until(lambda: h.m.drive_state == DRIVE_ENABLED)
+    assert h.drive.enabled_cycle == h.cycle == asked and h.m.drive_cycle == h.cycle
+    h.write(12.345, CONTROL)
+    h.period(12.345, CONTROL)
+    assert h.bench.drive.torque_demand_nm == pytest.approx(12.34)
+    assert h.drive.max_rounding_nm == pytest.approx(0.005, abs=1e-9)
+
+
+def test_a_torque_beyond_0x6072_is_sent_at_the_limit_and_counted(harness):
+    h = enabled(harness)
+    h.period(45.0, CONTROL)
+    h.period(-45.0, CONTROL)
+    assert last_rpdo(h) == (0x0F, -3000)
+    assert h.drive.frame_counts()["cia402"]["torque"]["saturations"] == 2
+    h.period(45.0, CONTROL)
+    assert h.bench.drive.torque_demand_nm == pytest.approx(-30.0)
+
+
+def test_disable_goes_back_to_switched_on_with_zero_torque(harness):
+    h = enabled(harness)
+    h.sync_read()
+    h.write(10.0, ARMING)                                   # the output no longer enables
+    assert h.drive.state is DriveState.ACTIVE and last_rpdo(h) == (0x07, 0)
+    h.run_until(lambda: h.m.drive_state == DRIVE_DISABLED)
+    h.write(out=ARMING)
+    assert c.drive_state(h.drive.statusword) is c.DriveState.SWITCHED_ON
+    assert h.m.drive_faults == 0
+
+
+def test_fault_is_a_quick_stop(harness):
+    h = enabled(harness)
+    h.sync_read()
+    h.drive.fault()
+    h.write(10.0, CONTROL)
+    assert h.drive.state is DriveState.FAULTED and last_rpdo(h) == (0x02, 0)
+    h.run_until(lambda: c.drive_state(h.drive.statusword) in (c.DriveState.QUICK_STOP_ACTIVE,
+                                                              c.DriveState.SWITCH_ON_DISABLED))
+    h.write()
+    assert h.bench.drive.torque_demand_nm == 0.0
+
+
+def test_a_fault_reset_is_a_rising_edge_of_bit_7_and_brings_the_drive_back(harness):
+    h = enabled(harness)
+    h.bench.emcy(c.EMCY_SPEED)
+    h.run_until(lambda: h.m.drive_state == DRIVE_FAULTED)
+    h.drive.fault()
+    h.write(out=CONTROL)
+    h.run_until(lambda: c.drive_state(h.drive.statusword) is c.DriveState.FAULT)
+    h.write()
+    sent = len(h.bench.rpdos)
+    h.drive.reset()
+    assert h.drive.state is DriveState.ACTIVE
+    h.write(out=ARMING)
+    h.run_until(lambda: h.m.drive_state == DRIVE_DISABLED)
+    h.write(out=ARMING)
+    words = [cw for cw, _ in h.bench.rpdos[sent - 1:]]
+    edge = words.index(0x80)
+    assert edge > 0 and not words[edge - 1] & 0x80          # low, then high: a rising edge
+    assert h.m.drive_faults == 0 and h.bench.drive.error_code == 0
+
+
+def test_deactivate_disables_the_voltage_then_the_node_leaves_operational(harness):
+    h = enabled(harness)
+    h.sync_read()
+    h.write(5.0, OFF)                                       # Command.NONE: the exchange ends
+    assert h.drive.deactivating and last_rpdo(h) == (0x00, 0)
+    h.sync_read()                                           # its SYNC, then NMT pre-operational
+    assert h.drive.state is DriveState.INACTIVE
+    sent = [f for f in h.frames if not f.is_rx]
+    assert [f.arbitration_id for f in sent[-2:]] == [c.SYNC_COB_ID, 0x000]
+    assert list(sent[-1].data) == [0x80, NODE]
+
+
+# --- supervision ---------------------------------------------------------------------------
+
+def faulted(h: Harness, periods: int = 100) -> str:
+    h.run_until(lambda: h.m.drive_state == DRIVE_FAULTED, periods, command=1.0)
+    return h.drive.fault_names(h.m.drive_faults)
+
+
+def test_an_emcy_faults_with_its_code(harness):
+    h = enabled(harness)
+    h.bench.emcy(c.EMCY_SPEED)
+    names = faulted(h)
+    assert h.m.drive_faults & 0xFFFF == 0x8400 and h.m.drive_faults & a.FAULT_EMCY
+    assert names.startswith("EMCY 0x8400 (speed controller (overspeed))")
+    assert h.drive.frame_counts()["cia402"]["emcy_codes"] == ["0x8400"]
+
+
+def test_the_drive_heartbeat_lost_faults(harness):
+    h = enabled(harness)
+    h.bench.node.nmt.stop_heartbeat()
+    assert "drive heartbeat lost (none for 0.3 s)" in faulted(h, 200)
+    assert h.m.drive_faults & a.FAULT_HEARTBEAT_LOST
+
+
+def test_an_nmt_state_change_faults(harness):
+    h = enabled(harness)
+    h.run_until(lambda: h.drive.nmt_state == a.NMT_OPERATIONAL, 200)
+    h.write(1.0, CONTROL)
+    h.bench.heartbeat(0x7F)
+    assert "drive left NMT operational for pre-operational" in faulted(h)
+
+
+def test_a_missing_tpdo_faults(harness):
+    h = enabled(harness)
+    h.bench.pdos = False
+    assert "TPDO1 missing for more than 3 periods" in faulted(h, 10)
+
+
+def test_a_statusword_leaving_operation_enabled_faults(harness):
+    h = enabled(harness)
+    with h.bench.lock:          # and stays there: enable operation refused outside CST
+        h.bench.drive.state, h.bench.drive.mode = c.DriveState.SWITCHED_ON, 0
+    names = faulted(h, 10)
+    assert "statusword 0x" in names and "left Operation enabled" in names
+    assert h.m.drive_faults & a.FAULT_LEFT_OPERATION
+
+
+def test_a_refused_transition_faults_with_the_sequencer_s_line(harness):
+    h = switched_on(harness)
+    h.bench.drive.mode = 0          # the drive refuses enable operation outside CST
+    h.drive.enable(h.cycle + 1)
+    h.write(1.0, CONTROL)
+    names = faulted(h, 40)
+    assert ("CiA 402 sequencer: controlword 0x000F refused: drive still in SWITCHED_ON after 20"
+            " periods, expected OPERATION_ENABLED") in names
+    assert h.drive.enabled_cycle == h.cycle           # the loop sees the enable answered: faulted
+
+
+# --- the SYNC and the per-period path ------------------------------------------------------
+
+def test_the_sync_counter_wraps_at_240_and_the_dbc_answers_follow_it(harness):
+    h = configured(harness, first_cycle=228)
+    h.drive.activate(h.cycle + 1)
+    h.write(out=ARMING)
+    answered = []
+    for _ in range(24):
+        h.period(out=ARMING)
+        answered.append(h.m.answered(h.cycle - 1))
+    assert h.bench.sync_counters == [c.sync_counter(k) for k in range(229, 253)]
+    assert h.bench.sync_counters[10:12] == [240, 1]
+    assert answered[-12:] == [True] * 12                  # across the wrap
+
+
+def test_no_sdo_between_nmt_start_and_the_end(harness):
+    h = enabled(harness)
+    for _ in range(30):
+        h.period(3.0, CONTROL)
+    h.sync_read()
+    h.write(out=OFF)
+    h.sync_read()
+    start = max(i for i, f in enumerate(h.frames)
+                if f.arbitration_id == 0 and list(f.data) == [0x01, NODE])
+    assert [f for f in h.frames[start:] if f.arbitration_id in SDO_IDS] == []
+    assert h.bench.sdo_requests_after_start == 0
+    assert h.drive.frame_counts()["cia402"]["sdo_after_nmt_start"] == {"sent": 0, "received": 0}
+
+
+def test_tpdo2_gives_the_motor_speed_every_20th_sync(harness):
+    h = enabled(harness)
+    h.bench.speed_inc_s = 65536 * 10          # 10 turns/s
+    h.run_until(lambda: h.m.omega_m_rad_s != 0.0, 25)
+    assert h.m.omega_m_rad_s == pytest.approx(20 * 3.141592653589793)
+
+
+def test_the_command_quantity_is_motor_torque():
+    assert a.Cia402Drive.command_quantity == "motor_torque"
+
+
+# --- in the control loop -------------------------------------------------------------------
+
+def cia402_loop(h: Harness, samples: int):
+    """A ControlLoop (stsmc, torque model, the drive's own limit) on the harness's drive, with
+    a start request for `samples` flat samples queued."""
+    from elsd.control import Controller
+    from elsd.daemon.loop import ControlLoop, Profile, Request, RunRecord
+    from elsd.daemon.state import Limits
+    from elsd.gains import load_gain_file
+    from elsd.rt import LoopStats
+    from plant_emulator.params import load_params
+    from tests.support.cia402_bench import torque_gain_file
+    import tempfile
+    from pathlib import Path
+    params = load_params()
+    h.drive.configure()
+    limit = h.drive.command_limit
+    gains = load_gain_file(torque_gain_file(Path(tempfile.mkdtemp()) / "g.yaml")).gains
+    ctrl = Controller("stsmc", gains, params.loading_model(h.drive.command_quantity), limit,
+                      h.period_s)
+    loop = ControlLoop(h.drive, ctrl, Limits(150.0, limit, 3), h.period_s, 0.01, 0.5, "g.yaml",
+                       params.N)
+    zeros = [0.0] * samples
+    run = RunRecord(Profile("flat", zeros, zeros, zeros, zeros, zeros),
+                    LoopStats(h.period_s), LoopStats(h.period_s), [])
+    loop.commands.append(Request("start", run))
+    return loop, run
+
+
+def step_loop(h: Harness, loop, periods: int, until=None) -> None:
+    """Periods of the loop, each waiting for its answers up to 0.2 s (a loaded host must not
+    turn into a torque timeout: the bench answers in its own thread)."""
+    import time
+    for _ in range(periods):
+        time.sleep(h.period_s)
+        loop.step(h.cycle, time.monotonic_ns() + 200_000_000)
+        h.cycle += 1
+        if until is not None and until():
+            return
+
+
+def test_a_run_in_the_loop_enables_the_drive_plays_and_switches_it_off(harness):
+    from elsd.daemon.state import State
+    h = harness(torque_nm=0.0)
+    loop, run = cia402_loop(h, 40)
+    step_loop(h, loop, 200, until=lambda: run.outcome and not h.drive.cyclic)
+    assert [t.target for t in loop.transitions] == [State.ARMED, State.RUNNING, State.STOPPING,
+                                                    State.IDLE]
+    assert run.outcome == "completed" and run.samples == 40 and loop.fault is None
+    assert h.drive.state is DriveState.INACTIVE
+    step_loop(h, loop, 3)                                     # (the bench takes the NMT frame)
+    controlwords = [cw for cw, _ in h.bench.rpdos]
+    assert 0x0F in controlwords and controlwords[-1] == 0x00
+    assert not h.bench.started                                # NMT pre-operational again
+    assert h.bench.sdo_requests_after_start == 0
+
+
+def test_an_emcy_while_running_faults_the_loop_with_its_code_and_quick_stops(harness):
+    from elsd.daemon.state import Fault, State
+    from elsd.daemon.summary import describe
+    h = harness(torque_nm=0.0)
+    loop, run = cia402_loop(h, 400)
+    step_loop(h, loop, 200, until=lambda: loop.state is State.RUNNING)
+    h.bench.emcy(c.EMCY_SPEED)
+    step_loop(h, loop, 50, until=lambda: loop.state is State.FAULT)
+    assert loop.fault is Fault.DRIVE_FAULT
+    assert "drive_faults = EMCY 0x8400 (speed controller (overspeed))" in describe(
+        loop.transitions[-1], loop)
+    step_loop(h, loop, 5)
+    assert all(torque == 0 for cw, torque in h.bench.rpdos[-5:])
+
+
+def test_an_enabled_period_keeps_nothing_it_allocates():
+    # begin_cycle, read (the answers queued), write, 5,000 times after a warm-up: the traced
+    # memory stays where it was (the bus's copies of the frames drained).
+    import tracemalloc
+    import can
+    from elsd.daemon.drive import Measurement
+    from tests.support.cia402_bench import cia402_answers, enabled_cia402_drive, virtual_channel
+    channel = virtual_channel()
+    bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    bench = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    try:
+        drive = enabled_cia402_drive(bus)
+        answers = cia402_answers(drive)
+        m = Measurement()
+
+        def period(k):
+            for msg in answers[k % len(answers)]:
+                bench.send(msg)
+            drive.begin_cycle(k)
+            drive.read(m, k, 0)
+            drive.write(k + 1, 1.0, CONTROL, 0.0, 0.0)
+            while bench.recv(0.0) is not None:
+                pass
+        for k in range(2000):
+            period(k)
+        assert m.drive_state == DRIVE_ENABLED and m.answered(1999) and m.drive_faults == 0
+        tracemalloc.start()
+        try:
+            before, _ = tracemalloc.get_traced_memory()
+            for k in range(2000, 7000):
+                period(k)
+            after, peak = tracemalloc.get_traced_memory()
+        finally:
+            tracemalloc.stop()
+        assert m.drive_state == DRIVE_ENABLED and m.drive_faults == 0
+    finally:
+        bus.shutdown()
+        bench.shutdown()
+    assert after - before < 1024 and peak - before < 4096, (after - before, peak - before)
+
+
+# --- every lifecycle request, and what the Sequencer is then asked for ---------------------
+
+def adapter_in(state: DriveState):
+    """A Cia402Drive with no drive behind it (tests/support: the start-up's result given) brought
+    to `state` by the requests the loop makes."""
+    import can
+    from tests.support.cia402_bench import enabled_cia402_drive, virtual_channel
+    bus = can.Bus(interface="virtual", channel=virtual_channel(), receive_own_messages=False)
+    drive = enabled_cia402_drive(bus)               # ENABLED
+    if state is DriveState.FAULTED:
+        drive.fault()
+    elif state is DriveState.ACTIVE:
+        drive.disable()
+    elif state in (DriveState.INACTIVE, DriveState.UNCONFIGURED):
+        drive.deactivate()
+        drive.begin_cycle(1)                        # its last period
+        if state is DriveState.UNCONFIGURED:
+            drive._set(DriveState.UNCONFIGURED)
+    assert drive.state is state
+    return drive, bus
+
+
+TARGET_AFTER = {DriveState.ACTIVE: c.Target.SWITCHED_ON,
+                DriveState.ENABLED: c.Target.OPERATION_ENABLED,
+                DriveState.FAULTED: c.Target.QUICK_STOP}
+
+
+@pytest.mark.parametrize("change", list(Change), ids=lambda ch: ch.name)
+@pytest.mark.parametrize("state", list(DriveState), ids=lambda s: s.name)
+def test_every_lifecycle_request_leads_where_the_table_says_and_asks_the_drive_for_it(state, change):
+    drive, bus = adapter_in(state)
+    try:
+        expected = lifecycle_transition(state, change)
+        request = {Change.CONFIGURE: drive.configure, Change.ACTIVATE: lambda: drive.activate(5),
+                   Change.ENABLE: lambda: drive.enable(5), Change.DISABLE: drive.disable,
+                   Change.DEACTIVATE: drive.deactivate, Change.FAULT: drive.fault,
+                   Change.RESET: drive.reset}[change]
+        drive.report = DRIVE_DISABLED
+        if expected is None:
+            with pytest.raises(LifecycleRefused, match=f"{change.value} refused in state"):
+                request()
+            assert drive.state is state
+            return
+        request()
+        if change is Change.DEACTIVATE and drive.cyclic:
+            assert drive.deactivating and drive.sequencer.target is c.Target.DISABLED
+            drive.begin_cycle(6)
+            assert drive.state is DriveState.INACTIVE
+        else:
+            assert drive.state is expected
+            if expected in TARGET_AFTER and state is not expected:
+                assert drive.sequencer.target is TARGET_AFTER[expected]
+        if change is Change.RESET:
+            assert drive.faults == 0 and drive.refusal is None
+    finally:
+        bus.shutdown()
