@@ -18,7 +18,7 @@ import numbers
 import os
 import re
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import datetime
 from importlib import resources
 from pathlib import Path
@@ -140,6 +140,23 @@ def require_command(gain_file: "GainFile", command: str, where: str | os.PathLik
     if gain_file.command_quantity != check_command(command):
         raise ConfigError(f"{where}: gains tuned for {gain_file.command_quantity} "
                           f"({COMMAND_DRIVES[gain_file.command_quantity]}), the drive takes {command}")
+
+
+def for_command(gain_file: "GainFile", command: str, torque_per_volt: float) -> "GainFile":
+    """The same control law for a drive taking `command`: each gain that multiplies into the
+    command (GainSpec.torque_unit) scaled by the drive constant torque_per_volt = K_d, N*m/V
+    (T_m = K_d U_d), the others kept. With the current loop's lag compensated (drive_model) the
+    loop on the torque drive is the voltage drive's; `elsd demo --drive cia402` compares the two
+    drives with it. Provenance: method manual, a note saying what it was converted from."""
+    command = check_command(command)
+    if command == gain_file.command_quantity:
+        return gain_file
+    factor = torque_per_volt if command != ARMATURE_VOLTAGE else 1.0 / torque_per_volt
+    gains = {spec.name: gain_file.gains[spec.name] * (factor if spec.torque_unit else 1.0)
+             for spec in CONTROLLER_GAINS[gain_file.controller]}
+    note = (f"converted from {gain_file.command_quantity} gains ({gain_file.method},"
+            f" cost {gain_file.cost_value:.6g} on {gain_file.scenario}) by K_d = {torque_per_volt:g} N*m/V")
+    return replace(gain_file, gains=gains, command_quantity=command, method="manual", notes=note)
 
 
 def load_gain_file(path: str | os.PathLike, expect_controller: str | None = None,

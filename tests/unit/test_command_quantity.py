@@ -10,7 +10,7 @@ import yaml
 from elsd import cli
 from elsd.control import CONTROLLERS
 from elsd.control.spec import TORQUE_PER_VOLT
-from elsd.gains import default_gain_path, load_gain_file, require_command, write_gain_file
+from elsd.gains import default_gain_path, for_command, load_gain_file, require_command, write_gain_file
 from elsd.scenario import TORQUE_INPUT, get_scenario
 from elsd.schema import ConfigError
 from elsd.sim.corners import corners
@@ -260,3 +260,19 @@ def test_experiment_compare_on_the_torque_drive_runs_the_torque_files(tmp_path):
     assert all("tripped" in entry for entry in results["10"].values())
     header = (tmp_path / "o" / "compare_1hz.csv").read_text().splitlines()[0]
     assert "command_stsmc_gwo_nm" in header and "_v," not in header
+
+
+def test_gains_converted_for_the_torque_drive_run_the_same_loop_within_the_lag():
+    """for_command scales the gains that multiply into the command by K_d: on the torque drive
+    (current loop lag compensated) the shipped STSMC's 1 Hz IAE stays within 10 % of the voltage
+    drive's, and converting back gives the file's gains."""
+    params, voltage = P, VOLTAGE_STSMC
+    torque = for_command(voltage, MOTOR_TORQUE, params.K_d)
+    assert torque.command_quantity == MOTOR_TORQUE and torque.gains["q"] == voltage.gains["q"]
+    assert torque.gains["Y1"] == pytest.approx(params.K_d * voltage.gains["Y1"])
+    back = for_command(torque, ARMATURE_VOLTAGE, params.K_d)
+    assert back.gains == pytest.approx(voltage.gains)
+    scenario = get_scenario("rated-sine-1hz")
+    costs = [simulate_fast(SimSetup(scenario, params, options=g.options, command=g.command_quantity),
+                           "stsmc", g.gains).cost for g in (voltage, torque)]
+    assert costs[1] == pytest.approx(costs[0], rel=0.10), costs
