@@ -173,8 +173,11 @@ class Cia402Node:
     Output: `torque_demand_nm`, the motor torque asked of the current loop."""
 
     def __init__(self, dictionary: DriveDictionary, send: Callable[[can.Message], None], *,
-                 faults: FaultInjections = FaultInjections(), t: float = 0.0):
+                 faults: FaultInjections = FaultInjections(), t: float = 0.0,
+                 rpdo_timeout_periods: int = 3, sync_timeout_periods: int = 10):
         self.dictionary = dictionary
+        self.rpdo_timeout_periods = rpdo_timeout_periods
+        self.sync_timeout_periods = sync_timeout_periods
         self.node_id = node_id = dictionary.node_id
         self.faults = faults
         self.network = canopen.Network(bus=_SendThrough(send))
@@ -372,7 +375,9 @@ class Cia402Node:
             max_torque_permille=d.default(c.MAX_TORQUE),
             max_speed_rad_s=d.default(c.MAX_MOTOR_SPEED) * _RAD_S_PER_RPM,
             quick_stop_option=(d.default(c.QUICK_STOP_OPTION)
-                               if c.QUICK_STOP_OPTION in d.od else 2))
+                               if c.QUICK_STOP_OPTION in d.od else 2),
+            rpdo_timeout_periods=self.rpdo_timeout_periods,
+            sync_timeout_periods=self.sync_timeout_periods)
         self._reset_communication(t)
 
     def _reset_communication(self, t: float) -> None:

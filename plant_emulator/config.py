@@ -57,6 +57,8 @@ class EmulatorConfig:
     faults: FaultInjections           # cia402: test faults in plant time
     watchdog_timeout_s: float         # no valid SYNC for this long while enabled: FAULT_WATCHDOG
     max_cycle_gap: int                # ... or SYNC.CYCLE jumping by more than this
+    rpdo_timeout_periods: int         # cia402: SYNCs without an RPDO while enabled: EMCY 0x8250
+    sync_timeout_periods: int         # cia402: cycle periods without a SYNC while enabled: 0x8700
     heartbeat_timeout_s: float | None  # no HEARTBEAT for this long while enabled; None: not watched
     noise_std_nm: float               # white noise added to the measured torque
     noise_seed: int
@@ -92,6 +94,8 @@ _FIELDS: tuple[Field, ...] = (
     Field("drive.watchdog_timeout_s", "float", between(0.0, 10.0, " s", open_low=True)),
     Field("drive.max_cycle_gap", "int", between(1, 15)),
     Field("drive.heartbeat_timeout_s", "float?", between(0.0, 60.0, " s", open_low=True)),
+    Field("drive.rpdo_timeout_periods", "int", between(1, 100)),
+    Field("drive.sync_timeout_periods", "int", between(1, 100)),
     Field("faults.emcy_at_s.time", "float?", between(0.0, 1e7, " s")),
     Field("faults.emcy_at_s.code", "int", between(0x1000, 0xFFFF)),
     Field("faults.heartbeat_stop_s", "float?", between(0.0, 1e7, " s")),
@@ -187,6 +191,8 @@ def _resolve(v: dict, where: str, base: Path) -> EmulatorConfig:
         watchdog_timeout_s=v["drive.watchdog_timeout_s"],
         max_cycle_gap=v["drive.max_cycle_gap"],
         heartbeat_timeout_s=v["drive.heartbeat_timeout_s"],
+        rpdo_timeout_periods=v["drive.rpdo_timeout_periods"],
+        sync_timeout_periods=v["drive.sync_timeout_periods"],
         noise_std_nm=v["torque_sensor.noise_std_nm"],
         noise_seed=v["torque_sensor.noise_seed"],
         resolution_nm=v["torque_sensor.resolution_nm"],

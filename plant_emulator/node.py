@@ -318,7 +318,9 @@ class Bench:
         # the loading drive: the DBC's LOAD_DRIVE, or a CiA 402 drive on its CANopen frames
         self.drive = self.node = None
         if self.cia402:
-            self.node = Cia402Node(config.drive_dictionary, send, faults=config.faults)
+            self.node = Cia402Node(config.drive_dictionary, send, faults=config.faults,
+                                   rpdo_timeout_periods=config.rpdo_timeout_periods,
+                                   sync_timeout_periods=config.sync_timeout_periods)
             self._canopen_ids = {0x000, 0x600 + self.node.node_id, self.node.rpdo_cob_id,
                                  cia402.HEARTBEAT_BASE + 1}
             self._last_estop_s = -math.inf

@@ -78,3 +78,10 @@ def bus_under_test(request, socketcan_channel) -> BusUnderTest:
         return BusUnderTest({"interface": "unix", "channel": f"@elsd-test-{uuid.uuid4().hex[:12]}"},
                             HOST_PERIOD_S)
     return vm_bus(socketcan_channel)
+
+
+@pytest.fixture(params=["dbc", "cia402"])
+def drive_protocol(request) -> str:
+    """The loading drive's protocol in both processes (tests/support/rig.py DRIVES): our DBC
+    drive, or a CANopen CiA 402 drive in cyclic synchronous torque."""
+    return request.param

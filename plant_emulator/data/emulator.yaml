@@ -35,6 +35,9 @@ drive:                     # the loading drive
   watchdog_timeout_s: 0.01 # while enabled, no valid SYNC for this long: output 0, FAULT_WATCHDOG
   max_cycle_gap: 3         # ... or SYNC.CYCLE jumps by more than this (1..15; the DBC's rule: 3)
   heartbeat_timeout_s: 0.5 # while enabled, no HEARTBEAT for this long: the same; null: not watched
+                           # cia402 only, the two below (a drive's RPDO and SYNC timeouts):
+  rpdo_timeout_periods: 3  # while enabled, this many SYNCs in a row without an RPDO: EMCY 0x8250
+  sync_timeout_periods: 10 # while enabled, no SYNC for this many cycle periods (0x1006): EMCY 0x8700
 
 faults:                    # cia402 only: test faults at instants of plant time, s; null: off
   emcy_at_s:               # the drive faults by itself with this EMCY (0x603F) code

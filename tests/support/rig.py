@@ -6,6 +6,7 @@ The system tests (tests/system/) and the benchmarks that run the two processes s
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import threading
 import time
@@ -17,8 +18,10 @@ import yaml
 from elsd.bus import open_bus
 from elsd.daemon.control_socket import request as ctl_request
 from elsd.daemon.demo import LocalBench, daemon_config, python_module, stop_process
-from elsd.gains import default_gain_path
+from elsd.gains import default_gain_path, for_command, load_gain_file, write_gain_file
 from elsd.protocol import Receiver
+from elsd.protocol import cia402
+from plant_emulator.params import DRIVE_COMMANDS, load_params
 
 PROFILE = "rated-sine-1hz"
 RAMP_S = 0.02
@@ -32,7 +35,10 @@ LOGIC_PERIOD_S = 0.004
 EMULATOR_WATCHDOG_S = 0.05
 START_TIMEOUT_S = 180.0   # the first process in a fresh VM compiles the numba kernels
 # Gains for 250 Hz (the VM's rate): the shipped ones are tuned at 1 kHz and unstable at 4 ms.
+# The DBC drive's units; a CiA 402 drive gets them converted (elsd.gains.for_command).
 VM_STSMC_GAINS = {"q": 100.0, "Y1": 0.01, "Y2": 5.0}
+DRIVES = ("dbc", "cia402")      # drive.protocol of both processes
+NODE_ID = 5                     # the CiA 402 drive's
 
 
 class Sniffer:
@@ -66,10 +72,15 @@ class Rig:
     """Emulator (and hub) + daemon processes on `bus_under_test`, with a sniffer on the bus."""
 
     def __init__(self, tmp_path: Path, bus, period_s: float = LOGIC_PERIOD_S,
-                 emulator: dict | None = None, daemon: dict | None = None):
+                 emulator: dict | None = None, daemon: dict | None = None, drive: str = "dbc"):
+        """drive: the loading drive's protocol, dbc or cia402, in both processes. With cia402 the
+        emulator's DBC-drive tolerances given (drive.watchdog_timeout_s, drive.max_cycle_gap)
+        become the CiA 402 drive's SYNC and RPDO timeouts, the daemon's
+        supervisor.torque_timeout_periods also its TPDO1 timeout: the same slack on both."""
         self.dir = tmp_path
         self.bus = bus
         self.period_s = period_s
+        self.drive = drive
         self.out = tmp_path / "run"
         self.emulator_fields = {"mode": "real-time", "period_s": period_s,
                                 "drive": {"watchdog_timeout_s": EMULATOR_WATCHDOG_S}, **(emulator or {})}
@@ -82,6 +93,17 @@ class Rig:
             fields["controller"] = {"gain_file": str(self._vm_gain_file())}
         for key, value in (daemon or {}).items():
             fields[key] = {**fields.get(key, {}), **value} if isinstance(value, dict) else value
+        if drive == "cia402":
+            dbc = self.emulator_fields["drive"]
+            self.emulator_fields["drive"] = {
+                **dbc, "protocol": "cia402", "node_id": NODE_ID,
+                "sync_timeout_periods": max(1, math.ceil(dbc["watchdog_timeout_s"] / period_s - 1e-9)),
+                "rpdo_timeout_periods": dbc.get("max_cycle_gap", 3)}
+            fields["drive"] = {"protocol": "cia402", "node_id": NODE_ID,
+                               "tpdo_timeout_periods": fields.get("supervisor", {}).get(
+                                   "torque_timeout_periods", 3), **fields.get("drive", {})}
+        elif drive != "dbc":
+            raise ValueError(f"drive must be one of {DRIVES}, got {drive!r}")
         self.daemon_fields = fields
         self.bench = LocalBench(tmp_path / "bench", bus.config, self.emulator_fields)
         self.daemon: subprocess.Popen | None = None
@@ -94,7 +116,14 @@ class Rig:
         doc.update(method="manual", period_s=self.period_s, seed=None)
         path = self.dir / "stsmc_vm.yaml"
         path.write_text(yaml.safe_dump(doc))
+        if self.drive == "cia402":
+            write_gain_file(path, for_command(load_gain_file(path), DRIVE_COMMANDS["cia402"],
+                                              load_params().K_d))
         return path
+
+    def gain_file_for(self, name: str) -> Path:
+        """A shipped gain file for this rig's drive (elsd/data/gains/ or its motor_torque/)."""
+        return default_gain_path(name, command=DRIVE_COMMANDS[self.drive])
 
     def __enter__(self) -> Rig:
         self.bench.__enter__()
@@ -162,6 +191,53 @@ class Rig:
 
 
 HOST_STALL_ATTEMPTS = 3
+
+
+# --- the CiA 402 drive's frames, as a sniffer saw them --------------------------------------
+def canopen_sync_cycle(counter: int, near: int) -> int:
+    """The daemon's cycle of a CANopen SYNC with `counter` (k mod 240 + 1), the one nearest
+    `near` (a cycle known from the summary)."""
+    k = near - ((near - (counter - 1)) % cia402.SYNC_COUNTER_MODULUS)
+    return k + cia402.SYNC_COUNTER_MODULUS if near - k > cia402.SYNC_COUNTER_MODULUS // 2 else k
+
+
+def rpdos_after(frames: list[can.Message], cycle: int) -> list[tuple[int, float]]:
+    """(controlword, target torque N*m) of every RPDO1 the daemon sent after SYNC(cycle), in
+    order: the commands for SYNC(cycle + 1) on (the RPDO goes out after its period's read)."""
+    od = cia402.default_od(NODE_ID)
+    layout = cia402.cst_layouts(od, NODE_ID).rpdo1
+    scale = cia402.TorqueScale(od[cia402.MOTOR_RATED_TORQUE].default, od[cia402.MAX_TORQUE].default)
+    sync_at = None
+    for i, msg in enumerate(frames):
+        if msg.arbitration_id == cia402.SYNC_COB_ID and len(msg.data) == 1 \
+                and canopen_sync_cycle(msg.data[0], cycle) == cycle:
+            sync_at = i
+    assert sync_at is not None, f"no CANopen SYNC of cycle {cycle} on the bus"
+    out = []
+    for msg in frames[sync_at + 1:]:
+        if msg.arbitration_id == layout.cob_id:
+            values = dict(zip(layout.objects, layout.codec.unpack(bytes(msg.data))))
+            out.append((values[cia402.CONTROLWORD], scale.to_nm(values[cia402.TARGET_TORQUE])))
+    return out
+
+
+def syncs_after(frames: list[can.Message], cycle: int, drive: str) -> int:
+    """How many SYNCs (the DBC's or the CANopen one) went out for cycles after `cycle`."""
+    if drive == "dbc":
+        rx = Receiver()
+        records = [rx.decode(m) for m in frames]
+        return sum(1 for r in records if r is not None and r.name == "SYNC" and r.signals["CYCLE"] > cycle)
+    counters = [m.data[0] for m in frames if m.arbitration_id == cia402.SYNC_COB_ID and len(m.data) == 1]
+    # the last SYNC of `cycle`, then those after it
+    last = max((i for i, c in enumerate(counters) if canopen_sync_cycle(c, cycle) == cycle), default=None)
+    assert last is not None, f"no CANopen SYNC of cycle {cycle} on the bus"
+    return len(counters) - 1 - last
+
+
+def sync_times(frames: list[can.Message], drive: str) -> list[float]:
+    """Receive times of the SYNCs, DBC or CANopen."""
+    sync_id = Receiver().protocol.by_name["SYNC"].frame_id if drive == "dbc" else cia402.SYNC_COB_ID
+    return [m.timestamp for m in frames if m.arbitration_id == sync_id and not m.is_extended_id]
 
 
 def ended_by_a_timeout(summary: dict) -> bool:

@@ -32,14 +32,18 @@ from elsd.sim.engine import SimSetup, simulate_fast
 from elsd.scenario import get_scenario
 from plant_emulator.params import load_params
 from tests.support.buses import BusUnderTest
-from tests.support.rig import (EMULATOR_WATCHDOG_S, HOST_STALL_ATTEMPTS, LOGIC_PERIOD_S, PROFILE, RAMP_S,
-                                Rig, bad_torque_frames, ended_by_a_timeout)
+from elsd.protocol import cia402
+from tests.support.rig import (EMULATOR_WATCHDOG_S, HOST_STALL_ATTEMPTS, LOGIC_PERIOD_S, NODE_ID, PROFILE,
+                                RAMP_S, Rig, bad_torque_frames, ended_by_a_timeout, rpdos_after,
+                                sync_times, syncs_after)
 
 
 def closed_loop_run(tmp_path: Path, bus: BusUnderTest, period: float, duration: float,
                     mode: str, controller: dict | None = None,
-                    offline_iae: Callable[[dict], float] | None = None) -> tuple[dict, list]:
-    """One autostarted run of PROFILE; the daemon's summary.json and the SYNCs a sniffer saw.
+                    offline_iae: Callable[[dict], float] | None = None,
+                    drive: str = "dbc") -> tuple[dict, list[float]]:
+    """One autostarted run of PROFILE on `drive`; the daemon's summary.json and the receive
+    times of the SYNCs a sniffer saw.
 
     A late answer or a short stall of the host costs a stale sample, not the run (the timeouts
     have their own tests): torque timeout 20 periods, the drive's CYCLE-gap limit 15. A run that
@@ -58,11 +62,11 @@ def closed_loop_run(tmp_path: Path, bus: BusUnderTest, period: float, duration: 
                  emulator={"mode": mode, "drive": {"watchdog_timeout_s": EMULATOR_WATCHDOG_S,
                                                    "max_cycle_gap": 15}},
                  daemon={"supervisor": {"torque_timeout_periods": 20},
-                         "controller": controller or {}}) as rig:
+                         "controller": controller or {}}, drive=drive) as rig:
             rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(duration))
             status = rig.wait_exit(duration * bus.time_scale + 60)
             summary = rig.summary()
-            syncs = rig.sniffer.records("SYNC")
+            syncs = sync_times(rig.sniffer.frames, drive)
         if status != 0 and ended_by_a_timeout(summary):
             print(f"\nattempt {attempt}: the run ended on a timeout ({summary['fault']['reason']}), "
                   f"a stall of the host here; again")
@@ -92,11 +96,12 @@ def iae_matches(summary: dict, offline: float) -> bool:
 
 def offline_iae(duration: float, period: float, options: ControlOptions | None = None):
     """The offline engine's IAE for the run's gain file (with its switches, as the daemon runs
-    it, unless options are given): a function of the run's summary."""
+    it, unless options are given; on the drive its command quantity is for): a function of the
+    run's summary."""
     def iae(summary: dict) -> float:
         gain_file = load_gain_file(summary["gain_file"])
         setup = SimSetup(get_scenario(PROFILE).with_(duration_s=duration), load_params(), period,
-                         options=options or gain_file.options)
+                         options=options or gain_file.options, command=gain_file.command_quantity)
         return simulate_fast(setup, "stsmc", gain_file.gains).cost
     return iae
 
@@ -112,6 +117,13 @@ def sync_after(records, cycle: int):
     return [r for r in records if r.name == "SYNC" and r.signals["CYCLE"] > cycle]
 
 
+def guest_duration(bus: BusUnderTest, duration: float) -> float:
+    """A closed-loop run's length: as given on the host; at most 2 s of control time in the
+    TCG guest's slow motion (x20: 40 s of wall clock), 2 periods of the 1 Hz profile, where the
+    bus, not the loop's arithmetic, is what the guest adds."""
+    return duration if bus.time_scale == 1.0 else min(duration, 2.0)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("mode, rate", [
     ("lock-step", "logic"),
@@ -124,11 +136,13 @@ def sync_after(records, cycle: int):
     pytest.param("lock-step", "bus", marks=pytest.mark.benchmark),
     pytest.param("real-time", "bus", marks=pytest.mark.benchmark),
 ])
-def test_closed_loop_over_the_bus_has_the_offline_iae(tmp_path, bus_under_test, mode, rate):
-    duration = 5.0
+def test_closed_loop_over_the_bus_has_the_offline_iae(tmp_path, bus_under_test, drive_protocol,
+                                                      mode, rate):
+    duration = guest_duration(bus_under_test, 5.0)
     period = LOGIC_PERIOD_S if rate == "logic" else bus_under_test.period_s
     iae = offline_iae(duration, period)
-    summary, _ = closed_loop_run(tmp_path, bus_under_test, period, duration, mode, offline_iae=iae)
+    summary, _ = closed_loop_run(tmp_path, bus_under_test, period, duration, mode, offline_iae=iae,
+                                 drive=drive_protocol)
     run = summary["runs"][0]
     assert run["outcome"] == "completed" and run["samples"] == round(duration / period)
     offline = iae(summary)
@@ -139,14 +153,14 @@ def test_closed_loop_over_the_bus_has_the_offline_iae(tmp_path, bus_under_test, 
 
 @pytest.mark.slow
 def test_the_daemon_runs_motion_compensation_and_the_observer_live_with_the_offline_iae(
-        tmp_path, bus_under_test):
+        tmp_path, bus_under_test, drive_protocol):
     """The compensation takes ACT_FB's encoder and the profile's references on the bus, the
     observer the commands the drive applied: the run over the bus is the offline one."""
-    duration = 3.0
+    duration = guest_duration(bus_under_test, 3.0)
     switches = {"compensation": "motion", "observer": "eso", "observer_bandwidth_hz": 20.0}
     iae = offline_iae(duration, LOGIC_PERIOD_S, ControlOptions("motion", "eso", 20.0))
     summary, _ = closed_loop_run(tmp_path, bus_under_test, LOGIC_PERIOD_S, duration, "lock-step",
-                                 switches, offline_iae=iae)
+                                 switches, offline_iae=iae, drive=drive_protocol)
     run = summary["runs"][0]
     assert run["outcome"] == "completed" and run["samples"] == round(duration / LOGIC_PERIOD_S)
     offline = iae(summary)
@@ -156,7 +170,7 @@ def test_the_daemon_runs_motion_compensation_and_the_observer_live_with_the_offl
 
 
 @pytest.mark.slow
-def test_slow_motion_runs_the_same_closed_loop_on_a_slower_clock(tmp_path):
+def test_slow_motion_runs_the_same_closed_loop_on_a_slower_clock(tmp_path, drive_protocol):
     """realtime.time_scale 5 in the daemon and the real-time emulator: the SYNCs come every
     5 x 4 ms of wall clock, and the closed loop is the offline one at 4 ms (as in real time).
     (x5, with closed_loop_run's tolerances: a stall of the host must pass 250 ms of wall clock,
@@ -167,27 +181,46 @@ def test_slow_motion_runs_the_same_closed_loop_on_a_slower_clock(tmp_path):
     duration = 1.5
     iae = offline_iae(duration, LOGIC_PERIOD_S)
     summary, syncs = closed_loop_run(tmp_path, bus, LOGIC_PERIOD_S, duration, "real-time",
-                                     offline_iae=iae)
+                                     offline_iae=iae, drive=drive_protocol)
     run = summary["runs"][0]
     assert run["outcome"] == "completed" and run["samples"] == round(duration / LOGIC_PERIOD_S)
     assert summary["realtime"]["time_scale"] == scale
-    spacing = sorted(b.timestamp - a.timestamp for a, b in zip(syncs, syncs[1:]))
+    spacing = sorted(b - a for a, b in zip(syncs, syncs[1:]))
     assert spacing[len(spacing) // 2] == pytest.approx(scale * LOGIC_PERIOD_S, rel=0.05)
     offline = iae(summary)
     assert run["iae_nm_s"] == pytest.approx(offline, rel=IAE_REL), (run["loop"], offline)
 
 
 @pytest.mark.slow
-def test_killing_the_emulator_faults_the_daemon_and_zeroes_the_command(tmp_path, bus_under_test):
-    with Rig(tmp_path, bus_under_test) as rig:
+def test_killing_the_emulator_faults_the_daemon_and_zeroes_the_command(tmp_path, bus_under_test,
+                                                                         drive_protocol):
+    with Rig(tmp_path, bus_under_test, drive=drive_protocol) as rig:
         rig.start_running(settle_s=0.5)
         rig.bench.emulator.kill()
         rig.bench.emulator.wait()
         assert rig.wait_exit(20) == 1
         summary = rig.summary()
+        frames = list(rig.sniffer.frames)
         records = rig.sniffer.records()
-    assert summary["state"] == "FAULT" and summary["fault"]["kind"] == "TORQUE_TIMEOUT"
     fault = next(t for t in summary["transitions"] if t["to"] == "FAULT")
+    if drive_protocol == "cia402":
+        # the torque sensor's and the drive's answers stop together: whichever timeout counts
+        # first (3 periods each) faults
+        assert summary["fault"]["kind"] in ("TORQUE_TIMEOUT", "DRIVE_FAULT"), summary["fault"]
+        assert summary["fault"]["kind"] == "TORQUE_TIMEOUT" or "TPDO1 missing" in summary["fault"]["reason"]
+        torque_id = Receiver().protocol.by_name["TORQUE"].frame_id
+        last_torque = max(i for i, m in enumerate(frames) if m.arbitration_id == torque_id)
+        since_torque = sum(1 for m in frames[last_torque:] if m.arbitration_id == cia402.SYNC_COB_ID)
+        unanswered = since_torque - syncs_after(frames, fault["cycle"], "cia402")
+        assert unanswered <= 3 + 2, "FAULT once the answers have been missing for 3 periods"
+        ramp = rpdos_after(frames, fault["cycle"])
+        assert len(ramp) <= round(RAMP_S / LOGIC_PERIOD_S) + 2, "zero within the ramp"
+        magnitudes = [abs(torque) for _, torque in ramp]
+        assert magnitudes == sorted(magnitudes, reverse=True)
+        controlword, torque = ramp[-1]
+        assert torque == 0.0 and controlword != cia402.CW_ENABLE_OPERATION, hex(controlword)
+        return
+    assert summary["state"] == "FAULT" and summary["fault"]["kind"] == "TORQUE_TIMEOUT"
     last_torque = max(i for i, r in enumerate(records) if r.name == "TORQUE")
     unanswered = [r for r in records[last_torque:] if r.name == "SYNC"
                   and r.signals["CYCLE"] <= fault["cycle"]]
@@ -230,28 +263,61 @@ def test_killing_the_daemon_trips_the_emulators_watchdog(tmp_path, bus_under_tes
 
 
 @pytest.mark.slow
-def test_an_estop_frame_faults_the_daemon_and_disables_the_drive_at_once(tmp_path, bus_under_test):
-    with Rig(tmp_path, bus_under_test) as rig:
+def test_killing_the_daemon_faults_the_cia402_drive_on_its_sync_and_heartbeat_watch(tmp_path,
+                                                                                      bus_under_test):
+    """The CiA 402 drive's own watchdogs: SYNCs stop (0x8700 after 10 cycle periods of 0x1006,
+    here the rig's 50 ms) and the master's heartbeat stops (0x8130 after 0x1016's 500 ms):
+    it faults with an EMCY and its torque is zero, the daemon being gone."""
+    with Rig(tmp_path, bus_under_test, drive="cia402") as rig:
+        rig.start_running(settle_s=0.5)
+        killed_s = time.time()
+        rig.daemon.send_signal(signal.SIGKILL)
+        rig.daemon.wait()
+        emcy_id = cia402.EMCY_BASE + NODE_ID
+        deadline = time.monotonic() + 5.0 * bus_under_test.time_scale
+        emcys = []
+        while not emcys and time.monotonic() < deadline:
+            emcys = [cia402.decode_emcy(bytes(m.data)) for m in list(rig.sniffer.frames)
+                     if m.arbitration_id == emcy_id and m.timestamp >= killed_s]
+            time.sleep(0.02)
+        stop_process(rig.bench.emulator)
+        emulator = json.loads(rig.bench.emulator_summary.read_text())
+    assert emcys and emcys[0].code in (cia402.EMCY_SYNC, cia402.EMCY_HEARTBEAT), emcys
+    assert emulator["cia402"]["drive_state"] in ("FAULT", "FAULT_REACTION_ACTIVE")
+    assert emcys[0].code in emulator["cia402"]["emcy_sent"]
+
+
+@pytest.mark.slow
+def test_an_estop_frame_faults_the_daemon_and_disables_the_drive_at_once(tmp_path, bus_under_test,
+                                                                          drive_protocol):
+    with Rig(tmp_path, bus_under_test, drive=drive_protocol) as rig:
         rig.start_running(settle_s=0.3)
         rig.send(Transmitter().encode("ESTOP_ACTUATOR", {"SOURCE_NODE": 4, "REASON": 1}))
         assert rig.wait_exit(20) == 1
         summary = rig.summary()
+        frames = list(rig.sniffer.frames)
         records = rig.sniffer.records()
     assert summary["fault"]["kind"] == "ESTOP_RECEIVED" and "ESTOP_ACTUATOR" in summary["fault"]["reason"]
     fault = next(t for t in summary["transitions"] if t["to"] == "FAULT")
+    if drive_protocol == "cia402":
+        commands = rpdos_after(frames, fault["cycle"])
+        assert commands and all(torque == 0.0 and controlword != cia402.CW_ENABLE_OPERATION
+                                for controlword, torque in commands), commands
+        assert syncs_after(frames, fault["cycle"], "cia402") <= 2, "one more SYNC at most, then none"
+        return
     syncs = sync_after(records, fault["cycle"])
     assert len(syncs) == 1, "one more SYNC, with the drive disabled, then none"
     assert syncs[0].signals["DRIVE_ENABLE"] == 0 and syncs[0].signals["U_D"] == 0.0
 
 
 @pytest.mark.slow
-def test_operator_estop_sends_the_estop_frame_and_faults(tmp_path, bus_under_test):
+def test_operator_estop_sends_the_estop_frame_and_faults(tmp_path, bus_under_test, drive_protocol):
     # A stall of the host before the e-stop must not end the run on a timeout first (seen under
     # load: the drive's 50 ms SYNC watchdog, then no socket to send the e-stop to); the
     # timeouts have their own tests.
     with Rig(tmp_path, bus_under_test,
              emulator={"drive": {"watchdog_timeout_s": 0.25, "max_cycle_gap": 15}},
-             daemon={"supervisor": {"torque_timeout_periods": 20}}) as rig:
+             daemon={"supervisor": {"torque_timeout_periods": 20}}, drive=drive_protocol) as rig:
         rig.start_running(settle_s=0.0)
         result = subprocess.run(python_module("elsd.cli", "ctl", "estop", "--socket", str(rig.socket)),
                                 capture_output=True, text=True, timeout=30)
@@ -264,11 +330,13 @@ def test_operator_estop_sends_the_estop_frame_and_faults(tmp_path, bus_under_tes
 
 
 @pytest.mark.slow
-def test_bad_frames_are_dropped_and_counted_and_the_run_goes_on(tmp_path, bus_under_test):
+def test_bad_frames_are_dropped_and_counted_and_the_run_goes_on(tmp_path, bus_under_test,
+                                                                drive_protocol):
     duration = 2.0
     # a late answer or two from a stalled host costs a stale sample, not the run (seen once:
     # TORQUE_TIMEOUT at 3 periods in a full suite run); the timeout has its own test
-    with Rig(tmp_path, bus_under_test, daemon={"supervisor": {"torque_timeout_periods": 20}}) as rig:
+    with Rig(tmp_path, bus_under_test, daemon={"supervisor": {"torque_timeout_periods": 20}},
+             drive=drive_protocol) as rig:
         rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(duration))
         rig.wait_state("RUNNING")
         tx = Transmitter()
@@ -286,11 +354,16 @@ def test_bad_frames_are_dropped_and_counted_and_the_run_goes_on(tmp_path, bus_un
         out_of_range = can.Message(arbitration_id=fb.arbitration_id, is_extended_id=False, data=bytes(raw))
         injected = {"bad_checksum": bad_crc, "wrong_length": short, "unknown_id": unknown,
                     "bad_frame_type": remote}
+        # the drive's statusword cut to one byte: dropped and counted by the CiA 402 adapter
+        short_tpdo = can.Message(arbitration_id=cia402.TPDO1_BASE + NODE_ID, is_extended_id=False,
+                                 data=b"\x27")
         for _ in range(5):
             for msg in injected.values():
                 rig.send(msg)
             rig.send(out_of_range)
             rig.send(out_of_range)
+            if drive_protocol == "cia402":
+                rig.send(short_tpdo)
             time.sleep(0.1)
         assert rig.wait_exit(duration * bus_under_test.time_scale + 30) == 0
         summary = rig.summary()
@@ -300,12 +373,14 @@ def test_bad_frames_are_dropped_and_counted_and_the_run_goes_on(tmp_path, bus_un
     for kind in injected:
         assert dropped[kind] >= 5, (kind, dropped)
     assert dropped["out_of_range"] >= 1 and dropped["repeated_counter"] >= 1, dropped
+    if drive_protocol == "cia402":
+        assert summary["frames"]["cia402"]["wrong_length"] >= 5, summary["frames"]["cia402"]
 
 
 @pytest.mark.slow
-def test_operator_start_stop_reload_and_sigterm(tmp_path, bus_under_test):
+def test_operator_start_stop_reload_and_sigterm(tmp_path, bus_under_test, drive_protocol):
     gains = tmp_path / "gains.yaml"
-    with Rig(tmp_path, bus_under_test) as rig:
+    with Rig(tmp_path, bus_under_test, drive=drive_protocol) as rig:
         gains.write_text(rig._vm_gain_file().read_text())
         rig.start_daemon(config={"controller": {"gain_file": str(gains)}})
         assert rig.state() == "IDLE"
@@ -320,7 +395,7 @@ def test_operator_start_stop_reload_and_sigterm(tmp_path, bus_under_test):
         rig.daemon.send_signal(signal.SIGHUP)
         rig.wait_for(lambda: "reload of" in (rig.out / "elsd.log").read_text(), 5, "the reload")
 
-        gains.write_text(default_gain_path("pid_gwo").read_text())      # another controller
+        gains.write_text(rig.gain_file_for("pid_gwo").read_text())      # another controller
         reply = rig.ctl("reload")
         assert not reply["ok"] and "cannot change the controller type" in reply["error"]
 
