@@ -97,7 +97,7 @@ class Rig:
             dbc = self.emulator_fields["drive"]
             self.emulator_fields["drive"] = {
                 **dbc, "protocol": "cia402", "node_id": NODE_ID,
-                "sync_timeout_periods": max(1, math.ceil(dbc["watchdog_timeout_s"] / period_s - 1e-9)),
+                "sync_timeout_periods": max(1, math.ceil(dbc.get("watchdog_timeout_s", EMULATOR_WATCHDOG_S) / period_s - 1e-9)),
                 "rpdo_timeout_periods": dbc.get("max_cycle_gap", 3)}
             fields["drive"] = {"protocol": "cia402", "node_id": NODE_ID,
                                "tpdo_timeout_periods": fields.get("supervisor", {}).get(
@@ -140,9 +140,13 @@ class Rig:
     def socket(self) -> Path:
         return self.out / "elsd.sock"
 
-    def start_daemon(self, *args: str, config: dict | None = None) -> None:
-        path = daemon_config(self.dir / "elsd.yaml", self.bus.config,
+    def write_daemon_config(self, config: dict | None = None) -> Path:
+        """The daemon's configuration file for this rig (with `config`'s sections on top)."""
+        return daemon_config(self.dir / "elsd.yaml", self.bus.config,
                              **{**self.daemon_fields, **(config or {})})
+
+    def start_daemon(self, *args: str, config: dict | None = None) -> None:
+        path = self.write_daemon_config(config)
         log = open(self.dir / "daemon.log", "ab")
         self.daemon = subprocess.Popen(python_module("elsd.cli", "run", "--config", str(path),
                                                      "--out", str(self.out), *args),
