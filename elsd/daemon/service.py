@@ -118,15 +118,14 @@ class Service:
                                 source=f"{c.source}: bus")
         except (can.CanError, OSError, ValueError) as exc:
             raise BusUnavailable(f"cannot open the CAN bus {c.bus.interface} {c.bus.channel}: {exc}") from exc
+        # The recorder children import their writers (rerun: seconds, a minute in the TCG guest)
+        # while this process sets up the drive and compiles the controller; the loop waits for
+        # them below. The drive's start-up frames wait in the shared ring meanwhile.
         if c.telemetry.rrd or c.can_log:
             self.recorder = _open_recorder(c, self.paths)
             self.log("recorders: " + ", ".join(f"{WRITER_NAMES[kind]} pid {w.process.pid} -> {w.file}"
                                                for kind, w in self.recorder.writers.items()))
-            start = time.monotonic()
-            late = self.recorder.wait_ready(RECORDER_READY_S)
-            self.log(f"recorders ready in {time.monotonic() - start:.1f} s" if not late else
-                     f"recorders not ready after {RECORDER_READY_S:g} s: {', '.join(late)}; what "
-                     f"they miss is counted as lost")
+        start = time.monotonic()
         record = self.recorder.canlog.record if self.recorder and self.recorder.canlog else None
         spin = c.realtime.answer_wait == "spin"
         if c.drive.protocol == "cia402":
@@ -152,6 +151,11 @@ class Service:
                                 c.realtime.answer_wait_fraction, c.gain_file_path, c.params.N,
                                 ring=self.recorder.ring if self.recorder else None, t0_ns=self.t0_ns,
                                 time_scale=c.realtime.time_scale)
+        if self.recorder is not None:
+            late = self.recorder.wait_ready(max(0.0, RECORDER_READY_S - (time.monotonic() - start)))
+            self.log(f"recorders ready in {time.monotonic() - start:.1f} s" if not late else
+                     f"recorders not ready after {RECORDER_READY_S:g} s: {', '.join(late)}; what "
+                     f"they miss is counted as lost")
         self.server = ControlServer(self.socket_path, handle_request)
         self.cpu_latency = CpuLatencyRequest(c.realtime.cpu_latency_us)
 
