@@ -1,8 +1,7 @@
 """Test-wide hooks.
 
 Tests marked ``socketcan`` need a real SocketCAN interface (default ``vcan0``, or
-``ELS_SOCKETCAN_CHANNEL``; under pytest-xdist worker N takes the N-th of the comma-separated
-``ELS_SOCKETCAN_CHANNELS``, so that parallel workers never share a bus). Where there is none they are skipped with the reason;
+``ELS_SOCKETCAN_CHANNEL``). Where there is none they are skipped with the reason;
 tests/vm/run_vcan_tests.sh runs them in a VM that has one and sets
 ``ELS_SOCKETCAN_REQUIRED=1``, which turns that skip into a failure.
 """
@@ -40,28 +39,16 @@ def _socketcan_unavailable(channel: str) -> str | None:
     return None
 
 
-def _channel() -> str:
-    worker = os.environ.get("PYTEST_XDIST_WORKER", "")          # gw0, gw1, ...
-    channels = [c for c in os.environ.get("ELS_SOCKETCAN_CHANNELS", "").split(",") if c]
-    if worker.startswith("gw") and channels:
-        index = int(worker[2:])
-        if index >= len(channels):
-            raise pytest.UsageError(f"pytest-xdist worker {worker} has no interface in "
-                                    f"ELS_SOCKETCAN_CHANNELS={','.join(channels)}")
-        return channels[index]
-    return os.environ.get("ELS_SOCKETCAN_CHANNEL", "vcan0")
-
-
 @pytest.fixture(scope="session")
 def socketcan_channel() -> str:
-    """Name of the SocketCAN interface the ``socketcan`` tests use (this worker's own)."""
-    return _channel()
+    """Name of the SocketCAN interface the ``socketcan`` tests use."""
+    return os.environ.get("ELS_SOCKETCAN_CHANNEL", "vcan0")
 
 
 def pytest_runtest_setup(item: pytest.Item) -> None:
     if item.get_closest_marker("socketcan") is None:
         return
-    reason = _socketcan_unavailable(_channel())
+    reason = _socketcan_unavailable(os.environ.get("ELS_SOCKETCAN_CHANNEL", "vcan0"))
     if reason is None:
         return
     if os.environ.get("ELS_SOCKETCAN_REQUIRED") == "1":

@@ -34,9 +34,7 @@ from plant_emulator.params import load_params
 from tests.support.buses import VM_PERIOD_S, VM_TIME_SCALE, BusUnderTest, vm_bus
 from tests.support.rig import PROFILE, START_TIMEOUT_S, Rig, bad_torque_frames
 
-# one worker runs the whole module (tests/vm/run_vcan_tests.sh: -n 2 --dist loadgroup): its
-# module-scoped recording is made once and read by several tests
-pytestmark = [pytest.mark.socketcan, pytest.mark.slow, pytest.mark.xdist_group("vcan_canutils")]
+pytestmark = [pytest.mark.socketcan, pytest.mark.slow]
 
 DBC_PATH = Path(__file__).resolve().parents[2] / "elsd" / "data" / "els.dbc"
 RUN_S = 2.0

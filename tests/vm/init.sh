@@ -12,7 +12,7 @@
 #   networkd, udev, the installer, elsd.service -- runs as it would on a bench PC.
 #
 # Kernel command line: els_job=tests|deploy-check els_repo=<checkout> els_out=<results dir>
-# (host paths), els_can=<interface name>[,<name>...] (tests: one per worker).
+# (host paths), els_can=<interface name> (tests).
 
 /bin/busybox --install -s /bin
 export PATH=/bin
@@ -84,11 +84,9 @@ run_tests_job() {
         fi
     }
     ip_cmd link set lo up
-    for dev in $(echo "$can" | tr , " "); do      # one interface per parallel test worker
-        ip_cmd link add dev "$dev" type vcan || fail "cannot create $dev (is vcan in the kernel?)"
-        ip_cmd link set "$dev" up || fail "cannot bring $dev up"
-    done
-    log "$can up; running $out/job.sh"
+    ip_cmd link add dev "$can" type vcan || fail "cannot create $can (is vcan in the kernel?)"
+    ip_cmd link set "$can" up || fail "cannot bring $can up"
+    log "$can is up; running $out/job.sh"
 
     # The exit code is written inside the subshell: a pipeline's status is tee's.
     ( chroot /host /bin/bash "$out/job.sh"; echo $? > "/host$out/exit-code" ) 2>&1 \

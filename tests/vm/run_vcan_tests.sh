@@ -14,13 +14,6 @@ set -euo pipefail
 vm_name=run_vcan_tests
 timeout_s=${ELS_VM_TIMEOUT:-1200}
 channel=${ELS_SOCKETCAN_CHANNEL:-vcan0}
-# The guest runs the tests in this many pytest-xdist workers, each on a vcan interface of its
-# own (vcan0, vcan1, ...): a test spends most of its wall time in slow motion, idle, and its
-# start-up (imports over 9p, numba's cache) is what the second CPU overlaps.
-workers=${ELS_VM_WORKERS:-2}
-[[ $workers =~ ^[1-9]$ ]] || { echo "ELS_VM_WORKERS must be 1..9, got $workers" >&2; exit 64; }
-channels=$channel
-for ((i = 1; i < workers; i++)); do channels+=",${channel%%[0-9]*}$((${channel##*[!0-9]} + i))"; done
 # What the guest needs: virtio PCI, 9p over virtio, CAN raw sockets, vcan.
 modules="virtio_pci 9pnet_virtio 9p can-raw vcan"
 source "$(dirname "${BASH_SOURCE[0]}")/qemu.sh"
@@ -60,8 +53,8 @@ rm -f "$out"/{job.sh,exit-code,guest.log,console.log,junit.xml}
     echo 'export PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 LANG=C.UTF-8'
     printf 'export PYTHONUSERBASE=%q\n' "$user_base"
     printf 'export PATH=%q\n' "$(dirname "$py"):$PATH"
-    printf 'export ELS_SOCKETCAN_CHANNEL=%q ELS_SOCKETCAN_CHANNELS=%q ELS_SOCKETCAN_REQUIRED=1 ELS_TEST_ARTIFACTS=%q\n' \
-        "$channel" "$channels" "$out/artifacts"
+    printf 'export ELS_SOCKETCAN_CHANNEL=%q ELS_SOCKETCAN_REQUIRED=1 ELS_TEST_ARTIFACTS=%q\n' \
+        "$channel" "$out/artifacts"
     echo 'mkdir -p "$HOME" "$TMPDIR" "$XDG_CACHE_HOME" "$MPLCONFIGDIR" "$ELS_TEST_ARTIFACTS"'
     printf 'cd %q || exit 125\n' "$repo"
     if [ -n "${ELS_VM_CMD:-}" ]; then
@@ -73,7 +66,6 @@ rm -f "$out"/{job.sh,exit-code,guest.log,console.log,junit.xml}
         # Not the `benchmark` variants: timing benchmarks belong on the host (README).
         printf '%q -m pytest -m %q -p no:cacheprovider --junitxml=%q --basetemp=/run/els/pytest' \
             "$py" "socketcan and not benchmark" "$out/junit.xml"
-        [ "$workers" -eq 1 ] || printf ' -n %d --dist loadgroup' "$workers"
         [ $# -eq 0 ] || printf ' %q' "$@"
         echo
         echo 'rc=$?'
@@ -85,8 +77,8 @@ rm -f "$out"/{job.sh,exit-code,guest.log,console.log,junit.xml}
 
 # --- boot --------------------------------------------------------------------
 
-vm_boot $((1024 * workers)) live \
-    "console=ttyS0 quiet panic=-1 edd=off tsc=reliable ${ELS_VM_APPEND:+$ELS_VM_APPEND }els_job=tests els_repo=$repo els_out=$out els_can=$channels" \
+vm_boot 1024 live \
+    "console=ttyS0 quiet panic=-1 edd=off tsc=reliable ${ELS_VM_APPEND:+$ELS_VM_APPEND }els_job=tests els_repo=$repo els_out=$out els_can=$channel" \
     -fsdev local,id=repo,path="$repo",security_model=none,readonly=on,multidevs=remap \
     -device virtio-9p-pci,fsdev=repo,mount_tag=repo \
     -fsdev local,id=out,path="$out",security_model=none \
