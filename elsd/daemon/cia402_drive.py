@@ -5,7 +5,7 @@ The lifecycle of elsd/daemon/lifecycle.py on a CANopen drive (docs/protocol.md s
   the daemon's bus and a can.Notifier for the start-up only: 0x1000 (CiA 402), 0x1018
   (identity, against the configuration), 0x6502 (CST), 0x6076 and 0x6072 (the torque scale
   and limit) read; the PDO map written the CiA 301 way (COB-ID bit 31 set, count 0, entries,
-  count, transmission type, bit 31 clear); 0x6060 = 10, 0x1006 = the period, 0x1007 = 0.8
+  count, transmission type, bit 31 clear); 0x6060 = 10 (0x6061 read back), 0x1006 = the period, 0x1007 = 0.8
   period, 0x60C2 = the period, 0x1017 = 100 ms, 0x1016 = the master's heartbeat, 500 ms. Any
   refusal, abort or timeout is one ConfigError line naming the node, the object and the value.
 - activate: NMT start; from the next period the SYNC with its counter, and the Sequencer walks
@@ -213,6 +213,10 @@ class Cia402Drive(DriveAdapter):
         for layout in self.layouts:
             self._map(sdo, layout)
         sdo.write(c.MODES_OF_OPERATION, None, c.MODE_CST, "modes of operation (CST)")
+        mode = sdo.read(c.MODES_DISPLAY, None, "modes of operation display")
+        if mode != c.MODE_CST:
+            sdo.refuse(c.MODES_DISPLAY, None, f"modes of operation display {mode} after 0x6060 ="
+                       f" {c.MODE_CST}: the drive does not take cyclic synchronous torque")
         period_us = round(self.period_s * 1e6)
         sdo.write(c.CYCLE_PERIOD, None, period_us, "communication cycle period, us")
         sdo.write(c.SYNC_WINDOW, None, round(SYNC_WINDOW_FRACTION * period_us),

@@ -485,7 +485,7 @@ def default_od(node_id: int) -> ObjectDictionary:
 # --- What a drive's EDS must have --------------------------------------------------------------
 # the objects the master's SDO start-up reads or writes (the mapped ones: the PDO layouts)
 STARTUP_OBJECTS = (DEVICE_TYPE, IDENTITY, SUPPORTED_DRIVE_MODES, MOTOR_RATED_TORQUE, MAX_TORQUE,
-                   MODES_OF_OPERATION, CYCLE_PERIOD, SYNC_WINDOW, INTERPOLATION_PERIOD,
+                   MODES_OF_OPERATION, MODES_DISPLAY, CYCLE_PERIOD, SYNC_WINDOW, INTERPOLATION_PERIOD,
                    PRODUCER_HEARTBEAT, CONSUMER_HEARTBEAT,
                    *(index for pair in PDO_PARAMETERS.values() for index in pair))
 
@@ -512,7 +512,8 @@ def check_od(od: ObjectDictionary, node_id: int) -> CstLayouts:
 _OBJECT_NAMES = {DEVICE_TYPE: "device type", IDENTITY: "identity",
                  SUPPORTED_DRIVE_MODES: "supported drive modes",
                  MOTOR_RATED_TORQUE: "motor rated torque", MAX_TORQUE: "max torque",
-                 MODES_OF_OPERATION: "modes of operation", CYCLE_PERIOD: "cycle period",
+                 MODES_OF_OPERATION: "modes of operation",
+                 MODES_DISPLAY: "modes of operation display", CYCLE_PERIOD: "cycle period",
                  SYNC_WINDOW: "synchronous window", INTERPOLATION_PERIOD: "interpolation period",
                  PRODUCER_HEARTBEAT: "producer heartbeat time",
                  CONSUMER_HEARTBEAT: "consumer heartbeat time"}

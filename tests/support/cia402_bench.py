@@ -36,7 +36,7 @@ def virtual_channel() -> str:
 class FakeCia402Bench:
     def __init__(self, channel: str, *, node_id: int = NODE_ID, eds: str | None = None,
                  device_type: int | None = None, supported_modes: int | None = None,
-                 torque_nm: float = 12.5):
+                 torque_nm: float = 12.5, mode_display: int | None = None):
         self.network = canopen.Network()
         self.network.NOTIFIER_CYCLE = 0.02
         self.network.connect(interface="virtual", channel=channel, receive_own_messages=False)
@@ -75,6 +75,7 @@ class FakeCia402Bench:
         server = self.network.subscribers[sdo_id]
         self.network.subscribers[sdo_id] = [self._sdo_gate(server)]
         self.drive.mode = 0
+        self.mode_display = mode_display        # None: 0x6061 shows 0x6060, as a drive does
 
     def close(self) -> None:
         self.node.nmt.stop_heartbeat()
@@ -151,6 +152,8 @@ class FakeCia402Bench:
             raise SdoAbortedError(code)
         if index == c.STATUSWORD:
             return self.drive.statusword
+        if index == c.MODES_DISPLAY:
+            return self.drive.mode if self.mode_display is None else self.mode_display
         return None
 
     def _write(self, index, subindex, od, data):

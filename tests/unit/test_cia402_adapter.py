@@ -127,7 +127,10 @@ def test_every_start_up_frame_is_in_the_can_log_and_counted(harness):
     ({}, {"identity": (None, 0x999)},
      "node 5: 0x1018 sub 2: product code 0x00000402, the configuration (drive.identity)"
      " expects 0x00000999"),
-], ids=["device type", "no CST", "vendor id", "product code"])
+    ({"mode_display": 8}, {},
+     "node 5: 0x6061: modes of operation display 8 after 0x6060 = 10: the drive does not take"
+     " cyclic synchronous torque"),
+], ids=["device type", "no CST", "vendor id", "product code", "mode not taken"])
 def test_a_drive_that_is_not_the_configured_cst_drive_is_refused(harness, bench, config, message):
     h = harness(config=drive_config(**config), **bench)
     with pytest.raises(ConfigError) as refused:
