@@ -32,7 +32,7 @@ from elsd.bus import open_bus
 from elsd.daemon.drive import DbcDrive, ElsCanDrive, Measurement
 from elsd.daemon.state import Command, DriveOutput, DRIVE_DISABLED, DRIVE_ENABLED
 from elsd.protocol import Transmitter
-from tests.support.cia402_bench import cia402_answers, enabled_cia402_drive
+from tests.support.fake_cia402 import cia402_answers, enabled_cia402_drive
 from tests.support.cia402_master import unix_hub
 
 CONTROL = DriveOutput(Command.CONTROL, True, True)

@@ -1,5 +1,5 @@
 """The daemon's CiA 402 drive adapter (elsd/daemon/cia402_drive.py) against an in-process
-CiA 402 bench on a python-can virtual bus (tests/support/cia402_bench.py): the SDO start-up and
+CiA 402 bench on a python-can virtual bus (tests/support/fake_cia402.py): the SDO start-up and
 each of its refusals, every lifecycle transition and refusal, the supervision faults, torque
 scaling and saturation, the SYNC counter's wrap, no SDO after NMT start."""
 from __future__ import annotations
@@ -15,7 +15,7 @@ from elsd.daemon.state import (
 )
 from elsd.protocol import cia402 as c
 from elsd.schema import ConfigError
-from tests.support.cia402_bench import Harness, drive_config
+from tests.support.fake_cia402 import Harness, drive_config
 
 NODE = 5
 SDO_IDS = (0x580 + NODE, 0x600 + NODE)
@@ -376,7 +376,7 @@ def cia402_loop(h: Harness, samples: int):
     from elsd.gains import load_gain_file
     from elsd.rt import LoopStats
     from plant_emulator.params import load_params
-    from tests.support.cia402_bench import torque_gain_file
+    from tests.support.fake_cia402 import torque_gain_file
     import tempfile
     from pathlib import Path
     params = load_params()
@@ -443,7 +443,7 @@ def test_an_enabled_period_keeps_nothing_it_allocates():
     import tracemalloc
     import can
     from elsd.daemon.drive import Measurement
-    from tests.support.cia402_bench import cia402_answers, enabled_cia402_drive, virtual_channel
+    from tests.support.fake_cia402 import cia402_answers, enabled_cia402_drive, virtual_channel
     channel = virtual_channel()
     bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
     bench = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
@@ -484,7 +484,7 @@ def adapter_in(state: DriveState):
     """A Cia402Drive with no drive behind it (tests/support: the start-up's result given) brought
     to `state` by the requests the loop makes."""
     import can
-    from tests.support.cia402_bench import enabled_cia402_drive, virtual_channel
+    from tests.support.fake_cia402 import enabled_cia402_drive, virtual_channel
     bus = can.Bus(interface="virtual", channel=virtual_channel(), receive_own_messages=False)
     drive = enabled_cia402_drive(bus)               # ENABLED
     if state is DriveState.FAULTED:

@@ -15,7 +15,7 @@ from elsd import cli
 from elsd.daemon.config import load_config
 from elsd.protocol import cia402 as c
 from elsd.schema import ConfigError
-from tests.support.cia402_bench import FakeCia402Bench, torque_gain_file, virtual_channel
+from tests.support.fake_cia402 import FakeCia402Bench, torque_gain_file, virtual_channel
 
 
 def write(tmp_path: Path, doc: dict) -> Path:
