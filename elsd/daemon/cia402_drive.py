@@ -151,12 +151,12 @@ class Cia402Drive(DriveAdapter):
         self.nmt_left_with = 0                      # the NMT state that left OPERATIONAL
         self._operation_seen = False                # Operation enabled since the enable
         self._nmt_seen = False                      # OPERATIONAL heartbeat since NMT start
-        self._started = False                       # NMT start sent once: no SDO from here on
         # counts for the summary
         self.received = {"TPDO1": 0, "TPDO2": 0, "EMCY": 0, "drive heartbeat": 0}
         self.wrong_length = 0
-        self.sdo_startup = {"sent": 0, "received": 0}
-        self.sdo_after_start = {"sent": 0, "received": 0}
+        # SDO frames to the drive (requests, 0x600 + id) and from it (responses, 0x580 + id)
+        self.sdo_startup = {"requests": 0, "responses": 0}
+        self.sdo_after_start = {"requests": 0, "responses": 0}     # seen on the bus: none expected
         self.emcy_codes: list[int] = []
         self.max_rounding_nm = 0.0
         self.not_finite = 0
@@ -251,7 +251,7 @@ class Cia402Drive(DriveAdapter):
         kind = "SDO" if sdo else "NMT"
         self.port.sent[kind] += 1
         if sdo:
-            self.sdo_startup["sent"] += 1
+            self.sdo_startup["requests"] += 1
         if self.recorder is not None:
             with self._record_lock:
                 self.recorder(msg)
@@ -259,7 +259,7 @@ class Cia402Drive(DriveAdapter):
     def _startup_received(self, msg: can.Message) -> None:
         """The notifier's thread: a frame received during the start-up."""
         if msg.arbitration_id == 0x580 + self.node_id:
-            self.sdo_startup["received"] += 1
+            self.sdo_startup["responses"] += 1
         elif msg.arbitration_id == c.HEARTBEAT_BASE + self.node_id:
             self.received["drive heartbeat"] += 1
         if self.recorder is not None:
@@ -275,7 +275,6 @@ class Cia402Drive(DriveAdapter):
     def activate(self, cycle: int) -> None:
         super().activate(cycle)
         self._send_nmt(NMT_START)
-        self._started = True
         self._nmt_seen = False
         self._operation_seen = False
         if self._heartbeat_cycle is None:           # none yet: a timeout's grace from now
@@ -463,8 +462,8 @@ class Cia402Drive(DriveAdapter):
         return 0
 
     def _on_sdo(self, msg: can.Message, m: Measurement, cycle: int) -> int:
-        # none expected after NMT start (none is sent): counted, for the summary to show
-        self.sdo_after_start["received" if msg.arbitration_id < 0x600 else "sent"] += 1
+        # none expected after NMT start (the daemon sends none): counted, for the summary
+        self.sdo_after_start["responses" if msg.arbitration_id < 0x600 else "requests"] += 1
         return 0
 
     # --- reports (outside the loop) ---------------------------------------------------------

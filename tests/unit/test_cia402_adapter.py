@@ -111,7 +111,7 @@ def test_every_start_up_frame_is_in_the_can_log_and_counted(harness):
     sent = [f for f in h.frames if f.arbitration_id == 0x600 + NODE]
     received = [f for f in h.frames if f.arbitration_id == 0x580 + NODE]
     counts = h.drive.frame_counts()["cia402"]["sdo_startup"]
-    assert counts == {"sent": len(sent), "received": len(received)} and len(sent) > 20
+    assert counts == {"requests": len(sent), "responses": len(received)} and len(sent) > 20
     assert all(not f.is_rx for f in sent) and all(f.is_rx for f in received)
     assert h.bench.sdo_requests == len(sent)
 
@@ -351,7 +351,8 @@ def test_no_sdo_between_nmt_start_and_the_end(harness):
                 if f.arbitration_id == 0 and list(f.data) == [0x01, NODE])
     assert [f for f in h.frames[start:] if f.arbitration_id in SDO_IDS] == []
     assert h.bench.sdo_requests_after_start == 0
-    assert h.drive.frame_counts()["cia402"]["sdo_after_nmt_start"] == {"sent": 0, "received": 0}
+    assert h.drive.frame_counts()["cia402"]["sdo_after_nmt_start"] == {"requests": 0,
+                                                                        "responses": 0}
 
 
 def test_tpdo2_gives_the_motor_speed_every_20th_sync(harness):
