@@ -5,7 +5,7 @@ The lifecycle of elsd/daemon/lifecycle.py on a CANopen drive (docs/protocol.md s
   the daemon's bus and a can.Notifier for the start-up only: 0x1000 (CiA 402), 0x1018
   (identity, against the configuration), 0x6502 (CST), 0x6076 and 0x6072 (the torque scale
   and limit) read; the PDO map written the CiA 301 way (COB-ID bit 31 set, count 0, entries,
-  count, transmission type, bit 31 clear); 0x6060 = 10, 0x1006 = the period, 0x1007 = 0.8
+  count, transmission type, bit 31 clear); 0x6060 = 10 (0x6061 read back), 0x1006 = the period, 0x1007 = 0.8
   period, 0x60C2 = the period, 0x1017 = 100 ms, 0x1016 = the master's heartbeat, 500 ms. Any
   refusal, abort or timeout is one ConfigError line naming the node, the object and the value.
 - activate: NMT start; from the next period the SYNC with its counter, and the Sequencer walks
@@ -151,12 +151,12 @@ class Cia402Drive(DriveAdapter):
         self.nmt_left_with = 0                      # the NMT state that left OPERATIONAL
         self._operation_seen = False                # Operation enabled since the enable
         self._nmt_seen = False                      # OPERATIONAL heartbeat since NMT start
-        self._started = False                       # NMT start sent once: no SDO from here on
         # counts for the summary
         self.received = {"TPDO1": 0, "TPDO2": 0, "EMCY": 0, "drive heartbeat": 0}
         self.wrong_length = 0
-        self.sdo_startup = {"sent": 0, "received": 0}
-        self.sdo_after_start = {"sent": 0, "received": 0}
+        # SDO frames to the drive (requests, 0x600 + id) and from it (responses, 0x580 + id)
+        self.sdo_startup = {"requests": 0, "responses": 0}
+        self.sdo_after_start = {"requests": 0, "responses": 0}     # seen on the bus: none expected
         self.emcy_codes: list[int] = []
         self.max_rounding_nm = 0.0
         self.not_finite = 0
@@ -213,6 +213,10 @@ class Cia402Drive(DriveAdapter):
         for layout in self.layouts:
             self._map(sdo, layout)
         sdo.write(c.MODES_OF_OPERATION, None, c.MODE_CST, "modes of operation (CST)")
+        mode = sdo.read(c.MODES_DISPLAY, None, "modes of operation display")
+        if mode != c.MODE_CST:
+            sdo.refuse(c.MODES_DISPLAY, None, f"modes of operation display {mode} after 0x6060 ="
+                       f" {c.MODE_CST}: the drive does not take cyclic synchronous torque")
         period_us = round(self.period_s * 1e6)
         sdo.write(c.CYCLE_PERIOD, None, period_us, "communication cycle period, us")
         sdo.write(c.SYNC_WINDOW, None, round(SYNC_WINDOW_FRACTION * period_us),
@@ -247,7 +251,7 @@ class Cia402Drive(DriveAdapter):
         kind = "SDO" if sdo else "NMT"
         self.port.sent[kind] += 1
         if sdo:
-            self.sdo_startup["sent"] += 1
+            self.sdo_startup["requests"] += 1
         if self.recorder is not None:
             with self._record_lock:
                 self.recorder(msg)
@@ -255,7 +259,7 @@ class Cia402Drive(DriveAdapter):
     def _startup_received(self, msg: can.Message) -> None:
         """The notifier's thread: a frame received during the start-up."""
         if msg.arbitration_id == 0x580 + self.node_id:
-            self.sdo_startup["received"] += 1
+            self.sdo_startup["responses"] += 1
         elif msg.arbitration_id == c.HEARTBEAT_BASE + self.node_id:
             self.received["drive heartbeat"] += 1
         if self.recorder is not None:
@@ -271,7 +275,6 @@ class Cia402Drive(DriveAdapter):
     def activate(self, cycle: int) -> None:
         super().activate(cycle)
         self._send_nmt(NMT_START)
-        self._started = True
         self._nmt_seen = False
         self._operation_seen = False
         if self._heartbeat_cycle is None:           # none yet: a timeout's grace from now
@@ -459,8 +462,8 @@ class Cia402Drive(DriveAdapter):
         return 0
 
     def _on_sdo(self, msg: can.Message, m: Measurement, cycle: int) -> int:
-        # none expected after NMT start (none is sent): counted, for the summary to show
-        self.sdo_after_start["received" if msg.arbitration_id < 0x600 else "sent"] += 1
+        # none expected after NMT start (the daemon sends none): counted, for the summary
+        self.sdo_after_start["responses" if msg.arbitration_id < 0x600 else "requests"] += 1
         return 0
 
     # --- reports (outside the loop) ---------------------------------------------------------

@@ -1,5 +1,5 @@
 """The daemon's CiA 402 drive adapter (elsd/daemon/cia402_drive.py) against an in-process
-CiA 402 bench on a python-can virtual bus (tests/support/cia402_bench.py): the SDO start-up and
+CiA 402 bench on a python-can virtual bus (tests/support/fake_cia402.py): the SDO start-up and
 each of its refusals, every lifecycle transition and refusal, the supervision faults, torque
 scaling and saturation, the SYNC counter's wrap, no SDO after NMT start."""
 from __future__ import annotations
@@ -15,7 +15,7 @@ from elsd.daemon.state import (
 )
 from elsd.protocol import cia402 as c
 from elsd.schema import ConfigError
-from tests.support.cia402_bench import Harness, drive_config
+from tests.support.fake_cia402 import Harness, drive_config
 
 NODE = 5
 SDO_IDS = (0x580 + NODE, 0x600 + NODE)
@@ -111,7 +111,7 @@ def test_every_start_up_frame_is_in_the_can_log_and_counted(harness):
     sent = [f for f in h.frames if f.arbitration_id == 0x600 + NODE]
     received = [f for f in h.frames if f.arbitration_id == 0x580 + NODE]
     counts = h.drive.frame_counts()["cia402"]["sdo_startup"]
-    assert counts == {"sent": len(sent), "received": len(received)} and len(sent) > 20
+    assert counts == {"requests": len(sent), "responses": len(received)} and len(sent) > 20
     assert all(not f.is_rx for f in sent) and all(f.is_rx for f in received)
     assert h.bench.sdo_requests == len(sent)
 
@@ -127,7 +127,10 @@ def test_every_start_up_frame_is_in_the_can_log_and_counted(harness):
     ({}, {"identity": (None, 0x999)},
      "node 5: 0x1018 sub 2: product code 0x00000402, the configuration (drive.identity)"
      " expects 0x00000999"),
-], ids=["device type", "no CST", "vendor id", "product code"])
+    ({"mode_display": 8}, {},
+     "node 5: 0x6061: modes of operation display 8 after 0x6060 = 10: the drive does not take"
+     " cyclic synchronous torque"),
+], ids=["device type", "no CST", "vendor id", "product code", "mode not taken"])
 def test_a_drive_that_is_not_the_configured_cst_drive_is_refused(harness, bench, config, message):
     h = harness(config=drive_config(**config), **bench)
     with pytest.raises(ConfigError) as refused:
@@ -348,7 +351,8 @@ def test_no_sdo_between_nmt_start_and_the_end(harness):
                 if f.arbitration_id == 0 and list(f.data) == [0x01, NODE])
     assert [f for f in h.frames[start:] if f.arbitration_id in SDO_IDS] == []
     assert h.bench.sdo_requests_after_start == 0
-    assert h.drive.frame_counts()["cia402"]["sdo_after_nmt_start"] == {"sent": 0, "received": 0}
+    assert h.drive.frame_counts()["cia402"]["sdo_after_nmt_start"] == {"requests": 0,
+                                                                        "responses": 0}
 
 
 def test_tpdo2_gives_the_motor_speed_every_20th_sync(harness):
@@ -373,7 +377,7 @@ def cia402_loop(h: Harness, samples: int):
     from elsd.gains import load_gain_file
     from elsd.rt import LoopStats
     from plant_emulator.params import load_params
-    from tests.support.cia402_bench import torque_gain_file
+    from tests.support.fake_cia402 import torque_gain_file
     import tempfile
     from pathlib import Path
     params = load_params()
@@ -440,7 +444,7 @@ def test_an_enabled_period_keeps_nothing_it_allocates():
     import tracemalloc
     import can
     from elsd.daemon.drive import Measurement
-    from tests.support.cia402_bench import cia402_answers, enabled_cia402_drive, virtual_channel
+    from tests.support.fake_cia402 import cia402_answers, enabled_cia402_drive, virtual_channel
     channel = virtual_channel()
     bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
     bench = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
@@ -481,7 +485,7 @@ def adapter_in(state: DriveState):
     """A Cia402Drive with no drive behind it (tests/support: the start-up's result given) brought
     to `state` by the requests the loop makes."""
     import can
-    from tests.support.cia402_bench import enabled_cia402_drive, virtual_channel
+    from tests.support.fake_cia402 import enabled_cia402_drive, virtual_channel
     bus = can.Bus(interface="virtual", channel=virtual_channel(), receive_own_messages=False)
     drive = enabled_cia402_drive(bus)               # ENABLED
     if state is DriveState.FAULTED:
