@@ -38,6 +38,9 @@ def add_commands(sub) -> None:
     demo.add_argument("--profile", default=DEFAULT_PROFILE, metavar="NAME",
                       help=f"test profile (default {DEFAULT_PROFILE})")
     demo.add_argument("--controller", choices=tuple(CONTROLLERS), default="stsmc")
+    demo.add_argument("--drive", choices=("dbc", "cia402"), default="dbc",
+                      help="the emulated loading drive: our DBC drive (armature voltage) or a "
+                           "CANopen CiA 402 drive in cyclic synchronous torque (default dbc)")
     demo.add_argument("--out", type=Path, default=None, metavar="DIR",
                       help="output folder (default runs/demo-<UTC time>)")
     demo.set_defaults(handler=cmd_demo)
@@ -82,7 +85,7 @@ def cmd_demo(args) -> int:
 
     if args.out is not None:
         check_output_dir(args.out, "--out")
-    return demo.run_demo(args.profile, args.duration, args.controller, args.out)
+    return demo.run_demo(args.profile, args.duration, args.controller, args.out, args.drive)
 
 
 def cmd_ctl(args) -> int:

@@ -40,6 +40,9 @@ DEMO_EMULATOR_MODE = "real-time"
 # counts, and not the run. Bench configurations keep the defaults.
 DEMO_TOLERANCE_PERIODS = 15
 DEMO_DRIVE = {"max_cycle_gap": DEMO_TOLERANCE_PERIODS, "watchdog_timeout_s": 0.02}
+# ... the same slack for a CiA 402 drive: its RPDO timeout and its SYNC watchdog (20 ms at 1 kHz)
+DEMO_CIA402_DRIVE = {"protocol": "cia402", "rpdo_timeout_periods": DEMO_TOLERANCE_PERIODS,
+                     "sync_timeout_periods": 20}
 STOP_TIMEOUT_S = 10.0
 
 
@@ -189,9 +192,16 @@ def daemon_config(path: Path, bus: dict, **fields) -> Path:
     return path
 
 
-def run_demo(profile: str, duration_s: float, controller: str, out: Path | None) -> int:
+def run_demo(profile: str, duration_s: float, controller: str, out: Path | None,
+             drive: str = "dbc") -> int:
     """The daemon's exit status: EXIT_OK, EXIT_FAULT or EXIT_RECORDS_INCOMPLETE (1 for
-    anything else: the daemon killed, no summary)."""
+    anything else: the daemon killed, no summary).
+
+    drive cia402: the emulator is a CiA 402 drive in cyclic synchronous torque and the daemon
+    commands it over CANopen, with the DBC demo's controller: the shipped gain file converted
+    to motor torque (elsd.gains.for_command, T_m = K_d U_d), written to the output folder, so
+    that the two demos' IAEs compare the drive paths, not two tunings (the torque drive's own
+    tuned files are in elsd/data/gains/motor_torque/)."""
     from elsd.daemon.service import EXIT_FAULT, EXIT_OK, EXIT_RECORDS_INCOMPLETE, FILES, check_profile
 
     check_profile(profile)
@@ -205,11 +215,16 @@ def run_demo(profile: str, duration_s: float, controller: str, out: Path | None)
     print(f"elsd demo: {profile}, {controller}, {duration_s:g} s; output in {out}", flush=True)
     loop_cpu, node_cpus = split_cpus()
     realtime = {} if loop_cpu is None else {"cpu": loop_cpu, "answer_wait": "spin"}
-    emulator = {"mode": DEMO_EMULATOR_MODE, "drive": DEMO_DRIVE}
+    emulator = {"mode": DEMO_EMULATOR_MODE,
+                "drive": DEMO_DRIVE if drive == "dbc" else {**DEMO_DRIVE, **DEMO_CIA402_DRIVE}}
+    fields = {"controller": {"type": controller}, "realtime": realtime,
+              "supervisor": {"torque_timeout_periods": DEMO_TOLERANCE_PERIODS}}
+    if drive == "cia402":
+        out.mkdir(parents=True, exist_ok=True)
+        fields["controller"]["gain_file"] = str(_converted_gains(controller, out).absolute())
+        fields["drive"] = {"protocol": "cia402", "tpdo_timeout_periods": DEMO_TOLERANCE_PERIODS}
     with LocalBench(out, bus, emulator, cpus=node_cpus) as bench:
-        config = daemon_config(out / "elsd.yaml", bench.bus, controller={"type": controller},
-                               realtime=realtime,
-                               supervisor={"torque_timeout_periods": DEMO_TOLERANCE_PERIODS})
+        config = daemon_config(out / "elsd.yaml", bench.bus, **fields)
         daemon = subprocess.Popen(
             python_module("elsd.cli", "run", "--config", str(config), "--profile", profile,
                           "--duration", repr(duration_s), "--out", str(out), "--autostart"),
@@ -230,6 +245,18 @@ def run_demo(profile: str, duration_s: float, controller: str, out: Path | None)
         print(f"elsd demo: the daemon exited with status {status}")
         return EXIT_FAULT
     return status
+
+
+def _converted_gains(controller: str, out: Path) -> Path:
+    """The shipped gain file of `controller` for the DBC drive, converted for a torque drive."""
+    from elsd.control import controller_spec
+    from elsd.gains import default_gain_path, for_command, load_gain_file, write_gain_file
+    from plant_emulator.params import MOTOR_TORQUE, load_params
+
+    source = default_gain_path(controller_spec(controller).default_gain_file)
+    path = out / f"{controller}-motor-torque.yaml"
+    write_gain_file(path, for_command(load_gain_file(source), MOTOR_TORQUE, load_params().K_d))
+    return path
 
 
 def print_summary(summary: dict, out: Path) -> None:
@@ -262,6 +289,12 @@ def print_summary(summary: dict, out: Path) -> None:
     frames = summary["frames"]
     print(f"frames sent {sum(frames['sent'].values())}, received {sum(frames['received'].values())}, "
           f"dropped {frames['dropped_total']}")
+    if "cia402" in frames:
+        c = frames["cia402"]
+        sdo = c["sdo_after_nmt_start"]
+        print(f"CiA 402 drive node {c['node_id']}: SDO at start-up {sum(c['sdo_startup'].values())} "
+              f"frames, after NMT start {sum(sdo.values())}; torque saturations "
+              f"{c['torque']['saturations']}, EMCY {', '.join(f'0x{e:04X}' for e in c['emcy_codes']) or 'none'}")
     for name, path in summary["files"].items():
         print(f"{name}: {path}")
     records = summary.get("recordings") or {}

@@ -436,3 +436,45 @@ def test_demo_leaves_summary_recording_and_can_log(tmp_path):
         path = Path(summary["files"][name])
         assert path.exists() and path.stat().st_size > 0, name
     assert (out / "can.log").read_text().splitlines()[0].endswith((" T", " R"))
+
+
+def demo_run(out: Path, *args: str) -> dict:
+    result = subprocess.run(python_module("elsd.cli", "demo", "--duration", "3", "--out", str(out),
+                                          *args), capture_output=True, text=True, timeout=240)
+    assert result.returncode in (0, 3), result.stdout[-2000:] + result.stderr[-2000:]
+    return json.loads((out / "summary.json").read_text())
+
+
+def sdo_frames_after_nmt_start(can_log_path: Path, node_id: int) -> tuple[bool, int]:
+    """(an NMT start of `node_id` is in the log, SDO frames of that node after it), from the
+    candump -L CAN log."""
+    started, sdo = False, 0
+    for line in can_log_path.read_text().splitlines():
+        ident, _, data = line.split()[2].partition("#")
+        ident = int(ident, 16)
+        if ident == 0 and bytes.fromhex(data) == bytes([0x01, node_id]):
+            started = True
+        elif started and ident in (0x600 + node_id, 0x580 + node_id):
+            sdo += 1
+    return started, sdo
+
+
+@pytest.mark.slow
+def test_the_demo_on_a_cia402_drive_has_the_dbc_drives_iae_and_no_sdo_in_the_run(tmp_path):
+    """Issue 12's target: `elsd demo --drive cia402` (the DBC demo's controller, its gains in
+    motor torque) completes with an IAE within 10 % of the DBC drive's on the same profile, and
+    its CAN log holds no SDO frame between the NMT start and the end. Both demos run in real
+    time on this shared machine: a pair whose runs stepped on stale samples (a host stall) and
+    missed is run again, up to HOST_STALL_ATTEMPTS times, as closed_loop_run does."""
+    for attempt in range(HOST_STALL_ATTEMPTS):
+        dbc = demo_run(tmp_path / f"dbc{attempt}")
+        cia = demo_run(tmp_path / f"cia402-{attempt}", "--drive", "cia402")
+        started, sdo = sdo_frames_after_nmt_start(Path(cia["files"]["can_log"]), NODE_ID)
+        assert started and sdo == 0, (started, sdo)
+        assert cia["drive"]["protocol"] == "cia402" and cia["frames"]["cia402"]["emcy_codes"] == []
+        iae = [s["runs"][0]["iae_nm_s"] for s in (dbc, cia)]
+        if iae[1] == pytest.approx(iae[0], rel=IAE_REL):
+            break
+        print(f"\nattempt {attempt}: IAE {iae}, stale periods {stale_periods(dbc)}, {stale_periods(cia)}")
+    assert cia["runs"][0]["outcome"] == "completed"
+    assert iae[1] == pytest.approx(iae[0], rel=IAE_REL), iae
