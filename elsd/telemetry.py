@@ -57,7 +57,7 @@ FILE_CLOSE_WAIT_S = 10.0
 LOOP_VIEWS = (
     ("Torque: reference and measured [N·m]", ("t_ref_nm", "torque_nm")),
     ("Torque error [N·m]", ("error_nm",)),
-    ("Drive command [V]", ("u_d_v",)),
+    ("Drive command [V or N*m]", ("command",)),
     ("Actuator angle: reference and measured [rad]", ("theta_ref_rad", "theta_a_rad")),
     ("Loop timing: wake-up lateness and compute time [µs]", ("late_us", "compute_us")),
 )

@@ -80,7 +80,7 @@ _CONTROL, _UNLOAD, _RAMP, _ZERO = Command.CONTROL, Command.UNLOAD, Command.RAMP,
 _ARMED, _RUNNING, _FAULT = State.ARMED, State.RUNNING, State.FAULT
 
 # Telemetry row layout (one float64 row per period).
-ROW_FIELDS = ("t_s", "cycle", "state", "t_ref_nm", "torque_nm", "error_nm", "u_d_v",
+ROW_FIELDS = ("t_s", "cycle", "state", "t_ref_nm", "torque_nm", "error_nm", "command",
               "theta_ref_rad", "theta_a_rad", "omega_m_rad_s", "late_us", "compute_us")
 (R_T, R_CYCLE, R_STATE, R_T_REF, R_TORQUE, R_ERROR, R_U, R_THETA_REF, R_THETA_A, R_OMEGA_M,
  R_LATE, R_COMPUTE) = range(len(ROW_FIELDS))
@@ -353,7 +353,7 @@ class ControlLoop:
         self.error = e
         if not (math.isfinite(u) and abs(u) <= self.limits.command_max_v):
             self._fault(cycle, Fault.NOT_FINITE if not math.isfinite(u) else Fault.COMMAND_LIMIT,
-                        {"u_d_v": u, "limit_v": self.limits.command_max_v})
+                        {"command": u, "limit": self.limits.command_max_v})
             return
         self.u_cmd = u
         if j + 1 < p.samples:
@@ -603,7 +603,7 @@ class ControlLoop:
         if fault is Fault.OVERTORQUE:
             return {"torque_nm": m.torque_nm, "limit_nm": limits.torque_max_nm}
         if fault is Fault.COMMAND_LIMIT or fault is Fault.NOT_FINITE:
-            return {"torque_nm": m.torque_nm, "u_d_v": self.u_cmd}
+            return {"torque_nm": m.torque_nm, "command": self.u_cmd}
         if fault is Fault.DRIVE_FAULT:
             return {"drive_state": m.drive_state, "drive_faults": m.drive_faults}
         if fault is Fault.ESTOP_RECEIVED:

@@ -146,7 +146,7 @@ class Fault(enum.Enum):
     TORQUE_TIMEOUT = ("no valid TORQUE frame", Response.RAMP, "WATCHDOG")
     OVERTORQUE = ("|T| beyond the torque limit", Response.UNLOAD, "OVERTORQUE")
     SENSOR_FAULT = ("torque sensor reports a fault", Response.RAMP, "SENSOR_FAULT")
-    COMMAND_LIMIT = ("|U_d| beyond the command limit", Response.CUT, "INTERNAL")
+    COMMAND_LIMIT = ("drive command beyond its limit", Response.CUT, "INTERNAL")
     NOT_FINITE = ("NaN or infinite value in the loop", Response.CUT, "INTERNAL")
     DRIVE_FAULT = ("loading drive reports a fault", Response.FOLLOW, "OVERCURRENT")
     DRIVE_NOT_READY = ("loading drive did not enable", Response.RAMP, "WATCHDOG")
