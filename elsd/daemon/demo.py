@@ -294,7 +294,7 @@ def print_summary(summary: dict, out: Path) -> None:
         sdo = c["sdo_after_nmt_start"]
         print(f"CiA 402 drive node {c['node_id']}: SDO at start-up {sum(c['sdo_startup'].values())} "
               f"frames, after NMT start {sum(sdo.values())}; torque saturations "
-              f"{c['torque']['saturations']}, EMCY {', '.join(f'0x{e:04X}' for e in c['emcy_codes']) or 'none'}")
+              f"{c['torque']['saturations']}, EMCY {', '.join(c['emcy_codes']) or 'none'}")
     for name, path in summary["files"].items():
         print(f"{name}: {path}")
     records = summary.get("recordings") or {}
