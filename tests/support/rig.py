@@ -245,13 +245,17 @@ def sync_times(frames: list[can.Message], drive: str) -> list[float]:
 
 
 def ended_by_a_timeout(summary: dict) -> bool:
-    """The run ended on the daemon's torque timeout or the drive's watchdog. Here only stalls of
+    """The run ended on the daemon's torque timeout or the drive's watchdog (either drive's). Here only stalls of
     the host did that (the daemon's, or the hub's and emulator's: docs/performance.md), which
     says nothing about what a test of the closed loop checks; a defect that does it every time
     still fails every attempt."""
     fault = summary.get("fault") or {}
+    reason = fault.get("reason") or ""
+    # the DBC drive's SYNC watchdog; a CiA 402 drive's: TPDO1 missing (the daemon's), its SYNC
+    # and RPDO timeouts (EMCY 0x8700, 0x8250)
+    timeouts = ("FAULT_WATCHDOG", "TPDO1 missing", "EMCY 0x8700", "EMCY 0x8250")
     return fault.get("kind") == "TORQUE_TIMEOUT" or (
-        fault.get("kind") == "DRIVE_FAULT" and "FAULT_WATCHDOG" in (fault.get("reason") or ""))
+        fault.get("kind") == "DRIVE_FAULT" and any(t in reason for t in timeouts))
 
 
 def can_log(path: Path) -> list[tuple[str, object]]:

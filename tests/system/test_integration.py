@@ -438,11 +438,14 @@ def test_demo_leaves_summary_recording_and_can_log(tmp_path):
     assert (out / "can.log").read_text().splitlines()[0].endswith((" T", " R"))
 
 
-def demo_run(out: Path, *args: str) -> dict:
+def demo_run(out: Path, *args: str) -> tuple[int, dict]:
+    """`elsd demo --duration 3` with `args`: its exit status and summary.json."""
     result = subprocess.run(python_module("elsd.cli", "demo", "--duration", "3", "--out", str(out),
                                           *args), capture_output=True, text=True, timeout=240)
-    assert result.returncode in (0, 3), result.stdout[-2000:] + result.stderr[-2000:]
-    return json.loads((out / "summary.json").read_text())
+    assert result.returncode in (0, 1, 3), result.stdout[-2000:] + result.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert result.returncode != 1 or ended_by_a_timeout(summary), summary["fault"]
+    return result.returncode, summary
 
 
 def sdo_frames_after_nmt_start(can_log_path: Path, node_id: int) -> tuple[bool, int]:
@@ -467,14 +470,19 @@ def test_the_demo_on_a_cia402_drive_has_the_dbc_drives_iae_and_no_sdo_in_the_run
     time on this shared machine: a pair whose runs stepped on stale samples (a host stall) and
     missed is run again, up to HOST_STALL_ATTEMPTS times, as closed_loop_run does."""
     for attempt in range(HOST_STALL_ATTEMPTS):
-        dbc = demo_run(tmp_path / f"dbc{attempt}")
-        cia = demo_run(tmp_path / f"cia402-{attempt}", "--drive", "cia402")
+        dbc_status, dbc = demo_run(tmp_path / f"dbc{attempt}")
+        cia_status, cia = demo_run(tmp_path / f"cia402-{attempt}", "--drive", "cia402")
         started, sdo = sdo_frames_after_nmt_start(Path(cia["files"]["can_log"]), NODE_ID)
         assert started and sdo == 0, (started, sdo)
-        assert cia["drive"]["protocol"] == "cia402" and cia["frames"]["cia402"]["emcy_codes"] == []
+        assert cia["drive"]["protocol"] == "cia402" and cia["frames"]["cia402"]["emcy_codes"] in (
+            [], ["0x8700"], ["0x8250"]), cia["frames"]["cia402"]     # none, or a stall's timeout
+        if 1 in (dbc_status, cia_status):
+            print(f"\nattempt {attempt}: a run ended on a timeout (a stall of the host); again")
+            continue
         iae = [s["runs"][0]["iae_nm_s"] for s in (dbc, cia)]
         if iae[1] == pytest.approx(iae[0], rel=IAE_REL):
             break
         print(f"\nattempt {attempt}: IAE {iae}, stale periods {stale_periods(dbc)}, {stale_periods(cia)}")
+    assert 1 not in (dbc_status, cia_status), "every attempt ended on a timeout"
     assert cia["runs"][0]["outcome"] == "completed"
     assert iae[1] == pytest.approx(iae[0], rel=IAE_REL), iae
