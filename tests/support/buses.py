@@ -28,6 +28,10 @@ class BusUnderTest:
     # polling idle CPU is a host thread that spins. The demo's test checks that the daemon
     # holds its default request.
     cpu_latency_us: int | None = None
+    # The daemon's telemetry recording (telemetry.rrd). Off in the TCG guest: its recorder child
+    # imports rerun there for ~10 s of each daemon start (tests/vm/README.md), and rerun's
+    # recording does not touch the bus; the host's tests record it, the CAN log is kept on both.
+    telemetry: bool = True
 
     @property
     def interface(self) -> str:
@@ -36,4 +40,5 @@ class BusUnderTest:
 
 def vm_bus(channel: str) -> BusUnderTest:
     """vcan in the QEMU guest: 250 Hz in slow motion (above)."""
-    return BusUnderTest({"interface": "socketcan", "channel": channel}, VM_PERIOD_S, VM_TIME_SCALE)
+    return BusUnderTest({"interface": "socketcan", "channel": channel}, VM_PERIOD_S, VM_TIME_SCALE,
+                        telemetry=False)

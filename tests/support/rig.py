@@ -89,6 +89,8 @@ class Rig:
         fields = {"period_s": period_s, "supervisor": {"ramp_down_s": RAMP_S},
                   "realtime": {"lock_memory": False, "answer_wait_fraction": 0.7,
                                "time_scale": bus.time_scale, "cpu_latency_us": bus.cpu_latency_us}}
+        if not bus.telemetry:
+            fields["telemetry"] = {"rrd": False}
         if period_s != 0.001:
             fields["controller"] = {"gain_file": str(self._vm_gain_file())}
         for key, value in (daemon or {}).items():

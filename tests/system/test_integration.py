@@ -147,7 +147,8 @@ def test_closed_loop_over_the_bus_has_the_offline_iae(tmp_path, bus_under_test, 
     assert run["outcome"] == "completed" and run["samples"] == round(duration / period)
     offline = iae(summary)
     assert run["iae_nm_s"] == pytest.approx(offline, rel=IAE_REL), (run["loop"], offline)
-    for name in ("summary", "rrd", "can_log", "log"):
+    recorded = ("summary", "rrd", "can_log", "log") if bus_under_test.telemetry else ("summary", "can_log", "log")
+    for name in recorded:
         assert Path(summary["files"][name]).exists(), name
 
 
