@@ -54,14 +54,14 @@ from elsd.protocol import values as protocol_values
 from elsd.protocol.values import DriveMode, DriveState
 from elsd.protocol import cia402
 from elsd.scenario import TORQUE_INPUT, plant_disturbance
-from plant_emulator.cia402_node import Cia402Node
+from plant_emulator.cia402_node import MASTER_NODE_ID, Cia402Node
 from plant_emulator.config import EmulatorConfig
 from plant_emulator.model import (
     FRICTION, LIMITS, X_OMEGA_A, X_OMEGA_M, X_THETA_A, X_THETA_M, Plant,
 )
 
 CYCLE_MODULUS = protocol_values.CYCLE_MODULUS      # SYNC.CYCLE wraps 65535 -> 0
-SYNC_COUNTER_MODULUS = 240   # the CANopen SYNC counter c = (k mod 240) + 1 (0x1019 = 240)
+SYNC_COUNTER_MODULUS = cia402.SYNC_COUNTER_MODULUS   # the CANopen SYNC's c = (k mod 240) + 1
 ESTOP_HOLD_REPEATS = 2.5     # an e-stop is still active until 2.5 repeat periods without one
 MAX_FRAME_AGE_S = 0.1        # a receive timestamp older than this (or in the future) is not trusted
 # DRIVE_STATUS's flags (els.dbc): all but FAULT_BAD_CMD latch and disable the drive
@@ -322,7 +322,7 @@ class Bench:
                                    rpdo_timeout_periods=config.rpdo_timeout_periods,
                                    sync_timeout_periods=config.sync_timeout_periods)
             self._canopen_ids = {0x000, 0x600 + self.node.node_id, self.node.rpdo_cob_id,
-                                 cia402.HEARTBEAT_BASE + 1}
+                                 cia402.HEARTBEAT_BASE + MASTER_NODE_ID}
             self._last_estop_s = -math.inf
         else:
             self.drive = LoadingDrive(config.watchdog_timeout_s, config.heartbeat_timeout_s,
