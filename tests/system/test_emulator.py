@@ -9,7 +9,6 @@ import dataclasses
 import json
 import math
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -36,6 +35,7 @@ from plant_emulator.model import ALL_EFFECTS, X_OMEGA_A, X_THETA_A, Plant
 from plant_emulator.node import Bench, Disturbance
 from elsd.schema import ConfigError
 from plant_emulator.params import load_params
+from tests.support.cia402_master import stop_process
 
 PROTOCOL = default_protocol()
 RUNNING = PROTOCOL.enum("HEARTBEAT", "STATE").RUNNING
@@ -303,24 +303,13 @@ def _start(args, **kwargs):
                             stderr=subprocess.PIPE, text=True, **kwargs)
 
 
-def _stop(process):
-    if process.poll() is None:
-        process.send_signal(signal.SIGTERM)
-    try:
-        out, err = process.communicate(timeout=10)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        out, err = process.communicate()
-    return process.returncode, out, err
-
-
 @pytest.fixture
 def hub():
     channel = f"@els-emu-test-{uuid.uuid4().hex[:12]}"
     process = _start(["-m", "elsd.bus.hub", "--path", channel])
     assert process.stdout.readline().strip() == f"ready {channel}"
     yield channel
-    _stop(process)
+    stop_process(process)
 
 
 EMULATOR = [Path(sys.executable).with_name("plant-emulator")]
@@ -437,7 +426,7 @@ def test_lock_step_over_the_bus_reproduces_the_offline_engine(hub, tmp_path, sce
         with open_bus({"interface": "unix", "channel": hub}) as bus:
             over_bus = drive_lock_step(bus, setup, controller, enable)
     finally:
-        status, _, err = _stop(process)
+        status, _, err = stop_process(process)
     assert status == 0, err
     # The timing contract, exactly: the same loop offline, with the bus's rounding, is equal.
     assert np.max(np.abs(over_bus - offline_through_the_dbc(setup, controller))) <= 1e-9
@@ -470,7 +459,7 @@ def test_real_time_mode_answers_syncs_trips_its_watchdog_and_writes_the_summary_
             status = _await_answers(bus, rx, 100)["DRIVE_STATUS"]
             assert status["STATE"] == STATE.FAULT and status["FAULT_WATCHDOG"] == 1, status
     finally:
-        code, _, err = _stop(process)
+        code, _, err = stop_process(process)
     assert code == 0, err
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["syncs_answered"] == 101 and summary["drive"]["trips"]["fault_watchdog"] == 1
