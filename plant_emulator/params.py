@@ -43,6 +43,7 @@ _SCHEMA: tuple[tuple[str, str, str, float, float], ...] = (
     ("loading_motor", "K_d", "N*m/V", 1e-3, 1e3),
     ("loading_motor", "U_d_max", "V", 1.0, 1e3),
     ("loading_motor", "speed_max", "rad/s", 1.0, 1e5),
+    ("loading_motor", "T_m_nominal", "N*m", 1e-3, 1e4),
     ("reducer", "N", "1", 1.0, 1e3),
     ("torque_sensor", "K_s", "N*m/rad", 1.0, 1e7),
     ("torque_sensor", "T_rated", "N*m", 1.0, 1e5),
@@ -77,6 +78,7 @@ class PlantParams:
     K_d: float
     U_d_max: float
     speed_max: float
+    T_m_nominal: float      # loading_motor.T_m_nominal: the motor's continuous (rated) torque
     N: float
     K_s: float
     T_rated: float
@@ -156,12 +158,20 @@ def check_command(command: str) -> str:
     return command
 
 
-VECTOR_FIELDS = tuple(f.name for f in fields(PlantParams) if f.name != "digest")
+# a field added later goes to the vector's end: the compiled kernels' cached indices stay valid
+_APPENDED = ("T_m_nominal",)
+VECTOR_FIELDS = tuple(f.name for f in fields(PlantParams) if f.name not in ("digest",) + _APPENDED) + _APPENDED
 FILE_FIELDS = tuple(name for _, name, *_ in _SCHEMA)
 FIELD_PATHS = {name: f"{group}.{name}" for group, name, *_ in _SCHEMA}    # "J_d": "loading_motor.J_d"
 (P_J_D, P_B_D, P_K_D, P_U_D_MAX, P_SPEED_MAX, P_N, P_K_S, P_T_RATED, P_J_A, P_B_A, P_K_A,
  P_U_A_MAX, P_KP_A, P_KI_A, P_KD_A, P_SIGMA0, P_SIGMA1, P_SIGMA2, P_F_C, P_F_S, P_V_S,
- P_D_RMS, P_D_FLOW, P_D_FHIGH, P_D_SEED, P_BW_I, P_T_M_MAX, P_TORQUE_GAIN) = range(len(VECTOR_FIELDS))
+ P_D_RMS, P_D_FLOW, P_D_FHIGH, P_D_SEED, P_BW_I, P_T_M_MAX, P_TORQUE_GAIN, P_T_M_NOMINAL) = range(len(VECTOR_FIELDS))
+
+
+# Fields outside the digest: ratings that do not shape the plant's response (no kernel reads
+# them); the envelope of the scenarios and the supervisor do. A gain file's plant_params_sha256
+# is of the plant it was tuned on, and that plant does not change with them.
+UNDIGESTED_FIELDS = ("T_m_nominal",)
 
 
 # The fields a parameter file may give a `std` for (the 1-sigma uncertainty of an estimate,
@@ -177,8 +187,8 @@ def load_params(path: str | Path | None = None) -> PlantParams:
     checked and not kept: the digest covers the values, the plant a controller's model is of
     (load_uncertainty reads the std)."""
     values, _ = _read(path)
-    canonical = yaml.safe_dump({k: values[_FIELD_NAME.get(k, k)] for k in FILE_FIELDS},
-                               sort_keys=True)
+    canonical = yaml.safe_dump({k: values[_FIELD_NAME.get(k, k)] for k in FILE_FIELDS
+                                if k not in UNDIGESTED_FIELDS}, sort_keys=True)
     digest = hashlib.sha256(canonical.encode()).hexdigest()[:16]
     return PlantParams(**values, digest=digest)
 

@@ -8,6 +8,8 @@ loading_motor:
   K_d:   {value: 20.0,      unit: N*m/V,       source: "drive constant 20 (Table 3.2)"}
   U_d_max: {value: 150.0,   unit: V,           source: "nominal voltage 150 V (Table 3.2)"}
   speed_max: {value: 1500.0, unit: rad/s,      source: "nominal speed 1500 rad/s (Table 3.2)"}
+  # the motor's continuous torque: a sustained profile's RMS motor torque stays within it (docs/model.md §6)
+  T_m_nominal: {value: 100.0, unit: N*m,       source: "nominal torque 100 N.m (Table 3.2)"}
 reducer:
   N:     {value: 35.0,      unit: "1",         source: "reducer ratio 35 (section 3.6.1)"}
 torque_sensor:
