@@ -140,8 +140,9 @@ def controller_step(kind, state, coef, torque, t_ref, dt_ref, ddt_ref,
     torque: measured at t_k; t_ref, dt_ref, ddt_ref: the torque reference and its derivatives at
     t_k; theta_a, omega_a: the encoder at t_k; theta_ref0..2, omega_ref0..2: the actuator's
     references acting over [t_k, t_{k+1}), [t_{k+1}, t_{k+2}) and from t_{k+2}."""
-    # The estimates the law takes: every filter runs whatever coef[C_FILTER] says (a reload that
-    # changes the filter finds the new one converged); the law's SVF is its own state block.
+    # The estimates the law takes: the law's SVF runs whatever coef[C_FILTER] says (its own state
+    # block), the Kalman filter only with filter kalman (Controller.retune seeds it on a reload
+    # into it).
     if kind == KIND_STSMC:
         d_svf = stsmc_svf(state, coef, torque)
     else:
@@ -153,10 +154,12 @@ def controller_step(kind, state, coef, torque, t_ref, dt_ref, ddt_ref,
         state[S_T_PREV] = torque
         state[S_EXT_INIT] = 1.0
     # the command applied over the last period is the one computed two periods ago (the delay)
-    d_kal = kalman_update(state, S_KAL, coef, C_KAL, torque, state[S_V2])
+    filt = coef[C_FILTER]
+    d_kal = 0.0
+    if filt == FILTER_KALMAN:
+        d_kal = kalman_update(state, S_KAL, coef, C_KAL, torque, state[S_V2])
     d_raw = (torque - state[S_T_PREV]) / coef[C_DT]
     state[S_T_PREV] = torque
-    filt = coef[C_FILTER]
     if filt == FILTER_KALMAN:
         t_est, r_est = state[S_KAL], state[S_KAL + 1]
     elif filt == FILTER_NONE:
@@ -291,8 +294,10 @@ def coefficients(controller: str, gains, loading_model, u_max: float, dt: float,
     coef[C_HPOLE] = math.exp(-2.0 * math.pi * options.observer_bandwidth_hz * dt)
     coef[C_LEAD] = drive_lag_s / dt
     coef[C_FILTER] = FILTERS.index(options.filter)
-    coef[C_KAL:C_KAL + N_KALMAN_COEF] = _kalman_coefficients(tuple(float(k) for k in loading_model[:3]),
-                                                              float(dt), options.kalman)
+    if options.filter == "kalman":
+        # a Riccati solve (scipy.linalg): only for the files that run the filter
+        coef[C_KAL:C_KAL + N_KALMAN_COEF] = _kalman_coefficients(tuple(float(k) for k in loading_model[:3]),
+                                                                  float(dt), options.kalman)
     return coef
 
 
@@ -355,6 +360,11 @@ class Controller:
         """Switch to new_coef between two steps, in place, bumplessly as the law's spec says.
 
         error, dt_ref: e = T_ref - T and T_ref' of the last sample stepped on."""
+        if new_coef[C_FILTER] == FILTER_KALMAN and self.coef[C_FILTER] != FILTER_KALMAN:
+            # the filter has not run: start it where the estimates it replaces are (the last
+            # torque, the law's SVF rate, the observer's d), as a start of the loop would
+            self.state[S_KAL:S_KAL + N_KALMAN_STATE] = (self.state[S_T_PREV], self.state[S_LAW_DT],
+                                                        self.state[S_ESO + 2], 0.0)
         if self.spec.retune is not None:
             # the law saw the filter's T and T' (controller_step): its error was
             # e - (t_est - T), its error rate T_ref' - rate_est = (T_ref' - offset) - T'_svf

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import copy
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 import yaml
 
 from elsd.control import (
-    FILTERS, KIND_PID, KIND_STSMC, S_KAL, ControlOptions, Controller, KalmanNoise, actuator_model,
+    C_FILTER, C_KAL, FILTERS, KIND_PID, KIND_STSMC, N_KALMAN_COEF, S_KAL, S_V2, ControlOptions, Controller, KalmanNoise,
+    actuator_model,
 )
 from elsd.control.kalman import kalman_coefficients, kalman_matrices, kalman_model, kalman_reset, kalman_update
 from elsd.control.differentiator import svf_coefficients, svf_reset, svf_update
@@ -193,6 +196,52 @@ def test_a_reload_between_filters_is_bumpless_for_the_pid():
         old.step(20 * math.sin(0.01 * k) + rng.normal(0, 0.04), 20.0, 0.0, 0.0)
     nxt = 20 * math.sin(3.0)
     assert abs(ctrl.step(nxt, 20.0, 0.0, 0.0) - old.step(nxt, 20.0, 0.0, 0.0)) < 0.05 * abs(u) + 1e-3
+
+
+@pytest.mark.parametrize("name, gains, new_gains", [
+    ("pid", {"Kp": 0.1, "Ki": 2.0, "Kd": 0.003}, {"Kp": 0.2, "Ki": 2.0, "Kd": 0.006}),
+    ("stsmc", {"q": 300.0, "Y1": 0.007, "Y2": 18.0}, {"q": 200.0, "Y1": 0.01, "Y2": 18.0})])
+def test_a_reload_from_svf_into_kalman_is_bumpless(name, gains, new_gains):
+    """The Kalman filter runs only in a kalman controller: a reload into it seeds it with the
+    estimates it replaces (the last torque, the SVF rate, the observer's d). The command after
+    the reload is then the one it would be had the filter run all along (converged on the same
+    samples), within 1 % (without the seed the filter starts at T = 0: a bump of the whole
+    reference)."""
+    rng = np.random.default_rng(3)
+    samples = [20 + 10 * math.sin(0.01 * k) + rng.normal(0, 0.04) for k in range(301)]
+    ctrl = Controller(name, gains, MODEL, 150.0, DT)
+    new = Controller(name, new_gains, MODEL, 150.0, DT, options=ControlOptions(filter="kalman"))
+    # the filter run all along in ctrl's loop: on its torque and the commands it applied
+    kcoef = new.coef[C_KAL:C_KAL + N_KALMAN_COEF].copy()
+    kstate = np.zeros(4)
+    kalman_reset(kstate, 0, samples[0])
+    for k, torque in enumerate(samples[:-1]):
+        if k:
+            kalman_update(kstate, 0, kcoef, 0, torque, ctrl.state[S_V2])
+        ctrl.step(torque, 25.0, 0.0, 0.0)
+    converged = copy.deepcopy(ctrl)
+    converged.state[S_KAL:S_KAL + 4] = kstate
+    converged.coef[C_FILTER] = FILTERS.index("kalman")       # so its retune keeps that state
+    for c in (ctrl, converged):
+        c.retune(new.coef.copy(), 25.0 - samples[-2], 0.0)
+    u_seeded = ctrl.step(samples[-1], 25.0, 0.0, 0.0)
+    u_converged = converged.step(samples[-1], 25.0, 0.0, 0.0)
+    assert abs(u_seeded - u_converged) < 0.01 * abs(u_converged) + 1e-3
+
+
+def test_a_controller_without_the_kalman_filter_solves_no_riccati():
+    """The Kalman gain (a Riccati solve, scipy.linalg) is computed for the files that run the
+    filter only: an svf controller's build imports no scipy.linalg and leaves its block zero."""
+    code = ("import sys; from elsd.control import Controller, C_KAL, N_KALMAN_COEF; "
+            "from plant_emulator.params import load_params; "
+            "c = Controller('stsmc', {'q': 300.0, 'Y1': 0.007, 'Y2': 18.0}, load_params().loading_model(), 150.0, 1e-3); "
+            "assert not c.coef[C_KAL:C_KAL + N_KALMAN_COEF].any(); "
+            "assert 'scipy.linalg' not in sys.modules, 'scipy.linalg imported'")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    kalman = Controller("stsmc", {"q": 300.0, "Y1": 0.007, "Y2": 18.0}, MODEL, 150.0, DT,
+                        options=ControlOptions(filter="kalman"))
+    assert kalman.coef[C_KAL:C_KAL + N_KALMAN_COEF].any()
 
 
 def test_the_options_repr_keeps_the_campaign_digest_of_a_file_without_the_filter():
