@@ -34,7 +34,7 @@ def compile_all() -> float:
     setup = SimSetup(get_scenario(DEFAULT_TUNING_SCENARIO).with_(duration_s=0.01), params)
     for name, spec in CONTROLLERS.items():
         gains = load_gain_file(default_gain_path(spec.default_gain_file)).gains
-        ctrl = Controller(name, gains, params.loading_model(), params.U_d_max, 1e-3)
+        ctrl = Controller(name, gains, params.loading_model(), params.command_limit(), 1e-3)
         ctrl.step(0.0, 0.0, 0.0, 0.0)
         simulate_fast(setup, name, gains)
         simulate_batch(setup, name, [spec.gain_values(gains)])

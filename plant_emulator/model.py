@@ -8,7 +8,8 @@ torque sensor measures. By Newton's third law the actuator receives +T and the r
     J_d w_m' = T_m - B_d w_m - T_f(w_m, z) + (T_dist - T) / N
     J_a w_a' = K_a U_a - B_a w_a + T
 
-T_m is the loading motor's torque. The DBC drive is commanded the armature voltage: T_m = K_d U_d.
+T_m is the loading motor's torque. The DBC drive is commanded the armature voltage: T_m = K_d U_d,
+|U_d| <= min(U_d_max, T_m_max / K_d) under LIMITS (the drive's current limit, the motor's peak).
 A torque drive (flag TORQUE_INPUT, a CiA 402 drive in cyclic synchronous torque mode) is
 commanded T_cmd, which its current loop follows as a first-order lag of bandwidth f_bw:
 T_m' = 2 pi f_bw (k_T T_cmd - T_m), T_m the state X_T_M, k_T the drive's torque gain (1 but in
@@ -90,7 +91,8 @@ def _derivatives(th_m, w_m, th_a, w_a, i_a, drive, theta_ref, omega_ref, t_f, t_
 @njit(cache=True)
 def advance(x, p, u, theta_ref, omega_ref, t_dist, h, n_sub, flags):
     """Advance state x in place by n_sub substeps of h with the inputs held (ZOH); u is the
-    loading command, U_d (V), or T_cmd (N*m) with TORQUE_INPUT, clamped to its limit under LIMITS.
+    loading command, U_d (V), or T_cmd (N*m) with TORQUE_INPUT, clamped to its limit under LIMITS
+    (PlantParams.command_limit: |T_cmd| <= T_m_max, |U_d| <= min(U_d_max, T_m_max / K_d)).
 
     Per substep: exact LuGre update at the substep's starting motor speed, then classical RK4
     on the mechanical states with that friction torque held. The current loop's lag is linear
@@ -98,8 +100,10 @@ def advance(x, p, u, theta_ref, omega_ref, t_dist, h, n_sub, flags):
     however high f_bw is). Returns the shaft torque at the end.
     """
     torque_input = flags & TORQUE_INPUT
-    u_max = p[P_T_M_MAX] if torque_input else p[P_U_D_MAX]
     if flags & LIMITS:
+        # both drives' current limit: the motor's peak torque T_m_max; the DBC drive's as a
+        # voltage, min(U_d_max, T_m_max / K_d) (PlantParams.command_limit, of this plant's K_d)
+        u_max = p[P_T_M_MAX] if torque_input else min(p[P_U_D_MAX], p[P_T_M_MAX] / p[P_K_D])
         u = max(-u_max, min(u_max, u))
     if torque_input:
         u *= p[P_TORQUE_GAIN]       # the torque the current loop makes of the target

@@ -44,6 +44,7 @@ _SCHEMA: tuple[tuple[str, str, str, float, float], ...] = (
     ("loading_motor", "U_d_max", "V", 1.0, 1e3),
     ("loading_motor", "speed_max", "rad/s", 1.0, 1e5),
     ("loading_motor", "T_m_nominal", "N*m", 1e-3, 1e4),
+    ("loading_motor", "thermal_tau_s", "s", 0.1, 1e5),
     ("reducer", "N", "1", 1.0, 1e3),
     ("torque_sensor", "K_s", "N*m/rad", 1.0, 1e7),
     ("torque_sensor", "T_rated", "N*m", 1.0, 1e5),
@@ -79,6 +80,7 @@ class PlantParams:
     U_d_max: float
     speed_max: float
     T_m_nominal: float      # loading_motor.T_m_nominal: the motor's continuous (rated) torque
+    thermal_tau_s: float    # loading_motor.thermal_tau_s: the I2t monitor's time constant (s)
     N: float
     K_s: float
     T_rated: float
@@ -100,7 +102,7 @@ class PlantParams:
     f_high: float
     seed: float
     bandwidth: float        # current_drive.bandwidth: the torque drive's current loop, first order
-    T_m_max: float          # current_drive.T_m_peak_nm: the torque drive's motor-torque limit
+    T_m_max: float          # current_drive.T_m_peak_nm: the motor's peak torque, both drives' limit
     # The torque drive's motor torque per unit of its target (its torque constant's error): not
     # in a parameter file, where it is 1 (a drive is set up for its motor); the plant corners
     # and the gain-margin scan move it as they move K_d for the voltage drive (elsd/sim/corners.py).
@@ -132,8 +134,28 @@ class PlantParams:
         return K1, K2, K3, K4, K5, K6
 
     def command_limit(self, command: str = ARMATURE_VOLTAGE) -> float:
-        """The largest |command| the drive takes: U_d_max (V) or T_m_max (N*m)."""
-        return self.T_m_max if check_command(command) == MOTOR_TORQUE else self.U_d_max
+        """The largest |command| the drive takes: the motor's peak torque T_m_max (N*m), the
+        current limit of both drives; for the DBC drive as an armature voltage,
+        min(U_d_max, T_m_max / K_d) (V): 17.5 V of the 150 V supply with the built-in file."""
+        if check_command(command) == MOTOR_TORQUE:
+            return self.T_m_max
+        return min(self.U_d_max, self.T_m_max / self.K_d)
+
+    def motor_torque_per_unit(self, command: str = ARMATURE_VOLTAGE) -> float:
+        """The motor torque the protections take a command for: K_d (N*m/V) for the DBC drive,
+        1 for a torque drive (its target is the torque; torque_gain is the plant's, not known
+        to the daemon)."""
+        return 1.0 if check_command(command) == MOTOR_TORQUE else self.K_d
+
+    @property
+    def thermal_limit_nm2(self) -> float:
+        """The I2t monitor's threshold: T_m_nominal^2 (its state is a mean square torque)."""
+        return self.T_m_nominal * self.T_m_nominal
+
+    def thermal_decay(self, dt: float) -> float:
+        """The I2t monitor's per-period weight a = 1 - exp(-dt / tau): the state s follows
+        s += a (T_m^2 - s), a first-order lag of T_m^2 (docs/model.md section 15)."""
+        return -math.expm1(-dt / self.thermal_tau_s)
 
     def command_lag_s(self, command: str = ARMATURE_VOLTAGE) -> float:
         """The time constant of the drive's response to its command: the torque drive's current
@@ -159,19 +181,20 @@ def check_command(command: str) -> str:
 
 
 # a field added later goes to the vector's end: the compiled kernels' cached indices stay valid
-_APPENDED = ("T_m_nominal",)
+_APPENDED = ("T_m_nominal", "thermal_tau_s")
 VECTOR_FIELDS = tuple(f.name for f in fields(PlantParams) if f.name not in ("digest",) + _APPENDED) + _APPENDED
 FILE_FIELDS = tuple(name for _, name, *_ in _SCHEMA)
 FIELD_PATHS = {name: f"{group}.{name}" for group, name, *_ in _SCHEMA}    # "J_d": "loading_motor.J_d"
 (P_J_D, P_B_D, P_K_D, P_U_D_MAX, P_SPEED_MAX, P_N, P_K_S, P_T_RATED, P_J_A, P_B_A, P_K_A,
  P_U_A_MAX, P_KP_A, P_KI_A, P_KD_A, P_SIGMA0, P_SIGMA1, P_SIGMA2, P_F_C, P_F_S, P_V_S,
- P_D_RMS, P_D_FLOW, P_D_FHIGH, P_D_SEED, P_BW_I, P_T_M_MAX, P_TORQUE_GAIN, P_T_M_NOMINAL) = range(len(VECTOR_FIELDS))
+ P_D_RMS, P_D_FLOW, P_D_FHIGH, P_D_SEED, P_BW_I, P_T_M_MAX, P_TORQUE_GAIN, P_T_M_NOMINAL,
+ P_THERMAL_TAU) = range(len(VECTOR_FIELDS))
 
 
-# Fields outside the digest: ratings that do not shape the plant's response (no kernel reads
-# them); the envelope of the scenarios and the supervisor do. A gain file's plant_params_sha256
+# Fields outside the digest: ratings that do not shape the plant's response (no plant kernel
+# reads them); the envelope of the scenarios and the protections (the I2t monitor) do. A gain file's plant_params_sha256
 # is of the plant it was tuned on, and that plant does not change with them.
-UNDIGESTED_FIELDS = ("T_m_nominal",)
+UNDIGESTED_FIELDS = ("T_m_nominal", "thermal_tau_s")
 
 
 # The fields a parameter file may give a `std` for (the 1-sigma uncertainty of an estimate,

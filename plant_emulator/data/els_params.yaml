@@ -10,6 +10,9 @@ loading_motor:
   speed_max: {value: 1500.0, unit: rad/s,      source: "nominal speed 1500 rad/s (Table 3.2)"}
   # the motor's continuous torque: a sustained profile's RMS motor torque stays within it (docs/model.md §6)
   T_m_nominal: {value: 100.0, unit: N*m,       source: "nominal torque 100 N.m (Table 3.2)"}
+  # the I2t monitor's time constant (docs/model.md section 15): the winding's, the shortest of the
+  # motor's thermal paths, so the monitor trips no later than the winding overheats
+  thermal_tau_s: {value: 20.0, unit: s,        source: "ours: a servo drive's default winding thermal time constant, 20 s (Beckhoff AX8000 object 32C8:02, 'take Time constant i2T' of the motor's data sheet); the thesis gives none"}
 reducer:
   N:     {value: 35.0,      unit: "1",         source: "reducer ratio 35 (section 3.6.1)"}
 torque_sensor:
@@ -38,6 +41,8 @@ disturbance:   # unknown disturbance torque, referred to the reducer output
   seed:  {value: 7,         unit: "1",         source: "ours"}
 current_drive:   # a CiA 402 drive in cyclic synchronous torque mode (docs/model.md, "Torque input")
   bandwidth: {value: 1000.0, unit: Hz,         source: "ours: current-loop bandwidth of a typical servo drive, 1 kHz, as a first-order lag"}
-  # the loading motor's peak torque (docs/model.md section 16): 3.5 x its 100 N.m nominal, so that
-  # the rated 10 Hz sine (313.5 N.m of motor torque) and the chirp (300.5 N.m) fit under it
-  T_m_peak_nm: {value: 350.0, unit: N*m,       source: "ours: 350 % of the nominal torque 100 N.m (Table 3.2); the emulated CST drive's 0x6072 = 3500 of 0x6076 = 100000 mN.m"}
+  # the loading motor's peak torque, the current limit of both drives (docs/model.md sections 15,
+  # 16): the CiA 402 drive's torque target and the DBC drive's K_d U_d are clamped to it (the DBC
+  # drive's command limit is min(U_d_max, T_m_peak_nm / K_d) = 17.5 V); 3.5 x the 100 N.m nominal,
+  # chosen so that the rated 10 Hz sine (313.5 N.m of motor torque) and the chirp fit under it
+  T_m_peak_nm: {value: 350.0, unit: N*m,       source: "ours: 350 % of the loading motor's nominal torque 100 N.m (Table 3.2); the emulated CST drive's 0x6072 = 3500 of 0x6076 = 100000 mN.m"}

@@ -126,8 +126,9 @@ def test_sim_setup_for_a_torque_drive():
     volt, torque = SimSetup(sc, P), SimSetup(sc, P, command=MOTOR_TORQUE)
     assert volt.command == ARMATURE_VOLTAGE and volt.flags == sc.flags
     assert torque.flags == sc.flags | TORQUE_INPUT
-    assert volt.u_max == P.U_d_max and torque.u_max == P.T_m_max
-    assert volt.limits()[LIM_COMMAND] == P.U_d_max and torque.limits()[LIM_COMMAND] == P.T_m_max
+    # both drives' limit is the motor's peak torque T_m_max; the DBC drive's as T_m_max / K_d
+    assert volt.u_max == P.T_m_max / P.K_d < P.U_d_max and torque.u_max == P.T_m_max
+    assert volt.limits()[LIM_COMMAND] == P.T_m_max / P.K_d and torque.limits()[LIM_COMMAND] == P.T_m_max
     assert SimSetup(get_scenario("thesis-sine-1hz"), P, command=MOTOR_TORQUE).u_max == np.inf
     with pytest.raises(ValueError, match="unknown command quantity"):
         SimSetup(sc, P, command="torque")
@@ -206,7 +207,7 @@ def test_experiment_refuses_voltage_gains_for_a_torque_drive_before_writing(tmp_
 def test_drive_model_gives_the_loading_model_limit_and_lag_of_a_drive():
     from elsd.control import drive_model
     volt, torque = drive_model(P), drive_model(P, MOTOR_TORQUE)
-    assert volt == (P.loading_model(), P.U_d_max, 0.0)
+    assert volt == (P.loading_model(), P.T_m_max / P.K_d, 0.0)
     assert torque.loading_model == P.loading_model(MOTOR_TORQUE) and torque.u_max == P.T_m_max
     assert torque.drive_lag_s == pytest.approx(1.0 / (2.0 * np.pi * P.bandwidth), rel=1e-15)
 

@@ -143,15 +143,27 @@ def test_bristle_state_bounded_at_thesis_10hz_speeds():
     assert z_max <= P.F_s / P.sigma0
 
 
-def test_input_limits_clip_drive_voltage():
+def test_input_limits_clip_drive_voltage_at_the_motors_peak_torque():
+    # the DBC drive's current limit: |K_d U_d| <= T_m_max, 17.5 V of the 150 V supply
+    assert P.command_limit() == P.T_m_max / P.K_d < P.U_d_max
     limited = Plant(P, flags=LIMITS)
     free = Plant(P, flags=0)
     limited.advance(1e4, 0.0, 0.0, 0.0, 1e-3)
     free.advance(1e4, 0.0, 0.0, 0.0, 1e-3)
     clipped = Plant(P, flags=0)
-    clipped.advance(P.U_d_max, 0.0, 0.0, 0.0, 1e-3)
+    clipped.advance(P.T_m_max / P.K_d, 0.0, 0.0, 0.0, 1e-3)
     assert limited.torque == pytest.approx(clipped.torque, rel=1e-12)
+    assert limited.motor_torque == pytest.approx(P.T_m_max, rel=1e-12)
     assert free.torque > 10 * limited.torque
+
+
+def test_the_voltage_limit_holds_where_it_is_below_the_current_limit():
+    # a motor whose peak torque needs more than the supply: U_d_max is the limit
+    strong = dataclasses.replace(P, T_m_max=10.0 * P.K_d * P.U_d_max)
+    assert strong.command_limit() == P.U_d_max
+    limited = Plant(strong, flags=LIMITS)
+    limited.advance(1e4, 0.0, 0.0, 0.0, 1e-3)
+    assert limited.motor_torque == pytest.approx(P.K_d * P.U_d_max, rel=1e-12)
 
 
 def test_actuator_follows_a_slow_position_command_against_the_unpowered_motor():

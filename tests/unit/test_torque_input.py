@@ -55,8 +55,8 @@ def test_voltage_drive_reports_k_d_times_the_voltage_applied():
     assert plant.motor_torque == 0.0
     plant.advance(2.0, 0.0, 0.0, 0.0, 1e-3)
     assert plant.motor_torque == P.K_d * 2.0
-    plant.advance(1e4, 0.0, 0.0, 0.0, 1e-3)         # clipped to U_d_max
-    assert plant.motor_torque == P.K_d * P.U_d_max
+    plant.advance(1e4, 0.0, 0.0, 0.0, 1e-3)         # clipped to the current limit T_m_max / K_d
+    assert plant.motor_torque == pytest.approx(P.T_m_max, rel=1e-12)
 
 
 def _worst_gap(bandwidth, substep_s):
@@ -99,7 +99,8 @@ def test_loading_model_for_torque_input_changes_only_k1():
 
 
 def test_command_limit_by_quantity():
-    assert P.command_limit() == P.command_limit(ARMATURE_VOLTAGE) == P.U_d_max
+    # both drives' limit is the motor's peak torque; the DBC drive's in volts, below U_d_max here
+    assert P.command_limit() == P.command_limit(ARMATURE_VOLTAGE) == min(P.U_d_max, P.T_m_max / P.K_d) == 17.5
     assert P.command_limit(MOTOR_TORQUE) == P.T_m_max
 
 
