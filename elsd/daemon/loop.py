@@ -60,7 +60,8 @@ from elsd.daemon.lifecycle import DriveAdapter, DriveState
 from elsd.daemon.state import (
     ARM_STEADY_CYCLES, ARM_TIMEOUT_S, DRIVE_DISABLED, DRIVE_FAULTED, DRIVE_OFF, FAKEABLE,
     INTEGRITY_LIMIT, INTEGRITY_WINDOW_S, Command, Event, Fault, Limits, Response, State,
-    Transition, drive_output, integrity_level, ramp_command, recent_suspect, supervise, transition,
+    Transition, drive_output, integrity_level, ramp_command, recent_suspect, supervise, thermal_state,
+    transition,
 )
 from elsd.protocol import default_protocol
 from elsd.protocol import values as protocol_values
@@ -236,6 +237,11 @@ class ControlLoop:
         self.controlling = False                  # the controller was stepping at the fault / stop
         self.stop_response = Response.RAMP        # STOPPING: an operator's stop ramps, a profile's end unloads
         self.u_cmd = 0.0                          # the command for the next SYNC, V
+        # the I2t monitor (state.thermal_state): the mean square of the command the drive
+        # applies, over the last thermal_tau_s; a cold motor at the daemon's start, it cools
+        # while the drive is off and carries over from one run to the next
+        self.heat = 0.0
+        self.heat_weight = limits.thermal_weight(period_s)
         self.arm_steady = 0                       # ARMED: periods in a row the nodes kept pace
         self.arm_target = 0.0                     # ARMED: the profile's first position
         self.arm_tracking = False                 # ARMED: actuator position known, sent as its reference
@@ -308,9 +314,11 @@ class ControlLoop:
             self._judge_suspects(cycle)
             state = self.state
         torque_age = cycle - max(m.torque_cycle, drive.active_cycle)
+        # the command this period's SYNC carried heats the motor (none with the SYNC stopped)
+        self.heat = thermal_state(self.heat, self.u_cmd if drive.cyclic else 0.0, self.heat_weight)
         fault = supervise(state, m.torque_nm, torque_age, m.sensor_fault, m.drive_state,
                           m.drive_cycle >= drive.enabled_cycle, m.estop_source is not None,
-                          self.u_cmd, self.limits)
+                          self.u_cmd, self.limits, self.heat)
         if fault is None and m.bus_error is not None and state is not _FAULT:
             fault = Fault.BUS_ERROR
         if fault is not None:
@@ -796,6 +804,10 @@ class ControlLoop:
             return {"torque_nm": m.torque_nm, "command": self.u_cmd}
         if fault is Fault.DRIVE_FAULT:
             return {"drive_state": m.drive_state, "drive_faults": m.drive_faults}
+        if fault is Fault.MOTOR_OVERLOAD:
+            return {"motor_torque_rms_nm": math.sqrt(self.heat) * limits.motor_torque_per_unit,
+                    "limit_nm": limits.command_rms_max * limits.motor_torque_per_unit,
+                    "thermal_tau_s": limits.thermal_tau_s, "command": self.u_cmd}
         if fault is Fault.ESTOP_RECEIVED:
             return {"frame": m.estop_source}
         if fault is Fault.BUS_ERROR:

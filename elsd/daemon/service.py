@@ -209,7 +209,8 @@ class Service:
                                 actuator=actuator_model(c.params), drive_lag_s=model.drive_lag_s)
         controller.step(0.0, 0.0, 0.0, 0.0)      # compile / load the kernel now, not in the loop
         controller.reset()
-        limits = Limits(c.limits.torque_max_nm, command_max, c.supervisor.torque_timeout_periods)
+        limits = Limits.of(c.params, drive.command_quantity, c.limits.torque_max_nm, command_max,
+                           c.supervisor.torque_timeout_periods)
         self.loop = ControlLoop(drive, controller, limits, c.period_s, c.supervisor.ramp_down_s,
                                 c.realtime.answer_wait_fraction, c.gain_file_path, c.params.N,
                                 ring=self.recorder.ring if self.recorder else None, t0_ns=self.t0_ns,

@@ -157,6 +157,9 @@ class Fault(enum.Enum):
     OVERTORQUE = ("|T| beyond the torque limit", Response.UNLOAD, "OVERTORQUE")
     SENSOR_FAULT = ("torque sensor reports a fault", Response.RAMP, "SENSOR_FAULT")
     COMMAND_LIMIT = ("drive command beyond its limit", Response.CUT, "INTERNAL")
+    # the I2t monitor of the motor torque commanded (thermal_state): the motor's continuous
+    # rating exceeded; it heats over tens of seconds, so the torque comes off under control
+    MOTOR_OVERLOAD = ("motor torque beyond its continuous rating (I2t)", Response.UNLOAD, "OVERCURRENT")
     NOT_FINITE = ("NaN or infinite value in the loop", Response.CUT, "INTERNAL")
     DRIVE_FAULT = ("loading drive reports a fault", Response.FOLLOW, "OVERCURRENT")
     DRIVE_NOT_READY = ("loading drive did not enable", Response.RAMP, "WATCHDOG")
@@ -245,6 +248,32 @@ class Limits:
     torque_max_nm: float
     command_max_v: float
     torque_timeout_periods: int
+    # The I2t monitor (docs/model.md section 15), in the command's unit: the RMS command of the
+    # motor's continuous torque (T_m_nominal / K_d for the DBC drive, T_m_nominal for a CiA 402
+    # drive) and its time constant (loading_motor.thermal_tau_s); inf: off.
+    command_rms_max: float = math.inf
+    thermal_tau_s: float = math.inf
+    motor_torque_per_unit: float = 1.0      # N*m of motor torque per unit of command (the log's)
+
+    @classmethod
+    def of(cls, params, command: str, torque_max_nm: float, command_max: float,
+           torque_timeout_periods: int) -> "Limits":
+        """The daemon's limits for a drive taking `command` (plant_emulator.params), the I2t
+        monitor's from the parameter file `params`."""
+        per_unit = params.motor_torque_per_unit(command)
+        return cls(torque_max_nm, command_max, torque_timeout_periods,
+                   params.T_m_nominal / per_unit, params.thermal_tau_s, per_unit)
+
+    def thermal_weight(self, period_s: float) -> float:
+        """The I2t monitor's per-period weight a = 1 - exp(-dt / tau) (0: off)."""
+        return -math.expm1(-period_s / self.thermal_tau_s)
+
+
+def thermal_state(state: float, command: float, weight: float) -> float:
+    """The I2t monitor's state after a period of `command`: s + a (u^2 - s), the first-order lag
+    of the command's square (its mean square over the last tau); the engine's
+    elsd/sim/engine.py heated()."""
+    return state + weight * (command * command - state)
 
 
 # The drive's answer as every adapter reports it in Measurement.drive_state (plain ints: the
@@ -258,7 +287,7 @@ DRIVE_NOT_READY = -1
 
 def supervise(state: State, torque_nm: float, torque_age: int, sensor_fault: bool,
               drive_state: int, drive_enable_sent: bool, estop_received: bool,
-              command_v: float, limits: Limits) -> Fault | None:
+              command_v: float, limits: Limits, command_heat: float = 0.0) -> Fault | None:
     """The first fault in this cycle's inputs, or None. Checks in order of severity.
 
     torque_age: periods since the last valid TORQUE frame (0: one arrived this cycle).
@@ -269,7 +298,8 @@ def supervise(state: State, torque_nm: float, torque_age: int, sensor_fault: boo
     (ARMED, RUNNING, STOPPING), the torque timeout only once the drive follows commands
     (RUNNING, STOPPING): ARMED has its own ARM_TIMEOUT_S, long enough for a node's first answer,
     which may come late (page faults, loading compiled code). A command of exactly
-    +-command_max_v is the controller saturating, not a fault.
+    +-command_max_v is the controller saturating, not a fault. command_heat: the I2t monitor's
+    state (thermal_state) with this period's command; MOTOR_OVERLOAD beyond command_rms_max^2.
     """
     if estop_received:
         return Fault.ESTOP_RECEIVED
@@ -287,6 +317,8 @@ def supervise(state: State, torque_nm: float, torque_age: int, sensor_fault: boo
         return Fault.COMMAND_LIMIT
     if drive_enable_sent and drive_state != DRIVE_ENABLED:
         return Fault.DRIVE_FAULT
+    if command_heat > limits.command_rms_max * limits.command_rms_max:
+        return Fault.MOTOR_OVERLOAD
     return None
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -44,6 +45,11 @@ def describe(t: Transition, loop: ControlLoop) -> str:
     return t.describe()
 
 
+def _finite(value: float) -> float | None:
+    """value, or None where it is not finite (JSON has no inf)."""
+    return value if math.isfinite(value) else None
+
+
 class SummaryWriter:
     """Writes summary.json from the loop's records and the session's (the loop keeps running:
     it reads plain attributes and lists the loop only appends to)."""
@@ -77,7 +83,12 @@ class SummaryWriter:
             "period_s": c.period_s,
             # the loading drive: its protocol and what the controller commands it
             "drive": {"protocol": c.drive.protocol, "command_quantity": loop.drive.command_quantity,
-                      "command_limit": loop.limits.command_max_v}
+                      "command_limit": loop.limits.command_max_v,
+                      # the I2t monitor: the motor's continuous torque and its time constant
+                      # (None: the monitor off)
+                      "motor_torque_rms_limit_nm": _finite(loop.limits.command_rms_max
+                                                           * loop.limits.motor_torque_per_unit),
+                      "thermal_tau_s": _finite(loop.limits.thermal_tau_s)}
             | ({"node_id": c.drive.node_id, "eds": str(c.drive.eds_path),
                 "cia402": {"startup": loop.drive.startup.as_dict() if loop.drive.startup else None}}
                if c.drive.protocol == "cia402" else {}),

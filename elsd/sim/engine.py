@@ -33,15 +33,20 @@ and command limit of that quantity (docs/model.md, "Torque input").
 Protections (scenarios with limits on, as the bench runs): the limits of plant_emulator/params.py
 from the same parameter file as the emulator and the daemon, checked where the bench checks
 them, at each sample t_k: |T_measured| > T_rated x torque margin (the daemon's OVERTORQUE),
-|u| > U_d_max or T_m_max on the command being applied (COMMAND_LIMIT; a command at exactly the
+|u| > command_limit on the command being applied (COMMAND_LIMIT: T_m_max for a torque drive,
+min(U_d_max, T_m_max / K_d) for the DBC drive, both the motor's peak torque; a command at exactly the
 limit is saturation, not a fault), |omega_m| > 1.2 speed_max (the
 drive's FAULT_OVERSPEED, which the emulator checks at the end of each period and reports in
-DRIVE_STATUS(k); the daemon faults on it in the same cycle). The drive's reaction is to disable
+DRIVE_STATUS(k); the daemon faults on it in the same cycle), and the I2t monitor of the motor
+torque the command asks (MOTOR_OVERLOAD: s_k = s_(k-1) + a (T_m,k^2 - s_(k-1)), a = 1 - exp(-dt / tau),
+tau = loading_motor.thermal_tau_s, T_m = K_d u for the DBC drive and u for a torque drive; it
+trips where s > T_m_nominal^2, as the daemon's supervisor does). The drive's reaction is to disable
 (command 0); the run stops there, is reported as tripped at sample k, and costs +inf (infeasible
 for the tuner). A non-finite or |T| > 1e6 N.m torque (diverged) stops every run, limits or not.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
@@ -62,9 +67,13 @@ METRICS = {"iae": 0, "ise": 1, "itae": 2}
 KIND_OPEN_LOOP = -1
 DIVERGED_NM = 1e6       # |T| beyond this: the run is unstable, stop and cost +inf
 # Why a run stopped (Run.trip, Batch.trips); 0: it ran to the end.
-TRIP_NONE, TRIP_DIVERGED, TRIP_OVERTORQUE, TRIP_COMMAND_LIMIT, TRIP_OVERSPEED = range(5)
-TRIP_NAMES = ("none", "diverged", "overtorque", "command_limit", "overspeed")
-LIM_TORQUE, LIM_COMMAND, LIM_SPEED = range(3)       # rows of the protection-limit vector
+TRIP_NONE, TRIP_DIVERGED, TRIP_OVERTORQUE, TRIP_COMMAND_LIMIT, TRIP_OVERSPEED, TRIP_MOTOR_OVERLOAD = range(6)
+TRIP_NAMES = ("none", "diverged", "overtorque", "command_limit", "overspeed", "motor_overload")
+# rows of the protection-limit vector (inf where a protection is off): the torque, the command,
+# the motor speed, and the I2t monitor's, in the command's unit: the RMS command of the motor's
+# continuous torque (T_m_nominal / K_d, or T_m_nominal for a torque drive) and its time constant
+LIM_TORQUE, LIM_COMMAND, LIM_SPEED, LIM_COMMAND_RMS, LIM_THERMAL_TAU = range(5)
+N_LIM = 5
 TRACE_ROWS = 6          # torque (measured), command, error, actuator angle, motor speed, T_ref used
 TR_TORQUE, TR_U, TR_ERR, TR_THETA_A, TR_OMEGA_M, TR_T_REF = range(TRACE_ROWS)
 # The values that cross the bus (rows of the kernels' `steps` matrix, BusSteps.matrix) and how
@@ -152,6 +161,26 @@ def protection_trip(measured, u_applied, omega_m, lim):
 
 
 @njit(cache=True)
+def thermal_weight(dt, lim):
+    """The I2t monitor's per-period weight a = 1 - exp(-dt / tau); 0 with the monitor off
+    (tau = inf), where the state stays 0."""
+    return -math.expm1(-dt / lim[LIM_THERMAL_TAU])
+
+
+@njit(cache=True)
+def heated(heat, u_applied, a):
+    """The I2t monitor's state after a period of u_applied: the first-order lag of u^2 (the
+    command's mean square over the last tau, in its unit squared)."""
+    return heat + a * (u_applied * u_applied - heat)
+
+
+@njit(cache=True)
+def overloaded(heat, lim):
+    """The I2t monitor trips: its state beyond the square of the continuous rating's command."""
+    return heat > lim[LIM_COMMAND_RMS] * lim[LIM_COMMAND_RMS]
+
+
+@njit(cache=True)
 def sensed_torque(torque, noise, resolution):
     """What the torque sensor reports: the shaft torque plus its noise sample, rounded to the
     sensor's step (resolution > 0; half to even, as the emulator's Python round())."""
@@ -174,14 +203,19 @@ def _closed_loop(kind, coef, p, flags, lim, sig, dt, n_sub, metric, delay, resol
     cost = 0.0
     prev = 0.0
     in_flight = np.zeros(delay)     # in_flight[k % delay]: the command computed delay periods ago
+    heat = 0.0                      # the I2t monitor's state, a cold motor at the start
+    a_heat = thermal_weight(dt, lim)
     for k in range(n):
         u_applied = in_flight[k % delay]
+        heat = heated(heat, u_applied, a_heat)
         measured = on_bus(sensed_torque(torque, sig[SIG_NOISE, k], resolution), steps, BUS_T_S)
         theta_a = on_bus(x[X_THETA_A], steps, BUS_THETA_A)
         omega_a = on_bus(x[X_OMEGA_A], steps, BUS_OMEGA_A)
         t_ref = live_t_ref(sig[SIG_T_REF, k], sig[SIG_LOAD_K, k], sig[SIG_LOAD_C, k], theta_a, omega_a)
         e = t_ref - measured
         trip = protection_trip(measured, u_applied, x[X_OMEGA_M], lim)
+        if trip == TRIP_NONE and overloaded(heat, lim):
+            trip = TRIP_MOTOR_OVERLOAD
         if trip != TRIP_NONE:           # the drive disables: command 0 from here, the run stops
             if record:
                 trace[TR_TORQUE, k] = measured
@@ -334,11 +368,14 @@ class SimSetup:
     def limits(self) -> np.ndarray:
         """Protection limits (LIM_* rows): the daemon's from the controller's parameter file,
         the drive's overspeed from the plant's; inf where the protection is off."""
-        lim = np.full(3, np.inf)
+        lim = np.full(N_LIM, np.inf)
         if self.protect and self.scenario.limits:
-            lim[LIM_TORQUE] = self.controller_model.torque_limit_nm()
-            lim[LIM_COMMAND] = self.controller_model.command_limit(self.command)
+            m = self.controller_model
+            lim[LIM_TORQUE] = m.torque_limit_nm()
+            lim[LIM_COMMAND] = m.command_limit(self.command)
             lim[LIM_SPEED] = self.params.overspeed_rad_s
+            lim[LIM_COMMAND_RMS] = m.T_m_nominal / m.motor_torque_per_unit(self.command)
+            lim[LIM_THERMAL_TAU] = m.thermal_tau_s
         return lim
 
     def on(self, params: PlantParams) -> "SimSetup":
@@ -480,15 +517,19 @@ def simulate_reference(setup: SimSetup, controller: str | None, gains=None, metr
     cost = 0.0
     in_flight = [0.0] * setup.delay_periods
     steps = setup.steps()
+    heat, a_heat = 0.0, thermal_weight(setup.dt, lim)
     for k in range(n):
         t = k * setup.dt
         u_applied = in_flight[k % setup.delay_periods]
+        heat = heated(heat, u_applied, a_heat)
         measured = on_bus(sensed_torque(plant.torque, sig[SIG_NOISE, k], setup.scenario.torque_resolution_nm),
                           steps, BUS_T_S)
         theta_a = on_bus(plant.x[X_THETA_A], steps, BUS_THETA_A)
         omega_a = on_bus(plant.x[X_OMEGA_A], steps, BUS_OMEGA_A)
         t_ref = live_t_ref(sig[SIG_T_REF, k], sig[SIG_LOAD_K, k], sig[SIG_LOAD_C, k], theta_a, omega_a)
         trip = protection_trip(measured, u_applied, plant.x[X_OMEGA_M], lim)
+        if trip == TRIP_NONE and overloaded(heat, lim):
+            trip = TRIP_MOTOR_OVERLOAD
         if trip != TRIP_NONE:
             trace[:, k] = measured, 0.0, t_ref - measured, plant.x[X_THETA_A], plant.x[X_OMEGA_M], t_ref
             return _run(sig, trace, setup.dt, np.inf, trip, k)

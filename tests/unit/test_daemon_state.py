@@ -127,9 +127,10 @@ def test_each_fault_declares_its_response_estops_exceptions_and_faults_against_t
     assert at_once == {Fault.ESTOP_RECEIVED, Fault.ESTOP_OPERATOR, Fault.INTERNAL,
                        Fault.COMMAND_LIMIT, Fault.NOT_FINITE, Fault.DRIVE_FAULT, Fault.BUS_INTEGRITY}
     # the approach's timeout comes while the controller steps on T_ref = 0, and a record that
-    # cannot be written (a full disk) is nothing wrong with the bench: both unload under control
+    # cannot be written (a full disk) is nothing wrong with the bench: both unload under control;
+    # so does the motor's I2t overload (it heats over seconds, the unload takes ramp_down_s)
     assert {f for f in Fault if f.response is Response.UNLOAD} == {
-        Fault.OVERTORQUE, Fault.APPROACH_TIMEOUT, Fault.RECORD_FAILED}
+        Fault.OVERTORQUE, Fault.APPROACH_TIMEOUT, Fault.RECORD_FAILED, Fault.MOTOR_OVERLOAD}
     assert {f for f in Fault if f.response is Response.FOLLOW} == {Fault.DRIVE_FAULT}
     assert all(f.ramp == (f.response in (Response.RAMP, Response.UNLOAD)) for f in Fault)
 
@@ -204,4 +205,5 @@ def test_every_protocol_constant_the_daemon_uses_is_the_dbcs():
     assert {f.name: f.estop_reason for f in Fault} == {
         "TORQUE_TIMEOUT": 2, "OVERTORQUE": 4, "SENSOR_FAULT": 6, "COMMAND_LIMIT": 9, "NOT_FINITE": 9,
         "DRIVE_FAULT": 5, "DRIVE_NOT_READY": 2, "APPROACH_TIMEOUT": 2, "ESTOP_RECEIVED": 1,
-        "ESTOP_OPERATOR": 1, "BUS_ERROR": 7, "INTERNAL": 9, "BUS_INTEGRITY": 7, "RECORD_FAILED": 9}
+        "ESTOP_OPERATOR": 1, "BUS_ERROR": 7, "INTERNAL": 9, "BUS_INTEGRITY": 7, "RECORD_FAILED": 9,
+        "MOTOR_OVERLOAD": 5}
