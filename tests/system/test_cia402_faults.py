@@ -151,3 +151,36 @@ def test_an_eds_missing_an_object_is_refused_before_the_bus_opens(tmp_path, bus_
     lines = error_lines(err)
     assert status == 2 and len(lines) == 1 and "0x6071" in lines[0], err
     assert sent_by_the_daemon(frames) == [], "nothing sent on the bus"
+
+
+def test_a_torque_command_beyond_the_motors_continuous_rating_faults_the_daemon_on_its_i2t(
+        tmp_path, bus_under_test):
+    """The daemon's I2t monitor on the torque target it sends (T_cmd, N*m): a motor rated 5 N.m
+    of a 0.5 s time constant in the daemon's parameter file (ratings outside the digest: the
+    shipped torque-drive gains run unchanged) on the rated 1 Hz sine faults MOTOR_OVERLOAD; the
+    last RPDO zero torque without enable operation, the reason with its figures."""
+    import yaml
+
+    from plant_emulator.params import DEFAULT_PATH
+    doc = yaml.safe_load(DEFAULT_PATH.read_text())
+    doc["loading_motor"]["T_m_nominal"]["value"] = 5.0
+    doc["loading_motor"]["thermal_tau_s"]["value"] = 0.5
+    params = tmp_path / "daemon_params.yaml"
+    params.write_text(yaml.safe_dump(doc))
+    bus = bus_under_test
+    with Rig(tmp_path, bus, emulator={"mode": "lock-step"}, drive="cia402") as rig:
+        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", "3",
+                         config={"plant_params": str(params)})
+        status = rig.wait_exit(60 * bus.time_scale)
+        summary = rig.summary()
+        frames = list(rig.sniffer.frames)
+    assert status == 1, summary.get("fault")
+    assert summary["fault"]["kind"] == "MOTOR_OVERLOAD", summary["fault"]
+    assert "(I2t)" in summary["fault"]["reason"] and "limit_nm = 5" in summary["fault"]["reason"]
+    assert summary["drive"]["command_quantity"] == "motor_torque"
+    assert summary["drive"]["motor_torque_rms_limit_nm"] == 5.0
+    fault = next(t for t in summary["transitions"] if t["to"] == "FAULT")
+    commands = rpdos_after(frames, fault["cycle"])
+    assert commands, "the fault's RPDOs"
+    controlword, torque = commands[-1]
+    assert torque == 0.0 and controlword != cia402.CW_ENABLE_OPERATION, commands[-3:]

@@ -28,6 +28,7 @@ from pathlib import Path
 import pytest
 
 from elsd.daemon.demo import stop_process
+from elsd.daemon.loop import UNLOAD_MAX_S
 from elsd.protocol import Transmitter
 from plant_emulator.params import load_params
 from tests.support.buses import HOST_PERIOD_S, BusUnderTest
@@ -509,3 +510,44 @@ def test_after_an_overspeed_fault_the_torque_never_exceeds_its_value_at_detectio
     assert "FAULT_OVERSPEED" in summary["fault"]["reason"], summary["fault"]
     assert emu["drive"]["trips"]["fault_overspeed"] == 1
     assert_bounded_by_the_torque_at_detection("overspeed, |T| after", before, after)
+
+
+# --- the loading motor beyond its continuous rating (issue 19) --------------------------------
+
+@retried
+def test_a_motor_beyond_its_continuous_rating_faults_the_daemon_on_its_i2t(tmp_path, bus):
+    """The daemon's I2t monitor of the motor torque it commands (K_d U_d): with a motor rated
+    5 N.m of a 0.5 s thermal time constant (the daemon's parameter file: ratings outside the
+    digest, so the shipped gains run unchanged) the rated 1 Hz sine (about 12 N.m RMS of motor
+    torque) faults MOTOR_OVERLOAD; the torque comes off under control, the drive ends disabled at
+    U_d = 0, the reason with its figures in the summary."""
+    daemon_params = params_file(tmp_path / "daemon_params.yaml", T_m_nominal=5.0, thermal_tau_s=0.5)
+    with Rig(tmp_path, bus) as rig:
+        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", "30",
+                         config={"plant_params": str(daemon_params)})
+        rig.wait_state("FAULT", 15.0)
+        before, after, summary = torque_around_the_fault(rig, PROBE_S, "MOTOR_OVERLOAD")
+    fault = fault_transition(summary)
+    assert fault["from"] == "RUNNING"
+    assert "beyond its continuous rating (I2t)" in summary["fault"]["reason"]
+    assert "motor_torque_rms_nm" in summary["fault"]["reason"] and "limit_nm = 5" in summary["fault"]["reason"]
+    assert summary["drive"]["motor_torque_rms_limit_nm"] == 5.0 and summary["drive"]["thermal_tau_s"] == 0.5
+    syncs = daemon_syncs(can_log(Path(summary["files"]["can_log"])))
+    assert syncs[-1]["DRIVE_ENABLE"] == 0 and syncs[-1]["U_D"] == 0.0, "the log ends with the disable"
+    # the I2t state of the commands the SYNCs carried passes (5 N.m / K_d)^2 at the fault's cycle
+    a = -math.expm1(-LOGIC_PERIOD_S / 0.5)
+    s, first = 0.0, None
+    for sync in syncs:
+        s += a * ((sync["U_D"] if sync["DRIVE_ENABLE"] else 0.0) ** 2 - s)
+        if first is None and s > (5.0 / load_params().K_d) ** 2:
+            first = sync["CYCLE"]
+    assert first is not None and abs(first - fault["cycle"]) <= 1, (first, fault["cycle"])
+    # unloaded under control (Response.UNLOAD): the drive enabled while the controller brings the
+    # torque to zero, then one disabling SYNC at U_d = 0, within UNLOAD_MAX_S
+    response = [s for s in syncs if s["CYCLE"] > fault["cycle"]]
+    assert all(s["DRIVE_ENABLE"] == 1 for s in response[:-1]) and response[-1]["U_D"] == 0.0
+    assert len(response) <= round(UNLOAD_MAX_S / LOGIC_PERIOD_S) + 2, len(response)
+    report("MOTOR_OVERLOAD", {"fault_cycle": fault["cycle"], "i2t_from_the_can_log": first,
+                              "periods_to_disable": len(response), "at_detection_nm": before[-1],
+                              "max_after_nm": max(after), "last_nm": after[-1],
+                              "reason": summary["fault"]["reason"]})
