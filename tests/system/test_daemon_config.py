@@ -33,7 +33,7 @@ def test_defaults_are_the_documented_ones():
     assert (c.bus.interface, c.bus.channel, c.period_s) == ("unix", "@els", 0.001)
     assert c.controller == "stsmc" and c.gain_file_path == default_gain_path("stsmc_gwo")
     assert c.limits.torque_max_nm == pytest.approx(1.5 * c.params.T_rated)
-    assert c.limits.command_max_v == c.params.U_d_max
+    assert c.limits.command_max_v == c.params.command_limit() == c.params.T_m_max / c.params.K_d   # 17.5 V
     assert c.supervisor.torque_timeout_periods == 3
     assert (c.realtime.answer_wait, c.realtime.time_scale) == ("block", 1.0)
     assert c.realtime.cpu_latency_us == 0
