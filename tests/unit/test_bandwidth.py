@@ -63,11 +63,12 @@ def test_frequency_point_of_a_run_and_of_a_tripping_one():
     setup = SimSetup(rated_sine(1.0, 0.5, 3.0), P)
     point = frequency_point(setup, *STSMC, 1.0, 1.0)
     assert abs(point["amplitude_error_pct"]) < 1.0 and abs(point["phase_deg"]) < 1.0 and point["dual_ten"]
-    # the GWO-PID on a plant with J_d x 0.7 limit-cycles into the overspeed trip
+    # the GWO-PID on a plant with J_d x 0.7 limit-cycles; held at the motor's current limit
+    # (issue 19) it no longer overspeeds, and the I2t monitor trips it (2.707 s, measured)
     from dataclasses import replace
     corner = setup.on(replace(P, J_d=0.7 * P.J_d))
     tripped = frequency_point(corner, *PID, 1.0, 1.0)
-    assert tripped["tripped"] == "overspeed" and 0.0 < tripped["trip_time_s"] < 3.0
+    assert tripped["tripped"] == "motor_overload" and 0.0 < tripped["trip_time_s"] < 3.0
 
 
 def test_bandwidth_experiment_small_run(tmp_path):
