@@ -82,8 +82,9 @@ class RealtimeConfig:
 class LimitsConfig:
     torque_max_nm: float        # |T| above this faults: T_rated x torque_margin
     command_max_v: float        # |command| above this faults, and the controller saturates here:
-                                # U_d_max (V) for the DBC drive; T_m_max (N*m) for a CiA 402
-                                # drive, which the daemon replaces with the drive's 0x6072 limit
+                                # the motor's current limit, min(U_d_max, T_m_max / K_d) (V) for
+                                # the DBC drive; T_m_max (N*m) for a CiA 402 drive, which the
+                                # daemon replaces with the drive's 0x6072 limit
 
 
 @dataclass(frozen=True)

@@ -43,7 +43,9 @@ plant_params: null         # els-params/1 file (K1..K3, U_d_max, T_rated); null:
 
 limits:
   torque_margin: 1.5       # fault when |T| > T_rated x margin (T_rated from plant_params), N.m
-                           # |U_d| is limited to U_d_max from plant_params
+                           # |U_d| is limited to the motor's current limit from plant_params,
+                           # min(U_d_max, T_m_peak_nm / K_d) = 17.5 V; the I2t of the motor torque
+                           # commanded faults past T_m_nominal (thermal_tau_s): docs/model.md §15
 
 supervisor:
   torque_timeout_periods: 3  # fault after this many periods without a valid TORQUE frame
