@@ -44,7 +44,7 @@ DETECT_PERIODS_MAX = TORQUE_TIMEOUT_PERIODS + 2
 ZERO_PERIODS_MAX = RAMP_PERIODS + 1
 FLOOD_ID = 0x005                # not in els.dbc; on a real bus it would win arbitration over ACT_CMD
 RECORDER_EXIT_S = 30.0
-U_D_MAX = load_params().U_d_max
+U_D_MAX = load_params().command_limit()      # the motor's current limit, 17.5 V
 
 
 @pytest.fixture
