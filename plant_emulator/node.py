@@ -119,7 +119,9 @@ def _clamp(value: float, bounds: tuple[float, float]) -> float:
 
 class LoadingDrive:
     """Node LOAD_DRIVE: state machine, held command, watchdog. Times are in seconds (the
-    monotonic clock in real-time mode, virtual plant time in lock-step)."""
+    monotonic clock in real-time mode, virtual plant time in lock-step). Its current limit, the
+    motor's peak torque (|U_d| <= min(U_d_max, T_m_max / K_d), PlantParams.command_limit), is
+    applied where the plant takes output_v (plant_emulator/model.py advance, limits on)."""
 
     def __init__(self, watchdog_timeout_s: float,
                  heartbeat_timeout_s: float | None, overspeed_rad_s: float | None,

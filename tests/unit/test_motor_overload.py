@@ -140,3 +140,19 @@ def test_the_daemon_runs_the_same_profile_on_the_rated_motor_without_a_fault():
     run_cycles(loop, 3000)
     assert loop.fault is None and loop.runs[0].outcome == "completed"
     assert 0.0 < loop.heat * P.K_d ** 2 < P.T_m_nominal ** 2
+
+
+def test_the_emulators_dbc_drive_applies_at_most_the_motors_peak_torque():
+    """A SYNC asking 100 V (2,000 N.m at K_d = 20) of the lock-step emulator's DBC drive: the
+    plant is driven with T_m_max / K_d = 17.5 V, 350 N.m of motor torque (the current limit)."""
+    from elsd.protocol import Transmitter, default_protocol
+    from plant_emulator.config import load_config
+    from plant_emulator.node import Bench
+    running = default_protocol().enum("HEARTBEAT", "STATE").RUNNING
+    bench = Bench(dataclasses.replace(load_config(), mode="lock-step"), lambda msg: None)
+    tx = Transmitter()
+    bench.on_frame(tx.encode("HEARTBEAT", {"STATE": running}), 0.0)
+    for k in range(3):
+        bench.on_frame(tx.encode("SYNC", {"CYCLE": k, "DRIVE_MODE": 0, "DRIVE_ENABLE": 1, "U_D": 100.0}), 0.0)
+    assert bench.drive.output_v == pytest.approx(100.0)      # what the drive took from the bus (its U_D step)
+    assert bench.plant.motor_torque == pytest.approx(P.T_m_max, rel=1e-12)
