@@ -70,12 +70,22 @@ C_HPOLE = C_ADAPT + 1                  # the observer's pole exp(-w_o dt)
 C_LEAD = C_HPOLE + 1                   # the drive's lag over the period, tau / dt (0: none, no lead)
 C_FILTER = C_LEAD + 1                  # FILTER_* index: the estimates the law takes
 C_KAL = C_FILTER + 1                   # the Kalman filter's Phi, G, M
-N_COEF = C_KAL + N_KALMAN_COEF
+C_PBETA = C_KAL + N_KALMAN_COEF        # kappa's regressor power filter: dt / FF_POWER_TIME_S
+C_PFLOOR = C_PBETA + 1                 # the excitation floor P0 = FF_EXCITATION_RMS^2
+N_COEF = C_PFLOOR + 1
 # With both switches on, the feed-forward's gain (1 + kappa) is adapted from the observer's
-# estimate (normalized filtered-regressor LMS, docs/model.md §13): rate by measurement
-# (tests/bench/bench_compensation.py), kappa kept to a plausible plant (feed-forward gain 0.5 .. 2).
-FF_ADAPTATION_RATE = 0.005
-FF_ADAPTATION_NORM = 1e6               # (N.m/s^2)^2: no adaptation on a vanishing regressor
+# estimate (a gradient on the correlation of d_hat with the filtered feed-forward x, normalised by
+# x's mean power P, docs/model.md section 13):
+#     P <- P + beta (x^2 - P),   kappa <- clamp(kappa - mu d_hat x / (P + P0), KAPPA_MIN, KAPPA_MAX)
+# mu: kappa's time constant 1 / (mu f_s) = FF_ADAPTATION_TIME_S while P >> P0; beta = dt / tau_P;
+# P0 = FF_EXCITATION_RMS^2: without excitation (P << P0) the rate falls as P / P0 (frozen).
+# Normalised by the instantaneous x^2 (until issue 19) the step was d_hat / x near x's zero
+# crossings, and which samples fall there beats with the sine's phase against the sample grid:
+# kappa swung between its clamps between the bandwidth grid's points. Rates by measurement
+# (notes-results-ff.md); kappa kept to a plausible plant (feed-forward gain 0.5 .. 2).
+FF_ADAPTATION_TIME_S = 0.5             # kappa's time constant on a sustained excitation
+FF_POWER_TIME_S = 0.2                  # the regressor's mean power: low-pass time constant
+FF_EXCITATION_RMS = 1e5                # N.m/s^2: below this regressor RMS kappa freezes
 KAPPA_MIN, KAPPA_MAX = -0.5, 1.0
 # State vector: the law's block (its differentiator's T' estimate at index 1 for both laws), then
 # the observer's estimate (T, T', d), the observer inputs computed one and two periods ago, the
@@ -96,7 +106,8 @@ S_U_PREV = S_H + 3                     # the last command before the drive-lag l
 S_KAL = S_H + 4
 S_T_PREV = S_KAL + N_KALMAN_STATE
 S_OFF_T, S_OFF_R = S_T_PREV + 1, S_T_PREV + 2
-N_STATE = S_OFF_R + 1
+S_PX = S_OFF_R + 1                     # the mean power of kappa's regressor x
+N_STATE = S_PX + 1
 
 
 @dataclass(frozen=True, repr=False)
@@ -202,9 +213,14 @@ def controller_step(kind, state, coef, torque, t_ref, dt_ref, ddt_ref,
         for i in range(3):
             x = zp * state[S_H + i] + (1.0 - zp) * x
             state[S_H + i] = x
+        # normalised by the regressor's mean power, not its instantaneous square (docs/model.md
+        # section 13): the step is a low-pass of the correlation d_hat x, whatever the phase of
+        # the samples against x's zero crossings
+        power = state[S_PX] + coef[C_PBETA] * (x * x - state[S_PX])
+        state[S_PX] = power
         rate = coef[C_ADAPT]
         if rate != 0.0:
-            kappa = state[S_KAPPA] - rate * d_hat * x / (x * x + FF_ADAPTATION_NORM)
+            kappa = state[S_KAPPA] - rate * d_hat * x / (power + coef[C_PFLOOR])
             state[S_KAPPA] = max(KAPPA_MIN, min(KAPPA_MAX, kappa))
         # A torque drive's current loop lags the command by tau (first order): lead the
         # feed-forward by its inverse 1 + tau s, s as the backward difference over the period.
@@ -287,7 +303,10 @@ def coefficients(controller: str, gains, loading_model, u_max: float, dt: float,
     coef[C_ACT:C_WSVF] = actuator
     coef[C_WSVF:C_ESO] = svf_coefficients(diff_bandwidth_hz, dt)
     coef[C_ESO:C_ADAPT] = eso_coefficients(loading_model, options.observer_bandwidth_hz, dt)
-    coef[C_ADAPT] = FF_ADAPTATION_RATE if options.observer == "eso" and motion != MOTION_NONE else 0.0
+    adapt = options.observer == "eso" and motion != MOTION_NONE
+    coef[C_ADAPT] = dt / FF_ADAPTATION_TIME_S if adapt else 0.0
+    coef[C_PBETA] = min(1.0, dt / FF_POWER_TIME_S)
+    coef[C_PFLOOR] = FF_EXCITATION_RMS ** 2
     coef[C_HPOLE] = math.exp(-2.0 * math.pi * options.observer_bandwidth_hz * dt)
     coef[C_LEAD] = drive_lag_s / dt
     coef[C_FILTER] = FILTERS.index(options.filter)

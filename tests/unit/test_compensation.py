@@ -213,13 +213,61 @@ def _kappa_after(plant_params, seconds=2.0, f_hz=10):
 @pytest.mark.parametrize("field, factor", [("K_d", 0.7), ("K_d", 1.3), ("J_d", 0.7)])
 def test_with_the_observer_the_feed_forward_gain_adapts_to_a_mismatched_plant(field, factor):
     # U_Gamma is scaled by the plant's K1/K4 against the model's: K_d x f needs the gain 1/f,
-    # J_d x f needs about f (on theta_a''; the velocity term scales otherwise). Measured 0.516,
-    # -0.267, -0.352 (expected 0.43, -0.23, -0.30: kappa also takes the part of the feedback's
-    # K1 mismatch that correlates with the regressor). Nominal: 0.007.
+    # J_d x f needs about f (on theta_a''; the velocity term scales otherwise). Measured with the
+    # power-normalised step (issue 19) 0.518, -0.266, -0.352 after 2 s (0.510, -0.260, -0.344
+    # after 1 s; expected 0.43, -0.23, -0.30: kappa also takes the part of the feedback's K1
+    # mismatch that correlates with the regressor). Nominal: 0.008.
     expected = 1.0 / factor - 1.0 if field == "K_d" else factor - 1.0
     kappa = _kappa_after(replace(P, **{field: getattr(P, field) * factor}))
     assert 0.8 * abs(expected) < abs(kappa) < 1.35 * abs(expected) and kappa * expected > 0
     assert abs(_kappa_after(P)) < 0.02
+
+
+def _kappa_trajectory(f_hz, seconds, amplitude=0.5, plant_params=P):
+    """kappa and the tracking error at every period of a rated sine at f_hz (the bandwidth
+    experiment's, with friction) under the shipped robust GWO-STSMC (motion, eso)."""
+    from elsd.gains import default_gain_path, load_gain_file
+    from elsd.scenario import rated_sine
+    gf = load_gain_file(default_gain_path("stsmc_gwo"))
+    scenario = rated_sine(f_hz, amplitude, seconds)
+    sig = scenario.signals(DT, P)
+    n = sig.shape[1]
+    ctrl = Controller(gf.controller, gf.gains, MODEL, P.U_d_max, DT, options=gf.options,
+                      actuator=actuator_model(P))
+    plant = Plant(plant_params, 1e-4, scenario.flags)
+    applied = 0.0
+    kappa, err = np.zeros(n), np.zeros(n)
+    for k in range(n):
+        k1, k2 = min(k + 1, n - 1), min(k + 2, n - 1)
+        err[k] = sig[2, k] - plant.torque
+        u = ctrl.step(plant.torque, sig[2, k], sig[3, k], sig[4, k], plant.x[X_THETA_A],
+                      plant.x[X_OMEGA_A], sig[0, k], sig[1, k], sig[0, k1], sig[1, k1], sig[0, k2], sig[1, k2])
+        kappa[k] = ctrl.state[S_KAPPA]
+        plant.advance(applied, sig[0, k], sig[1, k], 0.0, DT)
+        applied = u
+    return kappa, err
+
+
+@pytest.mark.parametrize("f_hz", [9.9, 10.05])
+def test_kappa_is_steady_between_the_grid_points(f_hz):
+    # Issue 19: normalised by the instantaneous x^2 + 1e6, kappa's step near the regressor's zero
+    # crossings was d_hat / x, and which samples fall there beats with the sine's phase against
+    # the 1 ms grid: at 9.9 and 10.05 Hz kappa swung from -0.5 (its clamp) to +0.4 / +0.59 with a
+    # 5-10 s period and the error reached 7.9-8.2 N.m RMS (1.1 at 10.00 Hz). Normalised by the
+    # mean power, measured after 2 s: kappa within +0.011 .. +0.016, error 1.09 / 1.12 N.m RMS.
+    kappa, err = _kappa_trajectory(f_hz, 12.0)
+    settled = slice(2000, None)
+    assert np.ptp(kappa[settled]) < 0.02 and np.max(np.abs(kappa[settled])) < 0.05
+    windows = [np.sqrt(np.mean(err[i:i + 1000] ** 2)) for i in range(2000, err.size - 999, 1000)]
+    assert max(windows) < 1.5
+
+
+def test_kappa_is_slowed_without_excitation():
+    # At 1 Hz the feed-forward is 0.12 V (its regressor ~1e4 N.m/s^2 RMS, against the
+    # excitation floor 1e5): the correlation there is friction's (its equilibrium +0.45) and
+    # the rate falls as P / P0, about 60 times. Measured: kappa 0.075 after 2 s, 0.23 after 10 s.
+    kappa, _ = _kappa_trajectory(1.0, 4.0)
+    assert 0.0 < kappa[-1] < 0.2 and np.all(np.abs(np.diff(kappa)) < 1e-3)
 
 
 def test_a_step_with_every_switch_on_keeps_nothing_it_allocates():
