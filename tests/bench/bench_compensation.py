@@ -1,6 +1,6 @@
 """Motion compensation sources and the disturbance observer, compared by measurement.
 
-    python tests/bench/bench_compensation.py [--quick] [--gains stsmc_gwo,pid_gwo,pid_zn]
+    python tests/bench/bench_compensation.py [--quick] [--gains stsmc_gwo,pid_gwo,pid_zn] [--kappa-fixed]
 
 For each shipped gain file, each compensation source (none, the profile's references, the
 encoder through the differentiator, the encoder + actuator model) with the observer off and
@@ -9,7 +9,9 @@ x0.7 / x1.3 and J_a x1.3 (the controller keeps its nominal model): IAE over the 
 over the run and after the first second (the start-up transient: the profile starts with the
 actuator's full speed), and the dual-ten figures, amplitude error and phase lag of T against
 T_ref from a sine fit over the last half of the run. docs/model.md, "Motion compensation:
-the measurement", has the table and the choice it made.
+the measurement", has the table and the choice it made. --kappa-fixed: the feed-forward's gain
+not adapted (kappa = 0: the fixed feed-forward of the nominal model, the observer taking the
+rest), to measure what kappa's adaptation buys (docs/model.md section 13).
 """
 from __future__ import annotations
 
@@ -101,14 +103,20 @@ def main() -> None:
     parser.add_argument("--gains", default="stsmc_gwo,pid_gwo,pid_zn")
     parser.add_argument("--quick", action="store_true", help="nominal plant only")
     parser.add_argument("--bandwidth", type=float, default=OBSERVER_BANDWIDTH_HZ, help="observer, Hz")
+    parser.add_argument("--kappa-fixed", action="store_true",
+                        help="no adaptation of the feed-forward's gain (kappa = 0)")
     args = parser.parse_args()
+    if args.kappa_fixed:
+        import elsd.control
+        elsd.control.FF_ADAPTATION_TIME_S = math.inf    # coefficients(): rate dt / inf = 0
     nominal = load_params()
     plants = {"nominal": nominal} if args.quick else corners(nominal)
     start = time.perf_counter()
     step_cost(nominal)
     feed_forward_alone(nominal)
     print(f"rated sines, {DURATION_S:g} s, 1 kHz, one period of transport delay; observer "
-          f"{args.bandwidth:g} Hz; 'worst' = worst over {len(plants)} plants (controller model nominal)")
+          f"{args.bandwidth:g} Hz{'; kappa fixed at 0' if args.kappa_fixed else ''}; 'worst' = worst over "
+          f"{len(plants)} plants (controller model nominal)")
     print("| gains | compensation | observer | plant | " + " | ".join(
         f"{f} Hz IAE / max / max after {SETTLED_S:g} s / amp % / lag °" for f in FREQUENCIES_HZ)
         + " | dual-ten |")
