@@ -263,9 +263,10 @@ def test_kappa_is_steady_between_the_grid_points(f_hz):
 
 
 def test_kappa_is_slowed_without_excitation():
-    # At 1 Hz the feed-forward is 0.12 V (its regressor ~1e4 N.m/s^2 RMS, against the
+    # At 1 Hz the feed-forward is 0.12 V (its regressor 1.9e4 N.m/s^2 RMS, against the
     # excitation floor 1e5): the correlation there is friction's (its equilibrium +0.45) and
-    # the rate falls as P / P0, about 60 times. Measured: kappa 0.075 after 2 s, 0.23 after 10 s.
+    # the rate falls as P / P0, about 30 times. Measured: kappa 0.075 after 2 s, 0.23 after 10 s
+    # (the old step: at its clamp +1 after 4 s).
     kappa, _ = _kappa_trajectory(1.0, 4.0)
     assert 0.0 < kappa[-1] < 0.2 and np.all(np.abs(np.diff(kappa)) < 1e-3)
 
