@@ -82,7 +82,7 @@ N_COEF = C_PFLOOR + 1
 # Normalised by the instantaneous x^2 (until issue 19) the step was d_hat / x near x's zero
 # crossings, and which samples fall there beats with the sine's phase against the sample grid:
 # kappa swung between its clamps between the bandwidth grid's points. Rates by measurement
-# (notes-results-ff.md); kappa kept to a plausible plant (feed-forward gain 0.5 .. 2).
+# (docs/model.md section 13); kappa kept to a plausible plant (feed-forward gain 0.5 .. 2).
 FF_ADAPTATION_TIME_S = 0.5             # kappa's time constant on a sustained excitation
 FF_POWER_TIME_S = 0.2                  # the regressor's mean power: low-pass time constant
 FF_EXCITATION_RMS = 1e5                # N.m/s^2: below this regressor RMS kappa freezes
