@@ -161,22 +161,23 @@ RATED_RAMP_S = 0.5      # raised-cosine fade-in of the rated sines' amplitude
 def _build() -> dict[str, Scenario]:
     out: dict[str, Scenario] = {}
     for f in (1, 5, 10):
+        a = envelope_amplitude(SHIPPED_RATINGS, f)
         out[f"thesis-sine-{f}hz"] = Scenario(
             f"thesis-sine-{f}hz", f"thesis protocol: theta_ref = 50 sin(2 pi {f} t) rad, C = 2, no limits",
             Sine(THESIS_AMPLITUDE_RAD, f), LoadCalculator(THESIS_C), limits=False, tags=("thesis",))
         out[f"rated-sine-{f}hz"] = Scenario(
             f"rated-sine-{f}hz",
-            f"within ratings: theta_ref = 0.5 sin(2 pi {f} t) rad faded in over {RATED_RAMP_S:g} s, "
-            f"C = 200 N.m/rad, limits on",
-            Sine(RATED_AMPLITUDE_RAD, f, ramp_s=RATED_RAMP_S), LoadCalculator(RATED_C), limits=True,
+            f"within ratings: theta_ref = {a:.4g} sin(2 pi {f} t) rad (the envelope's amplitude) faded in "
+            f"over {RATED_RAMP_S:g} s, C = 200 N.m/rad, limits on",
+            Sine(a, f, ramp_s=RATED_RAMP_S), LoadCalculator(RATED_C), limits=True,
             tags=("rated",))
         out[f"thesis-extra-{f}hz"] = out[f"thesis-sine-{f}hz"].with_(
             name=f"thesis-extra-{f}hz", loading_enabled=False, disturbance=True,
             description=f"open loop, U_d = 0, T_ref = 0, actuator follows 50 sin(2 pi {f} t) rad")
         out[f"rated-extra-{f}hz"] = out[f"rated-sine-{f}hz"].with_(
             name=f"rated-extra-{f}hz", loading_enabled=False, disturbance=True, limits=False,
-            description=f"open loop, U_d = 0, T_ref = 0, actuator follows 0.5 sin(2 pi {f} t) rad "
-                        f"faded in over {RATED_RAMP_S:g} s")
+            description=f"open loop, U_d = 0, T_ref = 0, actuator follows {a:.4g} sin(2 pi {f} t) rad "
+                        f"(rated-sine-{f}hz's motion) faded in over {RATED_RAMP_S:g} s")
     out["thesis-step"] = Scenario("thesis-step", "100 N.m torque step at t = 0, actuator held, no limits",
                                   Hold(), Step(100.0), limits=False, duration_s=3.0, tags=("thesis",))
     out["rated-step"] = out["thesis-step"].with_(name="rated-step", limits=True, tags=("rated",),
@@ -187,10 +188,19 @@ def _build() -> dict[str, Scenario]:
     out["thesis-random"] = Scenario(
         "thesis-random", "band-limited random theta_ref (25 rad rms, 0.1-3 Hz, seed 3), C = 2, no limits",
         BandLimitedRandom(25.0, 0.1, 3.0, seed=3), LoadCalculator(THESIS_C), limits=False, tags=("thesis",))
+    chirp = EnvelopeChirp(*RATED_CHIRP_HZ, RATED_CHIRP_S, SHIPPED_RATINGS)
+    top = chirp.amplitude(RATED_CHIRP_HZ[1])[0]
     out["rated-chirp"] = Scenario(
-        "rated-chirp", "chirp 0.5 rad, 0.5 -> 10 Hz over 10 s, C = 200, limits on",
-        Chirp(RATED_AMPLITUDE_RAD, 0.5, 10.0, 10.0), LoadCalculator(RATED_C), limits=True, tags=("rated",))
+        "rated-chirp", f"chirp {RATED_CHIRP_HZ[0]:g} -> {RATED_CHIRP_HZ[1]:g} Hz over {RATED_CHIRP_S:g} s, "
+                       f"amplitude the envelope's at the instantaneous frequency (a smooth minimum: "
+                       f"{RATED_AMPLITUDE_RAD:g} rad up to ~{full_amplitude_limit_hz(SHIPPED_RATINGS):.1f} Hz, "
+                       f"{top:.3g} rad at {RATED_CHIRP_HZ[1]:g} Hz), C = 200, limits on",
+        chirp, LoadCalculator(RATED_C), limits=True,
+        tags=("rated",))
     return out
+
+
+RATED_CHIRP_HZ, RATED_CHIRP_S = (0.5, 10.0), 10.0
 
 
 def speed_limited_amplitude(params, f_hz: float, c_nm_per_rad: float = RATED_C) -> float:
@@ -201,15 +211,186 @@ def speed_limited_amplitude(params, f_hz: float, c_nm_per_rad: float = RATED_C) 
     return params.speed_max / (params.N * 2.0 * np.pi * f_hz * (1.0 + c_nm_per_rad / params.K_s))
 
 
-def rated_sine(f_hz: float, amplitude_rad: float, duration_s: float) -> Scenario:
-    """The rated protocol at any frequency and amplitude: gradient loading C = 200 N.m/rad,
-    the sine faded in over RATED_RAMP_S, limits on (the bandwidth experiment's step)."""
+def rated_sine(f_hz: float, amplitude_rad: float | None, duration_s: float) -> Scenario:
+    """The rated protocol at any frequency and amplitude (None: the envelope's of the shipped
+    parameter file, envelope_amplitude): gradient loading C = 200 N.m/rad, the sine faded in over
+    RATED_RAMP_S, limits on (the bandwidth experiment's step)."""
+    if amplitude_rad is None:
+        amplitude_rad = envelope_amplitude(SHIPPED_RATINGS, f_hz)
     return Scenario(
         f"rated-sine-{f_hz:g}hz-{amplitude_rad:.3g}rad",
         f"theta_ref = {amplitude_rad:.3g} sin(2 pi {f_hz:g} t) rad faded in over {RATED_RAMP_S:g} s, "
         f"C = {RATED_C:g} N.m/rad, limits on",
         Sine(amplitude_rad, f_hz, ramp_s=RATED_RAMP_S), LoadCalculator(RATED_C), limits=True,
         duration_s=duration_s, tags=("rated",))
+
+
+# --- the ratings envelope (issue 19, item 1; docs/model.md section 6) ------------------------
+# The largest actuator sine amplitude at f under gradient loading C that keeps the loading motor
+# and the tested actuator within their ratings, each with ENVELOPE_HEADROOM for the tracking
+# loop's own excess over the model: (a) the motor speed within speed_max, (b) the RMS motor
+# torque within T_m_nominal (the continuous rating), (c) the peak motor torque within the
+# drive's limit min(T_m_max, K_d U_d_max), (d) the actuator's voltage within U_a_max; capped at
+# the protocol's RATED_AMPLITUDE_RAD. elsd.scenario sits below plant_emulator.params in the
+# layers (pyproject.toml), so the functions read the fields of any object that has them (a
+# PlantParams or a Ratings), and the shipped parameter file's values are here (SHIPPED_RATINGS;
+# tests/unit/test_envelope.py holds them to plant_emulator/data/els_params.yaml).
+@dataclass(frozen=True)
+class Ratings:
+    speed_max: float        # rad/s, the loading motor's speed rating
+    N: float                # reducer ratio
+    K_s: float              # N.m/rad, the shaft's (torque meter's) stiffness
+    T_m_nominal: float      # N.m, the loading motor's continuous torque
+    T_m_max: float          # N.m, its peak (the drive's current limit)
+    K_d: float              # N.m/V, the DBC drive's constant
+    U_d_max: float          # V, its voltage limit
+    J_d: float              # kg.m^2, the loading motor's inertia
+    B_d: float              # N.m.s/rad, its viscous damping
+    sigma2: float           # N.m.s/rad, LuGre viscous friction
+    F_c: float              # N.m, Coulomb friction
+    F_s: float              # N.m, static (Stribeck peak) friction
+    J_a: float              # kg.m^2, the tested actuator's inertia
+    B_a: float              # N.m.s/rad, its damping
+    K_a: float              # N.m/V, its drive constant
+    U_a_max: float          # V, its voltage limit
+
+    @classmethod
+    def of(cls, params) -> "Ratings":
+        """The ratings of any object with these fields (a plant_emulator PlantParams)."""
+        return cls(**{f: float(getattr(params, f)) for f in cls.__dataclass_fields__})
+
+
+SHIPPED_RATINGS = Ratings(speed_max=1500.0, N=35.0, K_s=1000.0, T_m_nominal=100.0, T_m_max=350.0,
+                          K_d=20.0, U_d_max=150.0, J_d=0.003503, B_d=3.9439e-3, sigma2=0.022, F_c=2.7,
+                          F_s=3.0, J_a=0.04, B_a=0.244, K_a=10.0, U_a_max=28.0)
+ENVELOPE_HEADROOM = 0.9
+# the constraints, in the order envelope_limits gives them
+ENVELOPE_CONSTRAINTS = ("amplitude", "speed", "rms_torque", "peak_torque", "voltage")
+
+
+def sine_motor_torque(params, f_hz, amplitude_rad, c_nm_per_rad: float = RATED_C) -> tuple:
+    """(RMS, peak) of the loading motor's torque [N.m] while the loop holds T = C theta_a with
+    theta_a = A sin(2 pi f t) (the model of docs/model.md section 6): T_m = J_d w_m' + (B_d +
+    sigma2) w_m + F_c sgn(w_m) + T/N, w_m = N (1 + C/K_s) theta_a'. With S = C/N - J_d N k w^2
+    and V = (B_d + sigma2) N k w (k = 1 + C/K_s, w = 2 pi f) the linear part is A (S sin + V cos)
+    and the Coulomb term a square wave in phase with cos: RMS^2 = A^2 (S^2 + V^2)/2 +
+    (4/pi) F_c V A + F_c^2; the peak is bounded by A sqrt(S^2 + V^2) + F_s. Arrays broadcast."""
+    s, v = _torque_coefficients(params, np.asarray(f_hz, dtype=float), c_nm_per_rad)
+    a = np.asarray(amplitude_rad, dtype=float)
+    p = np.hypot(s, v)
+    rms = np.sqrt(a * a * p * p / 2.0 + (4.0 / np.pi) * params.F_c * v * a + params.F_c ** 2)
+    return rms, a * p + params.F_s
+
+
+def _torque_coefficients(params, f_hz, c):
+    w = 2.0 * np.pi * f_hz
+    k = 1.0 + c / params.K_s
+    return c / params.N - params.J_d * params.N * k * w * w, (params.B_d + params.sigma2) * params.N * k * w
+
+
+def envelope_limits(params, f_hz, c_nm_per_rad: float = RATED_C,
+                    headroom: float = ENVELOPE_HEADROOM) -> dict:
+    """Each constraint's largest amplitude [rad] of a sine at f_hz under gradient loading C
+    (docs/model.md section 6), keyed by ENVELOPE_CONSTRAINTS: the protocol's cap, then each
+    rating times headroom:
+    - speed: N A w (1 + C/K_s) <= h speed_max (speed_limited_amplitude);
+    - rms_torque: the RMS motor torque of sine_motor_torque <= h T_m_nominal (the positive root
+      of its quadratic in A; 0 if the Coulomb friction alone exceeds it);
+    - peak_torque: A sqrt(S^2 + V^2) + F_s <= h min(T_m_max, K_d U_d_max);
+    - voltage: the actuator's drive delivers J_a theta'' + B_a theta' - T through K_a:
+      A sqrt((J_a w^2 + C)^2 + (B_a w)^2) <= h K_a U_a_max.
+    floats for a scalar f_hz, arrays for an array."""
+    scalar = np.ndim(f_hz) == 0
+    f = np.asarray(f_hz, dtype=float)
+    w = 2.0 * np.pi * f
+    s, v = _torque_coefficients(params, f, c_nm_per_rad)
+    p2 = s * s + v * v
+    t_rms, f_c = headroom * params.T_m_nominal, params.F_c
+    b = (4.0 / np.pi) * f_c * v
+    rms = np.maximum(0.0, (-b + np.sqrt(b * b + 2.0 * p2 * (t_rms * t_rms - f_c * f_c))) / p2) \
+        if t_rms > f_c else np.zeros_like(f)
+    peak_limit = headroom * min(params.T_m_max, params.K_d * params.U_d_max)
+    out = {"amplitude": np.full_like(f, RATED_AMPLITUDE_RAD),
+           "speed": headroom * speed_limited_amplitude(params, f, c_nm_per_rad),
+           "rms_torque": rms,
+           "peak_torque": np.maximum(0.0, (peak_limit - params.F_s) / np.sqrt(p2)),
+           "voltage": headroom * params.K_a * params.U_a_max
+           / np.hypot(params.J_a * w * w + c_nm_per_rad, params.B_a * w)}
+    return {k: float(v) for k, v in out.items()} if scalar else out
+
+
+def envelope_amplitude(params, f_hz: float, c_nm_per_rad: float = RATED_C,
+                       headroom: float = ENVELOPE_HEADROOM) -> float:
+    """The rated sine's actuator amplitude at f_hz: the least of envelope_limits."""
+    return min(envelope_limits(params, f_hz, c_nm_per_rad, headroom).values())
+
+
+def binding_constraint(params, f_hz: float, c_nm_per_rad: float = RATED_C,
+                       headroom: float = ENVELOPE_HEADROOM) -> str:
+    """Which of ENVELOPE_CONSTRAINTS sets envelope_amplitude at f_hz (the first on a tie)."""
+    limits = envelope_limits(params, f_hz, c_nm_per_rad, headroom)
+    return min(limits, key=limits.get)
+
+
+def full_amplitude_limit_hz(params, c_nm_per_rad: float = RATED_C, headroom: float = ENVELOPE_HEADROOM,
+                            f_max_hz: float = 100.0) -> float:
+    """The highest frequency at which the envelope allows the full RATED_AMPLITUDE_RAD (the
+    ratings only tighten with frequency here: bisection to 1e-6 Hz)."""
+    lo, hi = 1e-3, f_max_hz
+    if envelope_amplitude(params, hi, c_nm_per_rad, headroom) >= RATED_AMPLITUDE_RAD:
+        return hi
+    while hi - lo > 1e-6:
+        mid = 0.5 * (lo + hi)
+        if envelope_amplitude(params, mid, c_nm_per_rad, headroom) >= RATED_AMPLITUDE_RAD:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+@dataclass(frozen=True)
+class EnvelopeChirp:
+    """A linear chirp f0 -> f1 over duration_s (then f1 held) whose amplitude follows the
+    envelope at the instantaneous frequency f(t): A(f) = (sum_i L_i(f)^-p)^(-1/p) over the
+    constraints' amplitudes L_i of envelope_limits (`ratings`, C), p = SOFT_MIN_P, a smooth
+    minimum: at most the envelope's min_i L_i, within a factor 2^(1/p) (4.4 %) of it where two
+    constraints cross and equal to it to (L_min/L_other)^p elsewhere. A plain min would make A'
+    jump where the binding constraint changes, and with it the angle's speed (A' f' sin phi).
+    The angle A sin(phi), its speed and acceleration exact but for A's derivatives in t, from
+    central differences of A in f (step AMPLITUDE_DF_HZ)."""
+    f0_hz: float
+    f1_hz: float
+    duration_s: float
+    ratings: Ratings
+    c_nm_per_rad: float = RATED_C
+    SOFT_MIN_P = 16.0
+    AMPLITUDE_DF_HZ = 1e-3
+
+    def _soft_min(self, f: np.ndarray) -> np.ndarray:
+        limits = np.stack(list(envelope_limits(self.ratings, np.asarray(f, dtype=float),
+                                               self.c_nm_per_rad).values()))
+        low = limits.min(axis=0)
+        return low * np.sum((limits / low) ** -self.SOFT_MIN_P, axis=0) ** (-1.0 / self.SOFT_MIN_P)
+
+    def amplitude(self, f_hz) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A(f), dA/df, d2A/df2 at each frequency."""
+        h = self.AMPLITUDE_DF_HZ
+        a, up, down = (self._soft_min(np.asarray(f_hz, dtype=float) + d) for d in (0.0, h, -h))
+        return a, (up - down) / (2.0 * h), (up - 2.0 * a + down) / (h * h)
+
+    def sample(self, t: np.ndarray) -> Triple:
+        t = np.asarray(t, dtype=float)
+        k = (self.f1_hz - self.f0_hz) / self.duration_s
+        sweeping = t < self.duration_s
+        tc = np.minimum(t, self.duration_s)
+        f = self.f0_hz + k * tc
+        phase = 2.0 * np.pi * (self.f0_hz * tc + 0.5 * k * tc * tc + self.f1_hz * (t - tc))
+        w, dw = 2.0 * np.pi * f, np.where(sweeping, 2.0 * np.pi * k, 0.0)
+        a, da_df, dda_df = self.amplitude(f)
+        da, dda = np.where(sweeping, k * da_df, 0.0), np.where(sweeping, k * k * dda_df, 0.0)
+        sn, cs = np.sin(phase), np.cos(phase)
+        return (a * sn, da * sn + a * w * cs,
+                dda * sn + 2.0 * da * w * cs + a * (dw * cs - w * w * sn))
 
 
 SCENARIOS = _build()
@@ -291,21 +472,10 @@ def get_scenario(name: str) -> Scenario:
 
 
 # --- the sine dwell (issue 18, item 4): the bench's own loading bandwidth -------------------
-# The amplitude rule of `elsd experiment bandwidth` (elsd.experiments.bandwidth): the rated
-# 0.5 rad, or DWELL_SPEED_HEADROOM x the speed-limited amplitude where that is less. It needs
-# the motor's speed rating, the reducer ratio and the shaft's stiffness; elsd.scenario sits
-# below plant_emulator.params in the layers (pyproject.toml), so the shipped parameter file's
-# values are here, and tests/unit/test_dwell.py holds them to plant_emulator/data/els_params.yaml
-# (and DWELL_SPEED_HEADROOM to elsd.experiments.SPEED_HEADROOM).
-@dataclass(frozen=True)
-class Ratings:
-    speed_max: float        # rad/s, the loading motor's speed rating
-    N: float                # reducer ratio
-    K_s: float              # N.m/rad, the shaft's (torque meter's) stiffness
-
-
-SHIPPED_RATINGS = Ratings(speed_max=1500.0, N=35.0, K_s=1000.0)
-DWELL_SPEED_HEADROOM = 0.9
+# The amplitude rule of `elsd experiment bandwidth` (elsd.experiments.bandwidth): the envelope's
+# (envelope_amplitude of the shipped parameter file's SHIPPED_RATINGS; DWELL_SPEED_HEADROOM, the
+# name kept, is ENVELOPE_HEADROOM and elsd.experiments.SPEED_HEADROOM).
+DWELL_SPEED_HEADROOM = ENVELOPE_HEADROOM
 # The bandwidth experiment's grid (elsd.experiments.BANDWIDTH_HZ) up to its 25 Hz stretch
 # target (docs/results.md section 8), its settle and measurement spans.
 DWELL_HZ = (0.5, 1, 2, 3, 5, 7, 10, 12, 15, 20, 25)
@@ -320,8 +490,8 @@ DWELL_GRID_S = 0.02
 
 
 def dwell_amplitude(f_hz: float, ratings=SHIPPED_RATINGS) -> float:
-    """The actuator amplitude of a dwell step at f_hz: the bandwidth experiment's."""
-    return min(RATED_AMPLITUDE_RAD, DWELL_SPEED_HEADROOM * speed_limited_amplitude(ratings, f_hz))
+    """The actuator amplitude of a dwell step at f_hz: the bandwidth experiment's (the envelope)."""
+    return envelope_amplitude(ratings, f_hz)
 
 
 @dataclass(frozen=True)

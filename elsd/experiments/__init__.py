@@ -23,7 +23,8 @@ from elsd.sim.corners import corners
 from elsd.sim.engine import Run, SimSetup, simulate_fast
 from elsd.sim.margin import gain_margin
 from elsd.scenario import (
-    RATED_AMPLITUDE_RAD, RATED_C, RATED_RAMP_S, get_scenario, rated_sine, speed_limited_amplitude,
+    ENVELOPE_HEADROOM, RATED_AMPLITUDE_RAD, RATED_C, RATED_RAMP_S, binding_constraint, envelope_amplitude,
+    full_amplitude_limit_hz, get_scenario, rated_sine,
 )
 from elsd.schema import ConfigError
 from plant_emulator.params import ARMATURE_VOLTAGE, DRIVE_GAIN_FIELD, MOTOR_TORQUE, PlantParams
@@ -275,7 +276,9 @@ def random(params: PlantParams, controllers: Controllers, scenario_set: str, out
 
 BANDWIDTH_HZ = (0.5, 1, 2, 3, 5, 7, 10, 12, 15, 20, 25, 30)
 DUAL_TEN_AMPLITUDE, DUAL_TEN_PHASE_DEG = 0.10, 10.0
-SPEED_HEADROOM = 0.9          # the amplitude keeps the motor 10 % below its rating when tracking
+# the amplitude keeps the motor and the actuator 10 % below each rating when tracking (the
+# envelope's headroom, elsd.scenario.envelope_amplitude; the name from when speed was the only one)
+SPEED_HEADROOM = ENVELOPE_HEADROOM
 MARGIN_SCENARIO = "rated-sine-1hz"
 
 
@@ -320,20 +323,22 @@ def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, 
     """Closed-loop loading frequency response with the actuator moving: stepped sines under
     gradient loading T_ref = C theta_ref (C = 200 N.m/rad), each controller on the nominal plant
     and every corner (the controller keeps the nominal model), protections on. The amplitude
-    is 0.5 rad, reduced where the motor's speed rating forbids it (speed_limited_amplitude,
+    is the ratings envelope's at each frequency (envelope_amplitude of params: 0.5 rad, reduced
+    where the motor's speed, RMS or peak torque or the actuator's voltage forbids it, with
     SPEED_HEADROOM). Per frequency: amplitude ratio and phase of T against T_ref by sine fits
     over whole periods after the fade-in and settle_s; the dual-ten bandwidth; the gain margin
     on K1 of each controller (on MARGIN_SCENARIO, nominal)."""
     check_set("bandwidth", scenario_set)
     plants = corners(params, command=command) if plants is None else plants
     freqs = list(frequencies)
-    # the admissible amplitude falls as 1/f: it is the full one at speed_max / (N 2 pi A (1 + C/K_s))
-    full_hz = speed_limited_amplitude(params, 1.0) / RATED_AMPLITUDE_RAD
-    reduced_hz = SPEED_HEADROOM * full_hz
-    amplitudes = [min(RATED_AMPLITUDE_RAD, SPEED_HEADROOM * speed_limited_amplitude(params, f)) for f in freqs]
+    # the envelope (docs/model.md section 6): the full amplitude up to full_hz, then the binding rating's
+    full_hz = full_amplitude_limit_hz(params)
+    amplitudes = [envelope_amplitude(params, f) for f in freqs]
+    binding = [binding_constraint(params, f) for f in freqs]
     duration = {f: RATED_RAMP_S + settle_s + max(measure_s, 1.0 / f) for f in freqs}
     results: dict = {"frequencies_hz": freqs, "amplitudes_rad": amplitudes,
-                     "full_amplitude_limit_hz": full_hz, "amplitude_reduced_from_hz": reduced_hz,
+                     "amplitude_binding": binding, "full_amplitude_limit_hz": full_hz,
+                     "amplitude_reduced_from_hz": full_hz, "envelope_headroom": SPEED_HEADROOM,
                      "controllers": {}}
     bw_rows, point_rows = [], []
     margin_setup = SimSetup(get_scenario(MARGIN_SCENARIO).with_(duration_s=4.0), params, dt, command=command)
@@ -362,10 +367,11 @@ def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, 
     margin_rows = [[display(k), f"{v['gain_margin_k1']:.3g}"] for k, v in results["controllers"].items()]
     text = (f"# Loading bandwidth (rated set, gradient loading C = {RATED_C:g} N.m/rad)\n\n"
             f"Dual-ten: |amplitude error| <= {100 * DUAL_TEN_AMPLITUDE:g} % and |phase lag| <= "
-            f"{DUAL_TEN_PHASE_DEG:g} deg at every frequency up to the bandwidth. The full "
-            f"{RATED_AMPLITUDE_RAD:g} rad actuator amplitude is impossible within the motor's speed "
-            f"rating above {full_hz:.2f} Hz (N A 2 pi f (1 + C/K_s) <= speed_max); from "
-            f"{reduced_hz:.2f} Hz the amplitude is {SPEED_HEADROOM:g} x that limit.\n\n"
+            f"{DUAL_TEN_PHASE_DEG:g} deg at every frequency up to the bandwidth. The actuator amplitude "
+            f"is the ratings envelope's (docs/model.md section 6): {RATED_AMPLITUDE_RAD:g} rad up to "
+            f"{full_hz:.2f} Hz, above it the largest that keeps the motor's speed, RMS torque (T_m_nominal) "
+            f"and peak torque and the actuator's voltage within {SPEED_HEADROOM:g} x their ratings "
+            f"(binding: {_binding_text(freqs, binding)}).\n\n"
             + markdown_table(["controller", "plant", "dual-ten bandwidth", "tripped runs"], bw_rows)
             + f"\nGain margin on K1 (plant {DRIVE_GAIN_FIELD[command]} scaled, controller model nominal, "
             f"{MARGIN_SCENARIO}):\n\n" + markdown_table(["controller", "gain margin"], margin_rows)
@@ -373,6 +379,17 @@ def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, 
             + markdown_table(["controller", "f", "amplitude [rad]", "amplitude error", "phase lag [deg]",
                               "dual-ten"], point_rows))
     return _written(out, text, results)
+
+
+def _binding_text(freqs, binding) -> str:
+    """Which constraint sets the amplitude, as runs of the grid: "amplitude 0.5-5 Hz, rms_torque 7-30 Hz"."""
+    runs: list[list] = []
+    for f, b in zip(freqs, binding):
+        if runs and runs[-1][0] == b:
+            runs[-1][2] = f
+        else:
+            runs.append([b, f, f])
+    return ", ".join(f"{b} {lo:g} Hz" if lo == hi else f"{b} {lo:g}-{hi:g} Hz" for b, lo, hi in runs)
 
 
 def _bode(path: Path, results: dict, plants: dict) -> None:

@@ -11,8 +11,8 @@ the highest grid frequency below which (and at which) every frequency passes.
 The default grid is linear, DENSE_STEP_HZ apart, from DENSE_FROM_HZ to DENSE_TO_HZ (the
 stretch frequency): the failures issue 19 reports are 0.05 Hz wide (9.90 Hz fails, 10.00 Hz
 passes), and a log grid of 40 points per decade is 0.59 Hz apart at 10 Hz, so it would step
-over them. The amplitude at each frequency is the default experiment's rule (0.5 rad, or
-SPEED_HEADROOM x the speed-limited amplitude).
+over them. The amplitude at each frequency is the default experiment's rule: the ratings
+envelope's (elsd.scenario.envelope_amplitude, docs/model.md section 6).
 """
 from __future__ import annotations
 
@@ -23,11 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from elsd.experiments import (
-    BANDWIDTH_HZ, DUAL_TEN_AMPLITUDE, DUAL_TEN_PHASE_DEG, SPEED_HEADROOM, Controllers, configured, display,
+    BANDWIDTH_HZ, DUAL_TEN_AMPLITUDE, DUAL_TEN_PHASE_DEG, Controllers, configured, display,
     frequency_point, sine_response, tripped, _written,
 )
 from elsd.experiments.output import markdown_table, write_csv
-from elsd.scenario import RATED_AMPLITUDE_RAD, RATED_C, RATED_RAMP_S, rated_sine, speed_limited_amplitude
+from elsd.scenario import RATED_C, RATED_RAMP_S, envelope_amplitude, rated_sine
 from elsd.sim.engine import SimSetup, simulate_fast
 from plant_emulator.params import ARMATURE_VOLTAGE, PlantParams
 
@@ -107,8 +107,8 @@ def dense_rule_bandwidth(points: list[dict]) -> tuple[float, dict | None]:
 
 
 def amplitude_at(params: PlantParams, f_hz: float) -> float:
-    """The default bandwidth experiment's amplitude rule."""
-    return min(RATED_AMPLITUDE_RAD, SPEED_HEADROOM * speed_limited_amplitude(params, f_hz))
+    """The default bandwidth experiment's amplitude rule: the ratings envelope's."""
+    return envelope_amplitude(params, f_hz)
 
 
 def dense_point(setup: SimSetup, controller: str, gains, f_hz: float, amplitude_rad: float,

@@ -14,7 +14,7 @@ from elsd.experiments import (
 )
 from elsd.metrics import sine_fit, whole_periods
 from elsd.sim.engine import SimSetup
-from elsd.scenario import RATED_C, get_scenario, rated_sine, speed_limited_amplitude
+from elsd.scenario import RATED_C, envelope_amplitude, get_scenario, rated_sine, speed_limited_amplitude
 from elsd.schema import ConfigError
 from plant_emulator.params import load_params
 
@@ -75,9 +75,12 @@ def test_bandwidth_experiment_small_run(tmp_path):
     plants = {"nominal": P, "J_d x0.7": replace(P, J_d=0.7 * P.J_d)}
     res = bandwidth(P, {"pid_gwo": PID}, "rated", tmp_path, frequencies=(1, 5, 15), settle_s=0.5,
                     measure_s=1.0, plants=plants)
-    assert res["full_amplitude_limit_hz"] == pytest.approx(11.368, rel=1e-3)
+    # the ratings envelope (docs/model.md section 6): the RMS motor torque binds from 6.62 Hz
+    assert res["full_amplitude_limit_hz"] == pytest.approx(6.6238, rel=1e-4)
     assert res["amplitudes_rad"][:2] == [0.5, 0.5]
-    assert res["amplitudes_rad"][2] == pytest.approx(SPEED_HEADROOM * speed_limited_amplitude(P, 15))
+    assert res["amplitudes_rad"][2] == envelope_amplitude(P, 15) == pytest.approx(0.0973, rel=1e-3)
+    assert res["amplitude_binding"] == ["amplitude", "amplitude", "rms_torque"]
+    assert res["envelope_headroom"] == SPEED_HEADROOM == 0.9
     entry = res["controllers"]["pid_gwo"]
     assert 1.0 < entry["gain_margin_k1"] < 1.5                     # the issue's ~1.14
     nominal = entry["plants"]["nominal"]

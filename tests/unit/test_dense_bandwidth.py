@@ -108,14 +108,15 @@ def test_the_cli_refuses_a_misused_dense_option_with_one_line(tmp_path, capsys, 
 
 def test_a_small_dense_run_writes_its_files_and_finds_the_failure_between_the_grid_points(tmp_path, capsys):
     out = tmp_path / "o"
-    assert main(["experiment", "bandwidth", "--dense", "--from", "9.9", "--to", "10", "--step", "0.05",
+    assert main(["experiment", "bandwidth", "--dense", "--from", "10", "--to", "10.1", "--step", "0.05",
                  "--duration", "5.1", "--out", str(out)]) == 0
     res = json.loads((out / "results.json").read_text())
-    assert res["frequencies_hz"] == [9.9, 9.95, 10.0] and res["duration_s"] == 5.1
+    assert res["frequencies_hz"] == [10.0, 10.05, 10.1] and res["duration_s"] == 5.1
     stsmc = res["controllers"]["stsmc_gwo"]["plants"]["nominal"]
-    # measured: the shipped robust STSMC misses dual-ten at 9.90 Hz (+13.6 % in the window from
-    # 3.01 s), 0.1 Hz below the grid point the default experiment passes at 10 Hz
-    assert stsmc["bandwidth_hz"] == 0.0 and stsmc["first_failure"]["f_hz"] == 9.9
+    # measured at the envelope's amplitude (0.219 rad at 10 Hz; at 0.5 rad it failed at 9.90 Hz):
+    # the shipped robust STSMC misses dual-ten at 10.10 Hz (+14.4 % in the window from 3.98 s),
+    # between the grid points the default experiment passes at 10 and 12 Hz
+    assert stsmc["bandwidth_hz"] == 10.05 and stsmc["first_failure"]["f_hz"] == 10.1
     assert stsmc["first_failure"]["first_failing_window"]["amplitude_error_pct"] > 10.0
     assert [p["windows"] for p in stsmc["points"]] == [3, 3, 3]        # 5.1 s - 2 s settle: 3 windows of 1.01 s or 1 s
     old = {p["f_hz"]: p for p in res["old_grid"]["stsmc_gwo"]}
@@ -127,9 +128,9 @@ def test_a_small_dense_run_writes_its_files_and_finds_the_failure_between_the_gr
     windows = np.loadtxt(out / "dense_windows.csv", delimiter=",", skiprows=1)
     assert set(windows[:, 0]) <= {0, 1, 2} and (windows[:, 0] == 0).sum() == 9
     text = (out / "results.md").read_text()
-    assert "| GWO-STSMC | nominal | 0 Hz | 9.9 Hz, window at" in text
-    worst = stsmc["points"][0]["worst_window"]
-    assert (f"| 9.9 | 3 | 1 | no | {worst['start_s']:.2f} | {worst['amplitude_error_pct']:+.2f} % |"
+    assert "| GWO-STSMC | nominal | 10.05 Hz | 10.1 Hz, window at" in text
+    worst = stsmc["points"][2]["worst_window"]
+    assert (f"| 10.1 | 3 | 1 | no | {worst['start_s']:.2f} | {worst['amplitude_error_pct']:+.2f} % |"
             in text.split("GWO-STSMC, nominal: the worst window of each frequency")[1])
     assert (out / "dense_bode.png").stat().st_size > 10_000
-    assert "stsmc_gwo nominal: dense-rule bandwidth 0 Hz, 1 of 3 frequencies fail" in capsys.readouterr().out
+    assert "stsmc_gwo nominal: dense-rule bandwidth 10.05 Hz, 1 of 3 frequencies fail" in capsys.readouterr().out

@@ -17,8 +17,8 @@ from elsd.commission.report import ReportError, analyse_sim, max_difference, mea
 from elsd.daemon.profile import PROFILE_BYTES_PER_SAMPLE, sampled_profile
 from elsd.experiments import bandwidth, configured
 from elsd.scenario import (
-    DWELL_GRID_S, DWELL_HZ, DWELL_SPEED_HEADROOM, RATED_AMPLITUDE_RAD, SHIPPED_RATINGS, SineDwell,
-    dwell_scenario, get_scenario, speed_limited_amplitude,
+    DWELL_GRID_S, DWELL_HZ, DWELL_SPEED_HEADROOM, ENVELOPE_HEADROOM, RATED_AMPLITUDE_RAD, SHIPPED_RATINGS,
+    Ratings, SineDwell, dwell_scenario, envelope_amplitude, get_scenario,
 )
 from elsd.sim.engine import SimSetup, simulate_fast
 from plant_emulator.params import load_params
@@ -28,15 +28,16 @@ DWELLS = ("dwell-rated", "dwell-quick")
 
 def test_the_dwell_takes_the_bandwidth_experiments_grid_ratings_and_amplitude_rule():
     p = load_params()
-    assert (SHIPPED_RATINGS.speed_max, SHIPPED_RATINGS.N, SHIPPED_RATINGS.K_s) == (p.speed_max, p.N, p.K_s)
-    assert DWELL_SPEED_HEADROOM == experiments.SPEED_HEADROOM
+    assert SHIPPED_RATINGS == Ratings.of(p)
+    assert DWELL_SPEED_HEADROOM == experiments.SPEED_HEADROOM == ENVELOPE_HEADROOM
     assert DWELL_HZ == tuple(f for f in experiments.BANDWIDTH_HZ if f <= 25)
     steps = get_scenario("dwell-rated").actuator.steps
     assert [s.f_hz for s in steps] == list(DWELL_HZ)
-    # the experiment's own amplitude per frequency (elsd.experiments.bandwidth)
-    expected = [min(RATED_AMPLITUDE_RAD, experiments.SPEED_HEADROOM * speed_limited_amplitude(p, f)) for f in DWELL_HZ]
+    # the experiment's own amplitude per frequency (elsd.experiments.bandwidth): the envelope's
+    expected = [envelope_amplitude(p, f) for f in DWELL_HZ]
     assert [s.amplitude_rad for s in steps] == expected
-    assert steps[7].amplitude_rad < RATED_AMPLITUDE_RAD == steps[6].amplitude_rad     # 12 Hz reduced, 10 Hz not
+    # the RMS motor torque binds from 6.62 Hz: 7 Hz reduced, 5 Hz not
+    assert steps[5].amplitude_rad < RATED_AMPLITUDE_RAD == steps[4].amplitude_rad
 
 
 @pytest.mark.parametrize("name", DWELLS)
@@ -66,7 +67,20 @@ def test_dwell_steps_are_whole_cycles_on_the_grid_and_smooth(name):
     theta, omega, alpha = scenario.actuator.sample(t)
     h = 1e-4
     assert np.max(np.abs(np.gradient(theta, h)[1:-1] - omega[1:-1])) < 2e-3 * np.max(np.abs(omega))
-    assert np.max(np.abs(np.gradient(omega, h)[1:-1] - alpha[1:-1])) < 2e-3 * np.max(np.abs(alpha))
+    # the raised cosine's second derivative jumps by r^2/2 (r = pi / ramp) where the fade-in ends and
+    # the fade-out starts, so the acceleration jumps there by A r^2/2 |sin|: the central difference
+    # straddling it is off by half that (4.93 rad/s^2 on a 0.5 rad step); the rest within 2e-3 of the peak
+    jumps = np.zeros(t.size, dtype=bool)
+    for s in steps:
+        for edge in (s.t0_s + s.ramp_s, s.measure_end_s):
+            jumps |= np.abs(t - edge) < 1.5 * h
+            r = np.pi / s.ramp_s
+            below, above = scenario.actuator.sample(np.array([edge - 1e-9, edge + 1e-9]))[2]
+            theta_edge = s.amplitude_rad * np.sin(2 * np.pi * s.f_hz * (edge - s.t0_s))
+            assert abs(above - below) == pytest.approx(0.5 * r * r * abs(theta_edge), rel=1e-5, abs=1e-3)
+    inside = ~jumps
+    inside[[0, -1]] = False
+    assert np.max(np.abs(np.gradient(omega, h) - alpha)[inside]) < 2e-3 * np.max(np.abs(alpha))
 
 
 def test_the_daemon_builds_the_long_dwell_in_blocks_exactly_and_in_bounded_memory():
