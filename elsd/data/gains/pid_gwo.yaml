@@ -15,7 +15,7 @@ period_s: 0.001
 scenario: robust
 cost:
   metric: iae
-  value: 219.7764260961548
+  value: 109.41356841815006
 plant_params_sha256: 096de7a8071a2c1c
 seed: 2
 method: gwo
@@ -24,8 +24,10 @@ created_utc: '2026-12-16T16:18:37Z'
 compensation: motion
 observer: eso
 observer_bandwidth_hz: 50.0
-notes: bounds Kp=[0.0001, 25], Ki=[0.0001, 15], Kd=[0.0001, 10]; risk worst over 32
-  runs
+notes: 'bounds Kp=[0.0001, 25], Ki=[0.0001, 15], Kd=[0.0001, 10]; risk worst over
+  32 runs; cost re-evaluated 2026-12-24 with the gains unchanged on the set''s scenarios
+  at the ratings envelope''s amplitudes (issue 19: rated-sine-10hz 0.219 rad, the
+  chirp shaped): IAE 219.776 tuned -> 109.414'
 robust:
   set: robust
   risk: worst

@@ -15,7 +15,7 @@ period_s: 0.001
 scenario: robust
 cost:
   metric: iae
-  value: 35.83046650385089
+  value: 22.197571311023456
 plant_params_sha256: 096de7a8071a2c1c
 seed: 2
 method: gwo
@@ -30,8 +30,11 @@ kalman:
   sensor_step_nm: 0.0153
   process_noise: 100000000.0
   rate_noise: 2500.0
-notes: bounds Kp=[0.0001, 25], Ki=[0.0001, 15], Kd=[0.0001, 10]; risk worst over 32
-  runs; tuned with filter kalman (docs/model.md section 21)
+notes: 'bounds Kp=[0.0001, 25], Ki=[0.0001, 15], Kd=[0.0001, 10]; risk worst over
+  32 runs; tuned with filter kalman (docs/model.md section 21); cost re-evaluated
+  2026-12-24 with the gains unchanged on the set''s scenarios at the ratings envelope''s
+  amplitudes (issue 19: rated-sine-10hz 0.219 rad, the chirp shaped): IAE 35.8305
+  tuned -> 22.1976'
 robust:
   set: robust
   risk: worst
