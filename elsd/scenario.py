@@ -265,7 +265,7 @@ SHIPPED_RATINGS = Ratings(speed_max=1500.0, N=35.0, K_s=1000.0, T_m_nominal=100.
                           F_s=3.0, J_a=0.04, B_a=0.244, K_a=10.0, U_a_max=28.0)
 ENVELOPE_HEADROOM = 0.9
 # the constraints, in the order envelope_limits gives them
-ENVELOPE_CONSTRAINTS = ("amplitude", "speed", "rms_torque", "peak_torque", "voltage")
+ENVELOPE_CONSTRAINTS = ("cap", "speed", "rms_torque", "peak_torque", "voltage")
 
 
 def sine_motor_torque(params, f_hz, amplitude_rad, c_nm_per_rad: float = RATED_C) -> tuple:
@@ -310,7 +310,7 @@ def envelope_limits(params, f_hz, c_nm_per_rad: float = RATED_C,
     rms = np.maximum(0.0, (-b + np.sqrt(b * b + 2.0 * p2 * (t_rms * t_rms - f_c * f_c))) / p2) \
         if t_rms > f_c else np.zeros_like(f)
     peak_limit = headroom * min(params.T_m_max, params.K_d * params.U_d_max)
-    out = {"amplitude": np.full_like(f, RATED_AMPLITUDE_RAD),
+    out = {"cap": np.full_like(f, RATED_AMPLITUDE_RAD),
            "speed": headroom * speed_limited_amplitude(params, f, c_nm_per_rad),
            "rms_torque": rms,
            "peak_torque": np.maximum(0.0, (peak_limit - params.F_s) / np.sqrt(p2)),

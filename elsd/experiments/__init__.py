@@ -382,7 +382,7 @@ def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, 
 
 
 def _binding_text(freqs, binding) -> str:
-    """Which constraint sets the amplitude, as runs of the grid: "amplitude 0.5-5 Hz, rms_torque 7-30 Hz"."""
+    """Which constraint sets the amplitude, as runs of the grid: "cap 0.5-5 Hz, rms_torque 7-30 Hz"."""
     runs: list[list] = []
     for f, b in zip(freqs, binding):
         if runs and runs[-1][0] == b:

@@ -79,7 +79,7 @@ def test_bandwidth_experiment_small_run(tmp_path):
     assert res["full_amplitude_limit_hz"] == pytest.approx(6.6238, rel=1e-4)
     assert res["amplitudes_rad"][:2] == [0.5, 0.5]
     assert res["amplitudes_rad"][2] == envelope_amplitude(P, 15) == pytest.approx(0.0973, rel=1e-3)
-    assert res["amplitude_binding"] == ["amplitude", "amplitude", "rms_torque"]
+    assert res["amplitude_binding"] == ["cap", "cap", "rms_torque"]
     assert res["envelope_headroom"] == SPEED_HEADROOM == 0.9
     entry = res["controllers"]["pid_gwo"]
     assert 1.0 < entry["gain_margin_k1"] < 1.5                     # the issue's ~1.14

@@ -48,7 +48,7 @@ def test_the_closed_form_rms_and_peak_are_the_models_in_the_time_domain():
 def test_each_limit_holds_its_rating_with_the_headroom_at_equality():
     f = 10.0
     lim = envelope_limits(P, f)
-    assert list(lim) == list(ENVELOPE_CONSTRAINTS) and lim["amplitude"] == RATED_AMPLITUDE_RAD
+    assert list(lim) == list(ENVELOPE_CONSTRAINTS) and lim["cap"] == RATED_AMPLITUDE_RAD
     w, k = 2 * math.pi * f, 1 + RATED_C / P.K_s
     assert P.N * lim["speed"] * w * k == pytest.approx(H * P.speed_max)
     assert lim["speed"] == pytest.approx(H * speed_limited_amplitude(P, f))
@@ -65,11 +65,17 @@ def test_each_limit_holds_its_rating_with_the_headroom_at_equality():
 def test_on_the_shipped_plant_the_cap_binds_then_the_rms_torque():
     # measured: the full 0.5 rad up to 6.62 Hz, where the RMS motor torque reaches 0.9 x 100 N.m
     assert full_amplitude_limit_hz(P) == pytest.approx(6.6238, abs=1e-4)
-    assert [binding_constraint(P, f) for f in (0.5, 1, 5, 6.6)] == ["amplitude"] * 4
+    assert [binding_constraint(P, f) for f in (0.5, 1, 5, 6.6)] == ["cap"] * 4
     assert [binding_constraint(P, f) for f in (6.7, 7, 10, 15, 20, 30, 50)] == ["rms_torque"] * 7
     assert envelope_amplitude(P, 10.0) == pytest.approx(0.21896, rel=1e-4)
     # the old rule (0.9 x the speed limit) let 0.5 rad run at 10 Hz: 205 N.m RMS, twice the rating
     assert sine_motor_torque(P, 10.0, 0.5)[0] == pytest.approx(205.07, rel=1e-4)
+    # docs/model.md section 6's table (python -m pytest -q -s tests/unit/test_envelope.py -k shipped_plant)
+    for f in (1, 5, 7, 10, 12, 15, 20, 25):
+        lim, a = envelope_limits(P, f), envelope_amplitude(P, f)
+        rms, peak = sine_motor_torque(P, f, a)
+        print(f"\n| {f} | " + " | ".join(f"{lim[k]:.4g}" for k in lim)
+              + f" | **{a:.4g}** | {binding_constraint(P, f)} | {rms:.1f} / {peak:.1f} |", end="")
 
 
 @pytest.mark.parametrize("changes,f_hz,expected", [
@@ -138,12 +144,14 @@ def _motor_torque(name: str, scenario, plant=P):
 def test_the_models_motor_torque_is_the_engines(name, f_hz):
     # the engine's motor torque K_d U_d over the steady part (after 2 s) against the model's at the
     # envelope's amplitude; measured (stsmc_gwo / pid_gwo): RMS 54.1 / 53.6 N.m against 51.4 at 5 Hz
-    # (0.5 rad), 92.3 / 92.4, 92.3 / 94.8, 93.5 / 90.0 against 90.0 at 7, 10, 15 Hz: the tracking
+    # (0.5 rad), 92.3 / 92.4, 92.3 / 94.8, 93.4 / 90.0 against 90.0 at 7, 10, 15 Hz: the tracking
     # loop's own excess, 0-5 %, inside the 10 % headroom; peaks 95.0 / 92.4 against 74.8 at 5 Hz,
-    # 149.3 / 148.2, 141.2 / 146.2, 139.6 / 133.0 against 129.6-130.0: the loop's 3-20 N.m
+    # 149.3 / 148.2, 141.2 / 146.1, 139.6 / 133.0 against 129.6-130.0: the loop's 3-20 N.m
     a = envelope_amplitude(P, f_hz)
     tm = _motor_torque(name, rated_sine(f_hz, a, 6.0))[2000:]
     rms, peak = sine_motor_torque(P, f_hz, a)
+    print(f"\n{name} {f_hz:g} Hz {a:.4g} rad: engine RMS / peak {np.sqrt(np.mean(tm ** 2)):.1f} / "
+          f"{np.max(np.abs(tm)):.1f} N.m, model {rms:.1f} / {peak:.1f}", end="")
     assert rms <= np.sqrt(np.mean(tm ** 2)) < 1.06 * rms
     assert np.sqrt(np.mean(tm ** 2)) < 0.96 * P.T_m_nominal
     assert peak < np.max(np.abs(tm)) < peak + 25.0
@@ -159,7 +167,7 @@ def test_the_shipped_gwo_files_stay_inside_the_continuous_and_peak_ratings_on_ev
     # the I2t monitor is a first-order lag of T_m^2 (its time constant seconds or more): a 1 s
     # mean square within the rating keeps it there; the peak within the envelope's H x T_m_max.
     # Measured worst 1 s RMS / whole-run peak [N.m], stsmc_gwo and pid_gwo: rated-sine-10hz
-    # 92.3 / 152.8 and 94.8 / 146.2, rated-chirp 93.1 / 154.2 and 93.9 / 148.5, rated-sine-5hz
+    # 92.3 / 152.8 and 94.8 / 146.1, rated-chirp 93.1 / 154.1 and 93.9 / 148.5, rated-sine-5hz
     # 54.2 / 95.1 and 53.6 / 92.8; the largest peaks are the first samples of rated-random (143.8,
     # 187.1) and rated-step (93.8, 152.9), outside the sine envelope
     worst = {}
@@ -168,5 +176,6 @@ def test_the_shipped_gwo_files_stay_inside_the_continuous_and_peak_ratings_on_ev
             continue
         tm = _motor_torque(name, scenario)
         worst[scenario.name] = (float(np.max(_sliding_rms(tm, 1000))), float(np.max(np.abs(tm))))
+    print("\n" + "\n".join(f"{name} {k}: worst 1 s RMS {r:.1f} N.m, peak {pk:.1f} N.m" for k, (r, pk) in worst.items()))
     assert {"rated-sine-10hz", "rated-chirp", "rated-random", "rated-step"} <= set(worst)
     assert all(rms < 0.97 * P.T_m_nominal and peak < H * P.T_m_max for rms, peak in worst.values()), worst
