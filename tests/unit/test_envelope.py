@@ -179,3 +179,21 @@ def test_the_shipped_gwo_files_stay_inside_the_continuous_and_peak_ratings_on_ev
     print("\n" + "\n".join(f"{name} {k}: worst 1 s RMS {r:.1f} N.m, peak {pk:.1f} N.m" for k, (r, pk) in worst.items()))
     assert {"rated-sine-10hz", "rated-chirp", "rated-random", "rated-step"} <= set(worst)
     assert all(rms < 0.97 * P.T_m_nominal and peak < H * P.T_m_max for rms, peak in worst.values()), worst
+
+
+@pytest.mark.parametrize("name", GWO)
+def test_a_corner_plant_draws_what_the_model_of_that_plant_says(name):
+    # the amplitude is the nominal plant's envelope; on J_d x 1.3 the inertia term is 30 % larger, and
+    # on K_d x 0.7 the command asks 1/0.7 of the torque: the model of the corner plant (sine_motor_torque
+    # with its J_d, or over 0.7) is the engine's again, 0-8 % under it. Measured (printed): RMS of
+    # K_d,nominal U_d at 10 Hz, 0.219 rad, stsmc_gwo / pid_gwo: J_d x1.3 118.8 / 122.1 N.m (model
+    # 116.8), K_d x0.7 131.6 / 137.9 N.m (model 128.6): past the continuous rating
+    from elsd.sim.corners import corners
+    cs = corners(P)
+    a = envelope_amplitude(P, 10.0)
+    for corner, model in (("J_d x1.3", sine_motor_torque(cs["J_d x1.3"], 10.0, a)[0]),
+                          ("K_d x0.7", sine_motor_torque(P, 10.0, a)[0] / 0.7)):
+        tm = _motor_torque(name, rated_sine(10.0, a, 6.0), plant=cs[corner]) * P.K_d / cs[corner].K_d
+        rms = float(np.sqrt(np.mean(tm[2000:] ** 2)))
+        print(f"\n{name} {corner} 10 Hz: engine RMS {rms:.1f} N.m (of K_d,nominal U_d), model {model:.1f}", end="")
+        assert model <= rms < 1.08 * model and rms > P.T_m_nominal
