@@ -5,11 +5,12 @@ Two sets (docs/model.md, "Scenarios"):
 - `thesis-*`: the thesis' protocol, theta_ref = 50 sin(2 pi f t) rad, C = 2 N.m/rad, no input
   limits. Idealized: it is far beyond the hardware's ratings.
 - `rated-*`: the same protocol scaled so every rating holds with the limits on:
-  C = 200 N.m/rad (T_ref amplitude 100 N.m = rated torque), actuator torque <= 280 N.m, and
-  theta_ref amplitude 0.5 rad. The motor runs at N (w_a + T'/K_s), which tracking T = C theta_a
-  makes N w_a (1 + C/K_s): 35 * 0.5 * 2 pi 10 * 1.2 = 1320 rad/s < 1500 rad/s at 10 Hz
-  (docs/model.md section 6). The sines fade in over RATED_RAMP_S: a sine starting at full speed
-  is a speed step the loop answers with start-up peaks past the 1800 rad/s overspeed trip.
+  C = 200 N.m/rad (T_ref amplitude 100 N.m = rated torque at 0.5 rad), and theta_ref's amplitude
+  the ratings envelope's at the sine's frequency (envelope_amplitude, docs/model.md section 6):
+  0.5 rad, less where the motor's speed, RMS torque (its continuous rating) or peak torque or the
+  actuator's voltage would pass 0.9 x its rating (from 6.62 Hz the RMS torque: 0.219 rad at
+  10 Hz). The sines fade in over RATED_RAMP_S: a sine starting at full speed is a speed step the
+  loop answers with start-up peaks past the 1800 rad/s overspeed trip.
 """
 from __future__ import annotations
 
