@@ -168,16 +168,17 @@ def test_the_shipped_gwo_files_stay_inside_the_continuous_and_peak_ratings_on_ev
     # mean square within the rating keeps it there; the peak within the envelope's H x T_m_max.
     # Measured worst 1 s RMS / whole-run peak [N.m], stsmc_gwo and pid_gwo: rated-sine-10hz
     # 92.3 / 152.8 and 94.8 / 146.1, rated-chirp 93.1 / 154.1 and 93.9 / 148.5, rated-sine-5hz
-    # 54.2 / 95.1 and 53.6 / 92.8; the largest peaks are the first samples of rated-random (143.8,
-    # 187.1) and rated-step (93.8, 152.9), outside the sine envelope
+    # 54.2 / 95.1 and 53.6 / 92.8, dwell-rated 93.5 / 152.9 and 94.8 / 148.5; the largest peaks are
+    # the first samples of rated-random (143.8, 187.1) and rated-step (93.8, 152.9), outside the sine
+    # envelope
     worst = {}
     for scenario in SCENARIOS.values():
-        if "rated" not in scenario.tags or "dwell" in scenario.tags or not scenario.loading_enabled:
+        if "rated" not in scenario.tags or not scenario.loading_enabled:
             continue
         tm = _motor_torque(name, scenario)
         worst[scenario.name] = (float(np.max(_sliding_rms(tm, 1000))), float(np.max(np.abs(tm))))
     print("\n" + "\n".join(f"{name} {k}: worst 1 s RMS {r:.1f} N.m, peak {pk:.1f} N.m" for k, (r, pk) in worst.items()))
-    assert {"rated-sine-10hz", "rated-chirp", "rated-random", "rated-step"} <= set(worst)
+    assert {"rated-sine-10hz", "rated-chirp", "rated-random", "rated-step", "dwell-rated"} <= set(worst)
     assert all(rms < 0.97 * P.T_m_nominal and peak < H * P.T_m_max for rms, peak in worst.values()), worst
 
 
