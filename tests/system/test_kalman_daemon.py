@@ -6,7 +6,12 @@ meets another stretch of its noise: tests/support/rig.py SENSOR_OFF); the filter
 file's noise parameters (the default sensor's), as a bench's would."""
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import pytest
+
+from elsd.control import C_KAL, N_KALMAN_COEF, ControlOptions, Controller
 
 from elsd.gains import for_command, kalman_gain_path, load_gain_file, write_gain_file
 from elsd.scenario import get_scenario
@@ -43,3 +48,18 @@ def test_the_daemon_runs_the_shipped_kalman_file_as_the_engine_does(tmp_path, bu
     print(f"\n{drive_protocol}: kalman file, IAE daemon {daemon_iae:.5f}, engine {engine.cost:.5f} N*m*s")
     assert not engine.tripped and summary["runs"][0]["outcome"] == "completed"
     assert daemon_iae == pytest.approx(engine.cost, rel=IAE_REL[drive_protocol])
+
+
+def test_a_controller_without_the_kalman_filter_solves_no_riccati():
+    """The Kalman gain (a Riccati solve, scipy.linalg) is computed for the files that run the
+    filter only: an svf controller's build imports no scipy.linalg and leaves its block zero."""
+    code = ("import sys; from elsd.control import Controller, C_KAL, N_KALMAN_COEF; "
+            "from plant_emulator.params import load_params; "
+            "c = Controller('stsmc', {'q': 300.0, 'Y1': 0.007, 'Y2': 18.0}, load_params().loading_model(), 150.0, 1e-3); "
+            "assert not c.coef[C_KAL:C_KAL + N_KALMAN_COEF].any(); "
+            "assert 'scipy.linalg' not in sys.modules, 'scipy.linalg imported'")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    kalman = Controller("stsmc", {"q": 300.0, "Y1": 0.007, "Y2": 18.0}, load_params().loading_model(),
+                        150.0, 1e-3, options=ControlOptions(filter="kalman"))
+    assert kalman.coef[C_KAL:C_KAL + N_KALMAN_COEF].any()

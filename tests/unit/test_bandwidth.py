@@ -87,11 +87,14 @@ def test_bandwidth_experiment_small_run(tmp_path):
     nominal = entry["plants"]["nominal"]
     assert nominal["bandwidth_hz"] == 5.0                         # +6 % / 1.7 deg at 5 Hz
     assert all(p["max_motor_speed_rad_s"] <= P.speed_max for p in nominal["points"])
+    # the J_d x0.7 corner overspeeded at every frequency until issue 19; held at the motor's
+    # current limit with the power-normalised kappa it limit-cycles no more in these short runs
+    # (measured: +8.3 % at 5 Hz, 15 Hz +80 % at 0.097 rad); the trip itself: the test above
     corner = entry["plants"]["J_d x0.7"]
-    assert corner["bandwidth_hz"] == 0.0 and all("tripped" in p for p in corner["points"])
+    assert corner["bandwidth_hz"] == 5.0 and not any("tripped" in p for p in corner["points"])
     assert json.loads((tmp_path / "results.json").read_text()) == json.loads(json.dumps(res))
     text = (tmp_path / "results.md").read_text()
-    assert "| GWO-PID | J_d x0.7 | 0 Hz | 1 Hz: overspeed, 5 Hz: overspeed, 15 Hz: overspeed |" in text
+    assert "| GWO-PID | J_d x0.7 | 5 Hz | none |" in text
     assert (tmp_path / "bode.png").stat().st_size > 10_000
 
 

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import copy
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -227,21 +225,6 @@ def test_a_reload_from_svf_into_kalman_is_bumpless(name, gains, new_gains):
     u_seeded = ctrl.step(samples[-1], 25.0, 0.0, 0.0)
     u_converged = converged.step(samples[-1], 25.0, 0.0, 0.0)
     assert abs(u_seeded - u_converged) < 0.01 * abs(u_converged) + 1e-3
-
-
-def test_a_controller_without_the_kalman_filter_solves_no_riccati():
-    """The Kalman gain (a Riccati solve, scipy.linalg) is computed for the files that run the
-    filter only: an svf controller's build imports no scipy.linalg and leaves its block zero."""
-    code = ("import sys; from elsd.control import Controller, C_KAL, N_KALMAN_COEF; "
-            "from plant_emulator.params import load_params; "
-            "c = Controller('stsmc', {'q': 300.0, 'Y1': 0.007, 'Y2': 18.0}, load_params().loading_model(), 150.0, 1e-3); "
-            "assert not c.coef[C_KAL:C_KAL + N_KALMAN_COEF].any(); "
-            "assert 'scipy.linalg' not in sys.modules, 'scipy.linalg imported'")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr
-    kalman = Controller("stsmc", {"q": 300.0, "Y1": 0.007, "Y2": 18.0}, MODEL, 150.0, DT,
-                        options=ControlOptions(filter="kalman"))
-    assert kalman.coef[C_KAL:C_KAL + N_KALMAN_COEF].any()
 
 
 def test_the_options_repr_keeps_the_campaign_digest_of_a_file_without_the_filter():
