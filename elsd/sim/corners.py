@@ -12,11 +12,23 @@ A parameter file from an identification gives its estimates a `std` (plant_emula
 load_uncertainty): a corner field with one sits at value x (1 -+ s), s = SIGMAS x std / value
 but at least MODEL_FLOOR (docs/model.md §15, "Corners from an identification"); one without
 keeps SPREAD. J_a's corner is the test article's, not the identification's: it stays.
+
+Joint corners and a Monte Carlo sample (issue 19): the single corners miss the plants where
+the errors add up. `joint_corners` moves J_d, K_s, the drive's gain and J_a together, all 2^4
+combinations at +-s (s = 0.2: K1 x 0.53..1.8; s = 0.3: K1 x 0.38..2.41); J_a moves both ways
+here, by the same s (the issue's joint box). `monte_carlo` draws n plants with independent
+factors within +-s (uniform, or normal of sigma s / SIGMAS clipped to +-s), from a seed: the
+same seed, the same plants. In both, a field with a `std` in the parameter file takes its
+identified spread (`spreads`) in place of s, as the single corners do; J_a keeps s.
 """
 from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import replace
+
+import itertools
+
+import numpy as np
 
 from plant_emulator.params import ARMATURE_VOLTAGE, DRIVE_GAIN_FIELD, FIELD_PATHS, PlantParams
 
@@ -80,3 +92,77 @@ def describe(params: PlantParams, command: str = ARMATURE_VOLTAGE,
         parts.append(f"{name} x{1.0 - s:.4g}/x{1.0 + s:.4g} ({why})")
     parts.append(f"J_a x{J_A_FACTOR:g} (the test article's)")
     return ", ".join(parts)
+
+
+JOINT_SPREADS = (0.2, 0.3)          # the issue's joint boxes: the tracking targets' and the stability one's
+MC_DISTRIBUTIONS = ("uniform", "normal")
+
+
+def joint_spreads(params: PlantParams, s: float, command: str = ARMATURE_VOLTAGE,
+                  uncertainty: Mapping[str, float] | None = None) -> dict[str, float]:
+    """{field: spread} of the joint box at +-s: J_d, K_s, the drive's gain and J_a at s, except a
+    field with a std in `uncertainty`, which keeps its identified spread (`spreads`). ValueError
+    unless 0 < s < 1."""
+    if not 0.0 < s < 1.0:
+        raise ValueError(f"joint spread must be in (0, 1), got {s!r}")
+    identified = spreads(params, command, uncertainty)
+    out = {name: (identified[name] if (uncertainty or {}).get(name) is not None else s)
+           for name in corner_fields(command)}
+    out["J_a"] = s
+    return out
+
+
+def _moved(params: PlantParams, factors: Mapping[str, float]) -> PlantParams:
+    return replace(params, **{name: getattr(params, name) * float(f) for name, f in factors.items()})
+
+
+def joint_corners(params: PlantParams, s: float = 0.2, command: str = ARMATURE_VOLTAGE,
+                  uncertainty: Mapping[str, float] | None = None) -> dict[str, PlantParams]:
+    """{name: params} of the 2^4 vertices of the joint box (joint_spreads), each field at
+    x (1 - s) or x (1 + s): "J_d x0.8 K_s x1.2 K_d x0.8 J_a x1.2" (fields in corner_fields
+    order, then J_a; the first field slowest)."""
+    sp = joint_spreads(params, s, command, uncertainty)
+    out = {}
+    for signs in itertools.product((-1.0, 1.0), repeat=len(sp)):
+        factors = {name: 1.0 + sign * sp[name] for name, sign in zip(sp, signs)}
+        out[" ".join(f"{n} x{f:.4g}" for n, f in factors.items())] = _moved(params, factors)
+    return out
+
+
+def monte_carlo(params: PlantParams, n: int, seed: int, s: float = 0.3, distribution: str = "uniform",
+                command: str = ARMATURE_VOLTAGE,
+                uncertainty: Mapping[str, float] | None = None) -> dict[str, PlantParams]:
+    """{name: params} of n plants drawn with numpy's default_rng(seed): each field of the joint
+    box (joint_spreads) moved by an independent factor 1 + d, d within +-spread, uniform or
+    normal (sigma = spread / SIGMAS, clipped to +-spread). Names "mc<seed>-<i>", i from 0: the
+    same (n, seed, s, distribution) gives the same plants under the same names, and a larger n
+    keeps the first ones."""
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"Monte Carlo sample size must be a whole number >= 1, got {n!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"Monte Carlo seed must be a whole number >= 0, got {seed!r}")
+    if distribution not in MC_DISTRIBUTIONS:
+        raise ValueError(f"Monte Carlo distribution must be one of {', '.join(MC_DISTRIBUTIONS)}, "
+                         f"got {distribution!r}")
+    sp = joint_spreads(params, s, command, uncertainty)
+    width = np.array(list(sp.values()))
+    rng = np.random.default_rng(seed)
+    out = {}
+    for i in range(n):          # one row per plant, drawn in order: a larger n keeps the first ones
+        if distribution == "uniform":
+            d = rng.uniform(-1.0, 1.0, width.size) * width
+        else:
+            d = np.clip(rng.normal(0.0, 1.0, width.size) * width / SIGMAS, -width, width)
+        out[f"mc{seed}-{i}"] = _moved(params, dict(zip(sp, 1.0 + d)))
+    return out
+
+
+def k1_factor(nominal: PlantParams, plant: PlantParams, command: str = ARMATURE_VOLTAGE) -> float:
+    """The plant's loop gain K1 = K_s K_d / (N J_d) (a torque drive's: K_s k_T / (N J_d)) over
+    the nominal plant's."""
+    g = DRIVE_GAIN_FIELD[command]
+
+    def k1(p: PlantParams) -> float:
+        return p.K_s * getattr(p, g) / (p.N * p.J_d)
+
+    return k1(plant) / k1(nominal)
