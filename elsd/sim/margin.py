@@ -15,16 +15,23 @@ is judged on the trajectory the scenario drives, and the loop is unstable at g w
 OSC_HZ sits above the forced response's harmonics of a 1 Hz scenario (0.04-0.7 N.m on the
 shipped gains) and below the limit cycles (70-90 Hz, 9-500 N.m): scan on rated-sine-1hz.
 Protections are off during the scan: it measures the loop, not the bench's trips.
+
+The margin of a gain file is the minimum over every rated scenario (RATED_SCENARIOS, each run
+for at least MIN_DURATION_S; `min_margin`): issue 19 found the 4 s 1 Hz run's margin 2.02 for a
+PID that goes unstable at K1 x 1.94 on the rated 5 and 10 Hz sines. The minimum is found without
+bisecting every scenario: once one scenario's edge is bracketed, the next is tested once at the
+bracket's stable end, and bisected (below it) only when it is unstable there.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from elsd.sim.engine import SimSetup, simulate_fast
-from elsd.scenario import SIG_NOISE
+from elsd.scenario import SIG_NOISE, get_scenario
 from plant_emulator.params import DRIVE_GAIN_FIELD
 
 PULSE_NM = 10.0         # 10 % of the rated torque, one sample: well above the STSMC's chatter
@@ -67,6 +74,36 @@ def instability(setup: SimSetup, controller: str, gains, g: float) -> str | None
     return None
 
 
+def _bracket(stable, g_max: float, rel_tol: float, below: float | None = None) -> tuple[float, float]:
+    """(lo, hi): stable at lo, unstable at hi, hi / lo <= 1 + rel_tol; (g_max, inf) if stable up
+    to g_max, (0, 1 / g_max) if unstable down to it. below: a factor known unstable (the edge is
+    searched under it)."""
+    if below is None and stable(1.0):
+        lo, hi = 1.0, 2.0
+        while stable(hi):
+            lo, hi = hi, 2.0 * hi
+            if lo >= g_max:
+                return g_max, math.inf
+    else:
+        hi = 1.0 if below is None else below
+        lo = 0.5 * hi if below is None or below <= 1.0 else 1.0
+        while not stable(lo):
+            lo, hi = 0.5 * lo, lo
+            if hi <= 1.0 / g_max:
+                return 0.0, hi
+    while hi / lo > 1.0 + rel_tol:
+        mid = math.sqrt(lo * hi)
+        if stable(mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo, hi
+
+
+def _edge(lo: float, hi: float) -> float:
+    return math.inf if math.isinf(hi) else 0.0 if lo == 0.0 else math.sqrt(lo * hi)
+
+
 def gain_margin(setup: SimSetup, controller: str, gains, g_max: float = 64.0,
                 rel_tol: float = 0.01) -> float:
     """The factor on K1 at the edge of stability (geometric bisection to rel_tol): stable at
@@ -74,22 +111,162 @@ def gain_margin(setup: SimSetup, controller: str, gains, g_max: float = 64.0,
     def stable(g: float) -> bool:
         return instability(setup, controller, gains, g) is None
 
-    if stable(1.0):
-        lo, hi = 1.0, 2.0
-        while stable(hi):
-            lo, hi = hi, 2.0 * hi
-            if lo >= g_max:
-                return math.inf
-    else:
-        lo, hi = 0.5, 1.0
-        while not stable(lo):
-            lo, hi = 0.5 * lo, lo
-            if hi <= 1.0 / g_max:
-                return 0.0
-    while hi / lo > 1.0 + rel_tol:
-        mid = math.sqrt(lo * hi)
-        if stable(mid):
-            lo = mid
+    return _edge(*_bracket(stable, g_max, rel_tol))
+
+
+# Every rated scenario (elsd/scenario.py): the margin is their minimum
+RATED_SCENARIOS = ("rated-sine-10hz", "rated-sine-5hz", "rated-chirp", "rated-sine-1hz", "rated-random",
+                   "rated-step")
+MIN_DURATION_S = 10.0       # issue 19: a 4 s run missed the edge of the 5 and 10 Hz sines
+
+
+@dataclass(frozen=True)
+class MinMargin:
+    """The minimum gain margin on K1 over a set of scenarios, and the scenario that sets it.
+    per_scenario: {scenario: (lo, hi)}, stable at K1 x lo, unstable at hi (hi inf: stable up to
+    g_max); a scenario not bisected (stable at the minimum's bracket) has hi None: its margin is
+    at least lo. tests: the number of stability tests made (two runs each)."""
+    minimum: float
+    scenario: str
+    per_scenario: Mapping[str, tuple[float, float | None]]
+    tests: int
+
+    def text(self) -> str:
+        """ "1.94 (rated-sine-10hz; rated-sine-5hz 1.95, rated-chirp >= 1.93, ...)" """
+        def one(lo, hi):
+            return f">= {lo:.3g}" if hi is None else "inf" if math.isinf(hi) else f"{_edge(lo, hi):.3g}"
+        rest = ", ".join(f"{s} {one(*b)}" for s, b in self.per_scenario.items() if s != self.scenario)
+        return f"{self.minimum:.3g} ({self.scenario}" + (f"; {rest})" if rest else ")")
+
+
+def rated_setups(setup: SimSetup, scenarios=RATED_SCENARIOS,
+                 min_duration_s: float = MIN_DURATION_S) -> dict[str, SimSetup]:
+    """{scenario: setup} of `setup` (its plant, model, period, switches, drive) on each scenario,
+    run for max(its own duration, min_duration_s)."""
+    out = {}
+    for name in scenarios:
+        sc = get_scenario(name)
+        out[name] = replace(setup, scenario=sc.with_(duration_s=max(sc.duration_s, min_duration_s)))
+    return out
+
+
+def min_margin(setups: Mapping[str, SimSetup], controller: str, gains, g_max: float = 64.0,
+               rel_tol: float = 0.02) -> MinMargin:
+    """The minimum over `setups` ({scenario: setup}, e.g. rated_setups) of the K1 gain margin,
+    to rel_tol, and the scenario that sets it. The first scenario is bisected; each next one is
+    tested at the stable end of the current minimum's bracket and bisected only if unstable
+    there (its edge is then below): 6 scenarios cost the bisection of one plus one test per
+    other scenario where the first one sets the minimum."""
+    if not setups:
+        raise ValueError("min_margin needs at least one scenario")
+    count = [0]
+    per: dict[str, tuple[float, float | None]] = {}
+    best = None
+    for name, setup in setups.items():
+        def stable(g: float, setup=setup) -> bool:
+            count[0] += 1
+            return instability(setup, controller, gains, g) is None
+
+        if best is None:
+            lo, hi = _bracket(stable, g_max, rel_tol)
+        elif per[best][0] == 0.0 or stable(per[best][0]):
+            per[name] = (per[best][0], None)
+            continue
         else:
-            hi = mid
-    return math.sqrt(lo * hi)
+            lo, hi = _bracket(stable, g_max, rel_tol, below=per[best][0])
+        per[name] = (lo, hi)
+        best = name
+    lo, hi = per[best]
+    return MinMargin(_edge(lo, hi), best, per, count[0])
+
+
+LIMIT_CYCLE_NM = 1.0        # issue 19: error content above OSC_HZ below 1 N.m rms ...
+GROWTH = 1.2                # ... and not growing: the last quarter's at most 1.2 x the third's
+GROWTH_FLOOR_NM = 0.5       # (below half the limit the content is the forced response's and the chatter's)
+FORCING_GROWS = ("rated-chirp",)    # its frequency rises over the run: so does its forced error
+
+
+def stability(setup: SimSetup, controller: str, gains) -> str | None:
+    """Why a run is not stable on the bench's terms (None: it is): it trips a protection (the
+    setup's, on), or its error above OSC_HZ over the second half is LIMIT_CYCLE_NM rms or more,
+    or grows (the last quarter's above GROWTH x the third quarter's and above GROWTH_FLOOR_NM;
+    not judged on a scenario whose forcing grows by design, FORCING_GROWS)."""
+    run = simulate_fast(setup, controller, gains)
+    if run.tripped:
+        return f"tripped: {run.trip_name} at {run.trip_sample * setup.dt:.3g} s"
+    n = run.error.size
+    half = high_passed_rms(run.error[n // 2:], setup.dt, OSC_HZ)
+    if half >= LIMIT_CYCLE_NM:
+        return f"limit cycle: {half:.3g} N.m rms above {OSC_HZ:g} Hz"
+    third = high_passed_rms(run.error[n // 2:3 * n // 4], setup.dt, OSC_HZ)
+    last = high_passed_rms(run.error[3 * n // 4:], setup.dt, OSC_HZ)
+    if setup.scenario.name not in FORCING_GROWS and last > GROWTH * third and last > GROWTH_FLOOR_NM:
+        return f"growing: {third:.3g} -> {last:.3g} N.m rms above {OSC_HZ:g} Hz"
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    """python -m elsd.sim.margin GAIN_FILE... : the K1 gain margin of each file, the minimum over
+    every rated scenario (>= 10 s each), on the nominal plant and on each joint corner at
+    --joint S; with --stable S, whether every joint corner at S is stable on every rated scenario
+    (`stability`, protections on)."""
+    import argparse
+    import sys
+    import time
+
+    from elsd.gains import load_gain_file
+    from elsd.schema import ConfigError
+    from elsd.sim.corners import joint_corners, k1_factor
+    from plant_emulator.params import load_params, load_uncertainty
+
+    ap = argparse.ArgumentParser(prog="python -m elsd.sim.margin", description=main.__doc__)
+    ap.add_argument("gain_files", nargs="+")
+    ap.add_argument("--params", default=None, help="plant parameter file (YAML); a std moves its corners")
+    ap.add_argument("--joint", type=float, action="append", default=[], metavar="S",
+                    help="also the margin on every joint corner at +-S (e.g. 0.2); repeatable")
+    ap.add_argument("--stable", type=float, action="append", default=[], metavar="S",
+                    help="check every joint corner at +-S stable on every rated scenario (e.g. 0.3)")
+    ap.add_argument("--duration", type=float, default=MIN_DURATION_S, help="least run length [s]")
+    args = ap.parse_args(argv)
+    try:
+        params = load_params(args.params)
+        uncertainty = load_uncertainty(args.params)
+        files = {path: load_gain_file(path) for path in args.gain_files}
+        for s in (*args.joint, *args.stable):
+            joint_corners(params, s, uncertainty=uncertainty)
+    except (ConfigError, ValueError) as exc:
+        print(f"python -m elsd.sim.margin: error: {exc}", file=sys.stderr)
+        return 2
+    for path, gf in files.items():
+        base = SimSetup(get_scenario(RATED_SCENARIOS[0]), params, gf.period_s, options=gf.options,
+                        command=gf.command_quantity)
+        t0 = time.perf_counter()
+        m = min_margin(rated_setups(base, min_duration_s=args.duration), gf.controller, gf.gains)
+        print(f"{path}: nominal: K1 margin {m.text()} [{m.tests} tests, {time.perf_counter() - t0:.1f} s]",
+              flush=True)
+        for s in args.joint:
+            t0, worst, tests = time.perf_counter(), None, 0
+            for name, plant in joint_corners(params, s, gf.command_quantity, uncertainty).items():
+                mc = min_margin(rated_setups(base.on(plant), min_duration_s=args.duration), gf.controller, gf.gains)
+                tests += mc.tests
+                print(f"  joint +-{s:g} {name} (K1 x {k1_factor(params, plant, gf.command_quantity):.3g}): "
+                      f"{mc.text()}", flush=True)
+                if worst is None or mc.minimum < worst[0]:
+                    worst = (mc.minimum, name, mc.scenario)
+            print(f"{path}: joint +-{s:g}: minimum K1 margin {worst[0]:.3g} on {worst[1]}, {worst[2]} "
+                  f"[{tests} tests, {time.perf_counter() - t0:.1f} s]", flush=True)
+        for s in args.stable:
+            t0, bad, runs = time.perf_counter(), [], 0
+            for name, plant in joint_corners(params, s, gf.command_quantity, uncertainty).items():
+                for sc, setup in rated_setups(base.on(plant), min_duration_s=args.duration).items():
+                    runs += 1
+                    why = stability(setup, gf.controller, gf.gains)
+                    if why is not None:
+                        bad.append(f"{name} / {sc}: {why}")
+            print(f"{path}: joint +-{s:g}: {runs - len(bad)} of {runs} runs stable"
+                  + "".join(f"\n  {b}" for b in bad) + f" [{time.perf_counter() - t0:.1f} s]", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

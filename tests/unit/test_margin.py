@@ -40,3 +40,61 @@ def test_high_passed_rms_keeps_only_what_is_above_the_cut():
     t = np.arange(4000) * dt
     x = 100.0 * np.sin(2 * math.pi * 1.0 * t) + 3.0 * np.sin(2 * math.pi * 70.0 * t) + 5.0
     assert high_passed_rms(x, dt, OSC_HZ) == pytest.approx(3.0 / math.sqrt(2.0), rel=1e-6)
+
+
+def _shipped_setup(name):
+    from elsd.gains import default_gain_path, load_gain_file
+    gf = load_gain_file(default_gain_path(name))
+    return gf, SimSetup(get_scenario("rated-sine-1hz"), P, gf.period_s, options=gf.options,
+                        command=gf.command_quantity)
+
+
+def test_the_rated_setups_are_every_rated_scenario_run_for_at_least_10_s():
+    from elsd.sim.margin import RATED_SCENARIOS, rated_setups
+    _, base = _shipped_setup("pid_gwo")
+    setups = rated_setups(base)
+    assert set(setups) == {"rated-sine-1hz", "rated-sine-5hz", "rated-sine-10hz", "rated-step", "rated-random",
+                           "rated-chirp"} == set(RATED_SCENARIOS)
+    assert all(s.scenario.duration_s >= 10.0 and s.options == base.options for s in setups.values())
+    assert get_scenario("rated-step").duration_s < 10.0 == setups["rated-step"].scenario.duration_s
+
+
+def test_the_minimum_margin_is_the_least_of_every_scenarios_margin_and_names_it():
+    """issue 19: the shipped GWO-PID keeps K1 x 2 on the 4 s 1 Hz run but not on the rated 5 and
+    10 Hz sines; the minimum over the rated scenarios finds it, with fewer tests than a bisection
+    of each."""
+    from elsd.sim.margin import min_margin, rated_setups
+    gf, base = _shipped_setup("pid_gwo")
+    setups = rated_setups(base)
+    each = {name: gain_margin(s, gf.controller, gf.gains, rel_tol=0.02) for name, s in setups.items()}
+    m = min_margin(setups, gf.controller, gf.gains, rel_tol=0.02)
+    assert m.minimum == pytest.approx(min(each.values()), rel=0.03)
+    assert each[m.scenario] == pytest.approx(min(each.values()), rel=0.03)
+    assert m.minimum < 2.0 <= gain_margin(replace_duration(base, 4.0), gf.controller, gf.gains)
+    assert m.tests < 6 * 8
+    lo, hi = m.per_scenario[m.scenario]
+    assert lo < m.minimum < hi and instability(setups[m.scenario], gf.controller, gf.gains, hi) is not None
+    # a scenario not bisected is stable at the minimum's stable end: its margin is at least that
+    for name, (low, high) in m.per_scenario.items():
+        if high is None:
+            assert low == lo and each[name] >= lo / 1.03
+    assert m.text().startswith(f"{m.minimum:.3g} ({m.scenario}; ")
+
+
+def replace_duration(setup, duration_s):
+    from dataclasses import replace
+    return replace(setup, scenario=setup.scenario.with_(duration_s=duration_s))
+
+
+def test_stability_names_a_trip_and_a_limit_cycle_and_passes_the_nominal_plant():
+    from dataclasses import replace
+
+    from elsd.sim.corners import joint_corners
+    from elsd.sim.margin import rated_setups, stability
+    gf, base = _shipped_setup("stsmc_gwo")
+    assert stability(rated_setups(base)["rated-sine-10hz"], gf.controller, gf.gains) is None
+    strong = joint_corners(P, 0.3)["J_d x0.7 K_s x1.3 K_d x1.3 J_a x0.7"]        # K1 x 2.41
+    why = stability(rated_setups(base.on(strong))["rated-sine-10hz"], gf.controller, gf.gains)
+    assert why is not None and why.startswith("limit cycle")
+    kicked = replace(base.on(replace(P, K_d=4.0 * P.K_d)), scenario=base.scenario.with_(duration_s=10.0))
+    assert stability(kicked, gf.controller, gf.gains).startswith("tripped")
