@@ -14,8 +14,8 @@ nominal plant, which every shipped gain file must pass but whose cost is not the
 The stability-margin constraint (gain margin >= k1_margin on K1 = K_s K_d / (N J_d), for a torque
 drive K_s k_T / (N J_d), elsd/sim/margin.py) is the
 margin scan's own stability test (elsd/sim/margin.py `instability`) at K1 x k1_margin on the
-set's margin scenario, for every gain vector that passes all runs; one that fails it is
-infeasible. "The K1 x 2 run must not trip" is not cheaper and passed 3 of 35 compensated STSMCs
+set's margin scenario (a set with margin_scenarios: on every one of them, 10 s each, issue 19),
+for every gain vector that passes all runs; one that fails it is infeasible. "The K1 x 2 run must not trip" is not cheaper and passed 3 of 35 compensated STSMCs
 the scan finds unstable (docs/model.md, "Robust tuning").
 
 Infeasible is not +inf for the optimizer: in the default box almost no gain vector passes every
@@ -32,7 +32,7 @@ measures by 2 M (a population std of values in [0, M] is at most M / 2).
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -40,9 +40,9 @@ from elsd.control import ControlOptions
 from elsd.experiments import tracking, tripped_text
 from elsd.experiments.output import markdown_table
 from elsd.gains import GainFile, RobustProvenance
-from elsd.sim.corners import corners, describe
+from elsd.sim.corners import corners, describe, joint_corners, k1_factor, monte_carlo
 from elsd.sim.engine import LIM_TORQUE, TRIP_NONE, Batch, SimSetup, simulate_batch, simulate_fast
-from elsd.sim.margin import gain_margin, instability
+from elsd.sim.margin import MIN_DURATION_S, RATED_SCENARIOS, instability, min_margin, rated_setups
 from elsd.scenario import SIG_T_REF, get_scenario
 from plant_emulator.params import ARMATURE_VOLTAGE, PlantParams
 
@@ -65,12 +65,28 @@ def risk(costs: np.ndarray, measure: str) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class MonteCarlo:
+    """A seeded sample of n plants with independent factors within +-spread on J_d, K_s, the
+    drive's gain and J_a (elsd/sim/corners.py monte_carlo)."""
+    n: int
+    seed: int
+    spread: float = 0.3
+    distribution: str = "uniform"
+
+
+@dataclass(frozen=True)
 class ScenarioSet:
-    """scenarios x corners are the runs the risk is taken over; guards, scenarios that must not
-    trip on the nominal plant (their cost is not in the risk); on margin_scenario (run for
-    margin_duration_s) the loop must stay stable with the nominal plant's K1 x k1_margin.
-    duration_s: None runs each scenario for its own duration, a number shortens the risk's and
-    the guards' runs (quick tunes, tests)."""
+    """scenarios x plants are the runs the risk is taken over; the plants are the single corners
+    (`corners`: names in elsd/sim/corners.py corners(), None: all of them), then the joint
+    corners at each spread of `joint` (joint_corners: 16 each), then the Monte Carlo sample
+    (`monte_carlo`). guards: scenarios that must not trip on the nominal plant (their cost is not
+    in the risk). The margin: the loop must stay stable with the nominal plant's K1 x k1_margin
+    on margin_scenario run for margin_duration_s, or, where margin_scenarios is given, on every
+    one of them, each run for at least margin_duration_s. duration_s: None runs each scenario for
+    its own duration, a number shortens the risk's and the guards' runs (quick tunes, tests).
+    screen: order the runs cheapest-to-fail first (the guards, then the plants of the highest K1
+    first, and within each plant the scenarios in the set's order) so that a vector that trips
+    anywhere is dropped after the fewest runs; a feasible vector's cost is the same either way."""
 
     name: str
     description: str
@@ -83,6 +99,10 @@ class ScenarioSet:
     # constraint and the reported margin are the same test
     margin_duration_s: float = 4.0
     duration_s: float | None = None
+    joint: tuple[float, ...] = ()
+    monte_carlo: MonteCarlo | None = None
+    margin_scenarios: tuple[str, ...] | None = None
+    screen: bool = False
 
 
 SCENARIO_SETS = {
@@ -97,6 +117,17 @@ SCENARIO_SETS = {
         "robust-1hz", "the rated 1 Hz sine on the nominal plant and its corners (the torque "
         "drive's tuning set)",
         ("rated-sine-1hz",), None, margin_scenario="rated-sine-1hz", guards=("rated-step", "rated-random")),
+    # issue 19: the plants where the errors add up (J_d, K_s, K_d and J_a moved together) and a
+    # seeded sample inside that box; the K1 margin held on every rated scenario, 10 s each.
+    # Not the README's default: a tune on it takes longer than the 90 s target
+    # (tests/bench/bench_robust_tune.py --set robust-joint).
+    "robust-joint": ScenarioSet(
+        "robust-joint", "rated 1, 5, 10 Hz sines and the rated chirp on the nominal plant, its single "
+        "corners, the 16 joint +-30 % corners and 8 Monte Carlo plants within +-30 % (seed 1); the K1 "
+        "margin on every rated scenario",
+        ("rated-sine-1hz", "rated-sine-5hz", "rated-sine-10hz", "rated-chirp"), None,
+        margin_scenario="rated-sine-10hz", guards=("rated-step", "rated-random"), margin_duration_s=MIN_DURATION_S,
+        joint=(0.3,), monte_carlo=MonteCarlo(8, 1, 0.3), margin_scenarios=RATED_SCENARIOS, screen=True),
 }
 DEFAULT_SET = "robust"
 DEFAULT_RISK = "worst"
@@ -135,19 +166,26 @@ class RobustCost:
             raise ValueError(f"risk measure must be one of {', '.join(RISKS)}, got {measure!r}")
         self.set, self.measure, self.metric, self.controller = scenario_set, measure, metric, controller
         self.params, self.dt, self.options = params, dt, options
-        every = corners(params, command=command, uncertainty=self.uncertainty)
-        names = tuple(every) if scenario_set.corners is None else scenario_set.corners
-        unknown = [n for n in names if n not in every]
-        if unknown:
-            raise ValueError(f"unknown plant corner(s) {', '.join(unknown)} (corners: {', '.join(every)})")
-        plants = {n: every[n] for n in names}
+        plants = set_plants(params, scenario_set, command, self.uncertainty)
         self.cases = [self._case(name, corner, plant)
                       for name in scenario_set.scenarios for corner, plant in plants.items()]
         self.guard_cases = [self._case(name, "nominal", params) for name in scenario_set.guards]
         # the margin test's criteria are fractions of its run: never shortened by duration_s
-        self.margin_setup = SimSetup(get_scenario(scenario_set.margin_scenario).with_(
-            duration_s=scenario_set.margin_duration_s), params, dt, options=options, command=command)
+        base = SimSetup(get_scenario(scenario_set.margin_scenario), params, dt, options=options, command=command)
+        if scenario_set.margin_scenarios is None:
+            self.margin_setups = (replace(base, scenario=base.scenario.with_(duration_s=scenario_set.margin_duration_s)),)
+        else:
+            self.margin_setups = tuple(rated_setups(base, scenario_set.margin_scenarios,
+                                                    scenario_set.margin_duration_s).values())
+        self.margin_setup = self.margin_setups[0]
         self.infeasible_floor = 2.0 * max(self._cost_bound(c) for c in self.cases)
+        if scenario_set.screen:
+            # the plants of the highest K1 first (the ones a too-strong loop trips on), stable
+            # sort: the cost of a vector that passes them all is the same as in the set's order
+            k1 = {c: k1_factor(params, p, command) for c, p in plants.items()}
+            self.run_order = sorted(range(len(self.cases)), key=lambda i: -k1[self.cases[i].corner])
+        else:
+            self.run_order = list(range(len(self.cases)))
 
     def _case(self, scenario: str, corner: str, plant: PlantParams) -> Case:
         sc = get_scenario(scenario)
@@ -169,12 +207,13 @@ class RobustCost:
                          for c in self.cases])
 
     def margin_kept(self, pack) -> np.ndarray:
-        """True where the loop is stable with K1 x k1_margin (the margin scan's test)."""
+        """True where the loop is stable with K1 x k1_margin (the margin scan's test) on every
+        margin scenario (a vector's tests stop at its first failure)."""
         pack = np.atleast_2d(pack)
         if self.executor is None or len(pack) == 0:
-            return _margin_test((self.margin_setup, self.controller, pack, self.set.k1_margin), True)
+            return _margin_test((self.margin_setups, self.controller, pack, self.set.k1_margin), True)
         chunks = np.array_split(np.arange(len(pack)), min(len(pack), self.executor.workers))
-        items = [(self.margin_setup, self.controller, pack[c], self.set.k1_margin, c) for c in chunks]
+        items = [(self.margin_setups, self.controller, pack[c], self.set.k1_margin, c) for c in chunks]
         kept = np.zeros(len(pack), dtype=bool)
         for item, result in self.executor.map(_margin_test, items):
             kept[item[-1]] = result
@@ -192,12 +231,15 @@ class RobustCost:
 
     def __call__(self, pack) -> np.ndarray:
         pack = np.atleast_2d(pack)
-        cases = (*self.guard_cases, *self.cases)        # the short guards first: they prune most
+        g = len(self.guard_cases)
+        order = [*range(g), *(g + i for i in self.run_order)]   # the short guards first: they prune most
+        cases = (*self.guard_cases, *self.cases)
         alive = np.ones(len(pack), dtype=bool)          # no trip so far
         lost = np.ones((len(cases) + 1, len(pack)))     # a run not made (after a trip) is lost
         costs = np.zeros((len(self.cases), len(pack)))
         made = self._all_cases(cases, pack)
-        for i, case in enumerate(cases):
+        for i in order:
+            case = cases[i]
             idx = np.flatnonzero(alive)
             if idx.size == 0:
                 break
@@ -205,8 +247,8 @@ class RobustCost:
                  else Batch(*(a[idx] for a in made[i])))
             ok = b.trips == TRIP_NONE
             lost[i, idx] = np.where(ok, 0.0, 1.0 - b.samples / case.sig.shape[1])
-            if i >= len(self.guard_cases):
-                costs[i - len(self.guard_cases), idx] = np.where(ok, b.costs, 0.0)
+            if i >= g:
+                costs[i - g, idx] = np.where(ok, b.costs, 0.0)
             alive[idx[~ok]] = False
         feasible = alive.copy()
         feasible[alive] = self.margin_kept(pack[alive])
@@ -217,8 +259,16 @@ class RobustCost:
         return cost < self.infeasible_floor
 
     def corner_text(self) -> str:
-        """Where the corners are and why (elsd/sim/corners.py describe)."""
-        return describe(self.params, self.command, self.uncertainty)
+        """Where the corners are and why (elsd/sim/corners.py describe), and the set's joint
+        corners and Monte Carlo sample if it has them."""
+        text = describe(self.params, self.command, self.uncertainty)
+        for s in self.set.joint:
+            text += f"; the 16 joint corners of J_d, K_s, the drive's gain and J_a at +-{s * 100:g} %"
+        mc = self.set.monte_carlo
+        if mc is not None:
+            text += (f"; {mc.n} Monte Carlo plants ({mc.distribution} within +-{mc.spread * 100:g} %, "
+                     f"seed {mc.seed})")
+        return text
 
     def provenance(self) -> RobustProvenance:
         return RobustProvenance(set=self.set.name, risk=self.measure, scenarios=self.set.scenarios,
@@ -241,10 +291,31 @@ def _case_batch(item, parallel: bool) -> Batch:
 
 
 def _margin_test(item, parallel: bool) -> np.ndarray:
-    """The margin test of each gain vector of item's pack."""
-    setup, controller, pack, k1_margin, *_ = item
+    """The margin test of each gain vector of item's pack on each of its setups (one setup: a
+    SimSetup; several: a tuple), stopping at a vector's first failure."""
+    setups, controller, pack, k1_margin, *_ = item
+    setups = (setups,) if isinstance(setups, SimSetup) else setups
     _single_threaded(parallel)
-    return np.array([instability(setup, controller, gains, k1_margin) is None for gains in pack], dtype=bool)
+    return np.array([all(instability(s, controller, gains, k1_margin) is None for s in setups)
+                     for gains in pack], dtype=bool)
+
+
+def set_plants(params: PlantParams, scenario_set: ScenarioSet, command: str = ARMATURE_VOLTAGE,
+               uncertainty: Mapping[str, float] | None = None) -> dict[str, PlantParams]:
+    """{name: plant} of a set: its single corners, its joint corners, its Monte Carlo sample
+    (ScenarioSet), the corners at `uncertainty`; ValueError naming an unknown corner."""
+    every = corners(params, command=command, uncertainty=uncertainty)
+    names = tuple(every) if scenario_set.corners is None else scenario_set.corners
+    unknown = [n for n in names if n not in every]
+    if unknown:
+        raise ValueError(f"unknown plant corner(s) {', '.join(unknown)} (corners: {', '.join(every)})")
+    plants = {n: every[n] for n in names}
+    for s in scenario_set.joint:
+        plants.update(joint_corners(params, s, command, uncertainty))
+    mc = scenario_set.monte_carlo
+    if mc is not None:
+        plants.update(monte_carlo(params, mc.n, mc.seed, mc.spread, mc.distribution, command, uncertainty))
+    return plants
 
 
 def evaluate(params: PlantParams, gf: GainFile, scenario_set: str = DEFAULT_SET,
@@ -255,6 +326,9 @@ def evaluate(params: PlantParams, gf: GainFile, scenario_set: str = DEFAULT_SET,
     the corners at `uncertainty` (RobustCost)."""
     cost = RobustCost(params, gf.controller, scenario_set, options=gf.options, dt=gf.period_s,
                       command=gf.command_quantity, uncertainty=uncertainty)
+    # the margin reported is the minimum over every rated scenario, 10 s each (issue 19: the
+    # 4 s 1 Hz run's 2.02 hid a PID unstable at K1 x 1.95 on the 10 Hz sine)
+    margin = min_margin(rated_setups(cost.margin_setup), gf.controller, gf.gains)
     runs: dict = {}
     for c in (*cost.cases, *cost.guard_cases):
         run = simulate_fast(c.setup, gf.controller, gf.gains, sig=c.sig)
@@ -264,7 +338,8 @@ def evaluate(params: PlantParams, gf: GainFile, scenario_set: str = DEFAULT_SET,
     return {"runs": {s: runs[s] for s in cost.set.scenarios},
             "guards": {s: runs[s]["nominal"] for s in cost.set.guards},
             "risk": {m: float(risk(iaes, m)[0]) if ok else None for m in RISKS},
-            "gain_margin_k1": gain_margin(cost.margin_setup, gf.controller, gf.gains),
+            "gain_margin_k1": margin.minimum, "gain_margin_scenario": margin.scenario,
+            "gain_margin_text": margin.text(),
             "corners": cost.corner_text()}
 
 
@@ -287,7 +362,8 @@ def report(params: PlantParams, files: dict[str, GainFile], scenario_set: str = 
         gains = ", ".join(f"{k} = {v:.4g}" for k, v in gf.gains.items())
         text.append(f"## {label}: {gf.controller} ({switches}; {gains})\n\n"
                     f"IAE [N.m.s] / max |e| [N.m] per run; risk over the set's runs: {risks}; "
-                    f"gain margin on K1: {r['gain_margin_k1']:.3g}\n\n"
+                    f"gain margin on K1 (the minimum over the rated scenarios, >= {MIN_DURATION_S:g} s each): "
+                    f"{r['gain_margin_text']}\n\n"
                     f"Corners: {r['corners']}\n\n"
                     + markdown_table(["scenario", *corner_names], rows))
     return "\n".join(text)

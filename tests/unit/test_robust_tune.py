@@ -130,7 +130,7 @@ def test_a_robust_tune_compares_with_the_shipped_file_through_its_own_set(tmp_pa
 
 
 @pytest.mark.parametrize("argv,message", [
-    (["--set", "robustest"], "--set robustest: unknown scenario set (sets: robust, robust-1hz)"),
+    (["--set", "robustest"], "--set robustest: unknown scenario set (sets: robust, robust-1hz, robust-joint)"),
     (["--set", "robust", "--risk", "cvar"], "--risk cvar: unknown risk measure (one of worst, mean+2std)"),
     (["--risk", "worst"], "--risk applies to a robust tune only"),
     (["--set", "robust", "--scenario", "rated-sine-5hz"], "drop --scenario"),
@@ -163,7 +163,7 @@ def test_the_report_prints_every_run_of_the_set_and_the_margin(capsys):
     out = capsys.readouterr().out
     for scenario in (*robust.SCENARIO_SETS["robust"].scenarios, "rated-step (guard)"):
         assert f"| {scenario} |" in out
-    assert "| scenario | nominal | J_d x0.7 |" in out and "gain margin on K1: " in out
+    assert "| scenario | nominal | J_d x0.7 |" in out and "gain margin on K1 (the minimum over the rated scenarios" in out
     assert "tripped: overspeed" in out or "tripped: overtorque" in out     # today's ZN-PID at 10 Hz
 
 
@@ -173,3 +173,62 @@ def test_the_report_refuses_a_bad_gain_file_with_one_line(tmp_path, capsys):
     assert robust.main([str(bad)]) == 2
     err = capsys.readouterr().err
     assert str(bad) in err and err.count("\n") == 1
+
+
+def _shipped(name):
+    gf = load_gain_file(default_gain_path(name))
+    return gf, [gf.gains[n] for n in ("Kp", "Ki", "Kd")] if gf.controller == "pid" else \
+        [gf.gains[n] for n in ("q", "Y1", "Y2")]
+
+
+def test_the_reported_margin_is_the_minimum_over_every_rated_scenario():
+    """issue 19: the shipped GWO-PID's reported margin was 2.02, its 4 s 1 Hz run's; it goes
+    unstable at K1 x 1.95 on the rated 10 Hz sine (10 s): the report now says so and names it."""
+    gf, _ = _shipped("pid_gwo")
+    r = robust.evaluate(P, gf)
+    assert r["gain_margin_k1"] < 2.0
+    assert r["gain_margin_scenario"] in ("rated-sine-5hz", "rated-sine-10hz", "rated-chirp")
+    assert r["gain_margin_text"].startswith(f"{r['gain_margin_k1']:.3g} ({r['gain_margin_scenario']}")
+
+
+def test_a_set_with_margin_scenarios_holds_the_margin_on_every_one_of_them():
+    # the shipped GWO-PID keeps K1 x 2 on the 4 s 1 Hz run (the robust set's margin test) but
+    # not on the rated 10 Hz sine run for 10 s
+    gf, pid = _shipped("pid_gwo")
+    one = replace(TINY, corners=("nominal",))
+    every = replace(one, margin_scenarios=("rated-sine-1hz", "rated-sine-10hz"), margin_duration_s=10.0)
+    old = RobustCost(P, "pid", one, options=gf.options)
+    new = RobustCost(P, "pid", every, options=gf.options)
+    assert len(old.margin_setups) == 1 and old.margin_setups[0].scenario.duration_s == 4.0
+    assert [s.scenario.name for s in new.margin_setups] == ["rated-sine-1hz", "rated-sine-10hz"]
+    assert all(s.scenario.duration_s == 10.0 for s in new.margin_setups)
+    assert old.margin_kept([pid])[0] and old.feasible(old([pid])[0])
+    assert not new.margin_kept([pid])[0] and not new.feasible(new([pid])[0])
+    assert new.margin_kept([pid], )[0] == all(instability(s, "pid", pid, 2.0) is None for s in new.margin_setups)
+
+
+def test_the_joint_set_runs_single_joint_and_monte_carlo_plants_and_the_margin_on_every_rated_scenario():
+    from elsd.sim.corners import joint_corners, monte_carlo
+    from elsd.sim.margin import RATED_SCENARIOS
+    cost = RobustCost(P, "stsmc", "robust-joint")
+    plants = list(dict.fromkeys(c.corner for c in cost.cases))
+    assert plants == [*corners(P), *joint_corners(P, 0.3), *monte_carlo(P, 8, 1, 0.3)]
+    assert len(cost.cases) == 4 * 32 and cost.provenance().corners == tuple(plants)
+    assert tuple(s.scenario.name for s in cost.margin_setups) == RATED_SCENARIOS
+    assert all(s.scenario.duration_s >= 10.0 and s.params == P for s in cost.margin_setups)
+    assert "16 joint corners" in cost.corner_text() and "8 Monte Carlo plants" in cost.corner_text()
+
+
+def test_screening_runs_the_strongest_plants_first_and_keeps_a_feasible_vectors_cost():
+    from elsd.sim.corners import k1_factor
+    gf, stsmc = _shipped("stsmc_gwo")
+    small = replace(TINY, corners=("nominal", "K_d x1.3", "J_d x0.7", "K_s x0.7"), k1_margin=1.0)
+    plain = RobustCost(P, "stsmc", small, options=gf.options)
+    screened = RobustCost(P, "stsmc", replace(small, screen=True), options=gf.options)
+    k1 = [k1_factor(P, screened.cases[i].setup.params) for i in screened.run_order]
+    assert k1 == sorted(k1, reverse=True) and k1[0] == pytest.approx(1 / 0.7)
+    assert plain.run_order == list(range(len(plain.cases)))
+    pack = np.array([stsmc, [1000.0, 15.0, 30.0]])
+    a, b = plain(pack), screened(pack)
+    assert plain.feasible(a[0]) and a[0] == pytest.approx(b[0], rel=1e-12)
+    assert not plain.feasible(a[1]) and not screened.feasible(b[1])
