@@ -186,22 +186,48 @@ GROWTH_FLOOR_NM = 0.5       # (below half the limit the content is the forced re
 FORCING_GROWS = ("rated-chirp",)    # its frequency rises over the run: so does its forced error
 
 
+def periodic_part_removed(x: np.ndarray, dt: float, f_hz: float | None) -> np.ndarray:
+    """x less its part that repeats with period 1 / f_hz (the mean over its whole periods, tiled):
+    the forced response of a loop driven by a sine of f_hz and its harmonics, whatever their
+    shape. x itself when f_hz is None or its period is not a whole number of samples or x holds
+    fewer than two periods."""
+    if f_hz is None or f_hz <= 0.0:
+        return x
+    n0 = 1.0 / (f_hz * dt)
+    m = x.size // int(round(n0)) if abs(n0 - round(n0)) < 1e-9 else 0
+    if m < 2:
+        return x
+    n0 = int(round(n0))
+    whole = x[x.size - m * n0:]
+    return whole - np.tile(whole.reshape(m, n0).mean(axis=0), m)
+
+
 def stability(setup: SimSetup, controller: str, gains) -> str | None:
-    """Why a run is not stable on the bench's terms (None: it is): it trips a protection (the
-    setup's, on), or its error above OSC_HZ over the second half is LIMIT_CYCLE_NM rms or more,
-    or grows (the last quarter's above GROWTH x the third quarter's and above GROWTH_FLOOR_NM;
-    not judged on a scenario whose forcing grows by design, FORCING_GROWS)."""
+    """Why a run is not stable on the bench's terms (None: it is), issue 19's rule: it trips a
+    protection (the setup's, on); its error above OSC_HZ over the second half is LIMIT_CYCLE_NM
+    rms or more; or that content grows (the last quarter's above GROWTH x the third quarter's and
+    above GROWTH_FLOOR_NM; not judged on a scenario whose forcing grows by design,
+    FORCING_GROWS). On a sine scenario the content that repeats with the sine's period (the
+    forced response's harmonics: a 10 Hz sine's third is at 30 Hz) is set apart: the reason
+    starts "limit cycle" / "growing" for what remains, "harmonics" when only the forced
+    harmonics reach LIMIT_CYCLE_NM (a fail of the rule as written, not a limit cycle)."""
     run = simulate_fast(setup, controller, gains)
     if run.tripped:
         return f"tripped: {run.trip_name} at {run.trip_sample * setup.dt:.3g} s"
     n = run.error.size
-    half = high_passed_rms(run.error[n // 2:], setup.dt, OSC_HZ)
-    if half >= LIMIT_CYCLE_NM:
-        return f"limit cycle: {half:.3g} N.m rms above {OSC_HZ:g} Hz"
-    third = high_passed_rms(run.error[n // 2:3 * n // 4], setup.dt, OSC_HZ)
-    last = high_passed_rms(run.error[3 * n // 4:], setup.dt, OSC_HZ)
+    f0 = getattr(setup.scenario.actuator, "frequency_hz", None)
+    half = run.error[n // 2:]
+    total = high_passed_rms(half, setup.dt, OSC_HZ)
+    free = high_passed_rms(periodic_part_removed(half, setup.dt, f0), setup.dt, OSC_HZ)
+    if free >= LIMIT_CYCLE_NM:
+        return f"limit cycle: {free:.3g} N.m rms above {OSC_HZ:g} Hz ({total:.3g} with the forced harmonics)"
+    third = high_passed_rms(periodic_part_removed(run.error[n // 2:3 * n // 4], setup.dt, f0), setup.dt, OSC_HZ)
+    last = high_passed_rms(periodic_part_removed(run.error[3 * n // 4:], setup.dt, f0), setup.dt, OSC_HZ)
     if setup.scenario.name not in FORCING_GROWS and last > GROWTH * third and last > GROWTH_FLOOR_NM:
         return f"growing: {third:.3g} -> {last:.3g} N.m rms above {OSC_HZ:g} Hz"
+    if total >= LIMIT_CYCLE_NM:
+        return (f"harmonics: {total:.3g} N.m rms above {OSC_HZ:g} Hz, of the {f0:g} Hz forcing "
+                f"({free:.3g} N.m without them)")
     return None
 
 
@@ -263,7 +289,9 @@ def main(argv: list[str] | None = None) -> int:
                     why = stability(setup, gf.controller, gf.gains)
                     if why is not None:
                         bad.append(f"{name} / {sc}: {why}")
-            print(f"{path}: joint +-{s:g}: {runs - len(bad)} of {runs} runs stable"
+            forced = sum(": harmonics:" in b for b in bad)
+            print(f"{path}: joint +-{s:g}: {runs - len(bad)} of {runs} runs stable by the rule as written, "
+                  f"{runs - len(bad) + forced} with the sines' forced harmonics set apart"
                   + "".join(f"\n  {b}" for b in bad) + f" [{time.perf_counter() - t0:.1f} s]", flush=True)
     return 0
 

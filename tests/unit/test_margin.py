@@ -96,5 +96,22 @@ def test_stability_names_a_trip_and_a_limit_cycle_and_passes_the_nominal_plant()
     strong = joint_corners(P, 0.3)["J_d x0.7 K_s x1.3 K_d x1.3 J_a x0.7"]        # K1 x 2.41
     why = stability(rated_setups(base.on(strong))["rated-sine-10hz"], gf.controller, gf.gains)
     assert why is not None and why.startswith("limit cycle")
+    assert "(13" in why or "(14" in why                    # the 84 Hz cycle, not the 10 Hz sine's harmonics
+    # a weak corner: over 1 N.m above 30 Hz, all of it the forced response's third harmonic (30 Hz)
+    weak = joint_corners(P, 0.3)["J_d x0.7 K_s x0.7 K_d x0.7 J_a x1.3"]
+    why = stability(rated_setups(base.on(weak))["rated-sine-10hz"], gf.controller, gf.gains)
+    assert why.startswith("harmonics: ") and float(why.split("(")[1].split(" N.m")[0]) < 1e-3
     kicked = replace(base.on(replace(P, K_d=4.0 * P.K_d)), scenario=base.scenario.with_(duration_s=10.0))
     assert stability(kicked, gf.controller, gf.gains).startswith("tripped")
+
+
+def test_the_periodic_part_removed_leaves_what_does_not_repeat_with_the_forcing():
+    from elsd.sim.margin import periodic_part_removed
+    dt = 1e-3
+    t = np.arange(5000) * dt
+    forced = 3.0 * np.sin(2 * math.pi * 30.0 * t) + np.clip(3.0 * np.sin(2 * math.pi * 10.0 * t), -1.0, 1.0)
+    cycle = 2.0 * np.sin(2 * math.pi * 84.4 * t)
+    rest = periodic_part_removed(forced + cycle, dt, 10.0)
+    assert high_passed_rms(periodic_part_removed(forced, dt, 10.0), dt, OSC_HZ) < 1e-9
+    assert high_passed_rms(rest, dt, OSC_HZ) == pytest.approx(2.0 / math.sqrt(2.0), rel=0.05)
+    assert periodic_part_removed(forced, dt, None) is forced
