@@ -229,18 +229,26 @@ class RobustCost:
             out[item[-1]] = batch
         return out
 
-    def __call__(self, pack) -> np.ndarray:
+    def __call__(self, pack, above: float = np.inf) -> np.ndarray:
+        """The cost of each gain vector. above: a cost that cannot lead (the pack's third-best
+        so far, `LeaderScreen`): a vector shown to cost more than it (under `worst`, one run's
+        cost above it) is not run further and gets that lower bound; a vector whose risk is at
+        or above it skips the margin test and gets its risk. Either way it cannot be one of
+        GWO's leaders, whose costs are exact: the tune's result is the same as with above = inf."""
         pack = np.atleast_2d(pack)
         g = len(self.guard_cases)
         order = [*range(g), *(g + i for i in self.run_order)]   # the short guards first: they prune most
         cases = (*self.guard_cases, *self.cases)
         alive = np.ones(len(pack), dtype=bool)          # no trip so far
+        pruned = np.zeros(len(pack), dtype=bool)        # shown to cost more than `above`
+        worst = np.zeros(len(pack))                     # the largest run cost so far
         lost = np.ones((len(cases) + 1, len(pack)))     # a run not made (after a trip) is lost
         costs = np.zeros((len(self.cases), len(pack)))
         made = self._all_cases(cases, pack)
+        screen = self.measure == "worst" and above < np.inf
         for i in order:
             case = cases[i]
-            idx = np.flatnonzero(alive)
+            idx = np.flatnonzero(alive & ~pruned)
             if idx.size == 0:
                 break
             b = (simulate_batch(case.setup, self.controller, pack[idx], self.metric, case.sig) if made is None
@@ -249,11 +257,17 @@ class RobustCost:
             lost[i, idx] = np.where(ok, 0.0, 1.0 - b.samples / case.sig.shape[1])
             if i >= g:
                 costs[i - g, idx] = np.where(ok, b.costs, 0.0)
+                worst[idx] = np.maximum(worst[idx], costs[i - g, idx])
             alive[idx[~ok]] = False
-        feasible = alive.copy()
-        feasible[alive] = self.margin_kept(pack[alive])
+            if screen:
+                pruned |= alive & (worst > above)
+        r = risk(costs, self.measure)
+        tested = alive & ~pruned & (r < above)
+        feasible = alive & ~pruned
+        feasible[tested] = self.margin_kept(pack[tested])
         lost[-1, feasible] = 0.0
-        return np.where(feasible, risk(costs, self.measure), self.infeasible_floor * (1.0 + lost.mean(axis=0)))
+        out = np.where(feasible, r, self.infeasible_floor * (1.0 + lost.mean(axis=0)))
+        return np.where(pruned, worst, out)
 
     def feasible(self, cost: float) -> bool:
         return cost < self.infeasible_floor
@@ -275,6 +289,24 @@ class RobustCost:
                                 corners=tuple(dict.fromkeys(c.corner for c in self.cases)),
                                 k1_margin=self.set.k1_margin,
                                 executor="local" if self.executor is None else self.executor.name)
+
+
+class LeaderScreen:
+    """The cost GWO minimizes, screened: GWO keeps as leaders the three best costs it has seen
+    (elsd/tune/gwo.py), and only they steer the pack, so a vector that is shown to cost more
+    than the third best so far needs no exact cost. Each call passes that third best to the
+    RobustCost as `above`; the leaders, the history and the result are the same as without the
+    screen, in fewer runs (the runs after a vector's cost passes it, and the margin tests of
+    vectors that could not lead, are not made)."""
+
+    def __init__(self, cost: RobustCost, leaders: int = 3):
+        self.cost, self.leaders = cost, leaders
+        self.best = np.full(leaders, np.inf)
+
+    def __call__(self, pack) -> np.ndarray:
+        out = self.cost(pack, above=float(self.best[-1]))
+        self.best = np.sort(np.concatenate((self.best, np.where(np.isnan(out), np.inf, out))))[:self.leaders]
+        return out
 
 
 def _single_threaded(parallel: bool) -> None:

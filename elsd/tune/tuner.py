@@ -17,7 +17,7 @@ from elsd.gains import (DEFAULT_GAIN_FILES, GainFile, default_gain_path, load_ga
 from elsd.sim.engine import SimSetup, simulate_batch, simulate_fast
 from elsd.scenario import get_scenario
 from elsd.tune import gwo
-from elsd.tune.robust import DEFAULT_RISK, DEFAULT_SET, RobustCost
+from elsd.tune.robust import DEFAULT_RISK, DEFAULT_SET, LeaderScreen, RobustCost
 from elsd.tune.zn import UltimateCycle, ultimate_cycle, zn_pid_gains
 from elsd.schema import ConfigError
 from plant_emulator.params import ARMATURE_VOLTAGE, PlantParams
@@ -119,7 +119,9 @@ def tune_robust(params: PlantParams, controller: str, scenario_set=DEFAULT_SET, 
     their uncertainty, and the file's notes say where (elsd/sim/corners.py)."""
     cost = RobustCost(params, controller, scenario_set, measure, metric, dt, options, executor, command,
                       uncertainty)
-    gains, result, notes = _gwo_log(cost, controller, agents, iterations, seed, bounds, progress, command)
+    # screened: the runs and margin tests of vectors that cannot lead are not made (same result)
+    gains, result, notes = _gwo_log(LeaderScreen(cost), controller, agents, iterations, seed, bounds, progress,
+                                    command)
     if not cost.feasible(result.cost):
         raise ValueError(f"robust tune of {controller} on set {cost.set.name}: no gain vector tried "
                          f"keeps every run untripped and the K1 margin {cost.set.k1_margin:g}")

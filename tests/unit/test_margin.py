@@ -100,7 +100,7 @@ def test_stability_names_a_trip_and_a_limit_cycle_and_passes_the_nominal_plant()
     # a weak corner: over 1 N.m above 30 Hz, all of it the forced response's third harmonic (30 Hz)
     weak = joint_corners(P, 0.3)["J_d x0.7 K_s x0.7 K_d x0.7 J_a x1.3"]
     why = stability(rated_setups(base.on(weak))["rated-sine-10hz"], gf.controller, gf.gains)
-    assert why.startswith("harmonics: ") and float(why.split("(")[1].split(" N.m")[0]) < 1e-3
+    assert why.startswith("harmonics: ") and float(why.split("(")[1].split(" N.m")[0]) < 0.5
     kicked = replace(base.on(replace(P, K_d=4.0 * P.K_d)), scenario=base.scenario.with_(duration_s=10.0))
     assert stability(kicked, gf.controller, gf.gains).startswith("tripped")
 

@@ -232,3 +232,32 @@ def test_screening_runs_the_strongest_plants_first_and_keeps_a_feasible_vectors_
     a, b = plain(pack), screened(pack)
     assert plain.feasible(a[0]) and a[0] == pytest.approx(b[0], rel=1e-12)
     assert not plain.feasible(a[1]) and not screened.feasible(b[1])
+
+
+def test_the_leader_screen_gives_exact_costs_below_its_bound_and_a_bound_above_it():
+    gf, stsmc = _shipped("stsmc_gwo")
+    small = replace(TINY, k1_margin=1.0)
+    cost = RobustCost(P, "stsmc", small, options=gf.options)
+    pack = np.array([stsmc, [300.0, 0.004, 0.017], [30.0, 0.001, 0.3], [1000.0, 15.0, 30.0]])
+    exact = cost(pack)
+    above = float(np.sort(exact)[1])            # between the best and the rest
+    screened = cost(pack, above=above)
+    for e, s in zip(exact, screened):
+        if e < above:
+            assert s == e                       # a vector that may lead: its exact cost
+        else:
+            assert above <= s <= e              # one that cannot: a bound, still not below `above`
+    assert screened[2] < exact[2]               # its first run already cost more: not run further
+    assert np.array_equal(cost(pack, above=np.inf), exact)
+
+
+@pytest.mark.parametrize("measure", RISK_MEASURES)
+def test_a_screened_tune_is_the_same_tune(measure, monkeypatch):
+    import elsd.tune.tuner as tuner
+    kwargs = dict(agents=6, iterations=4, seed=5, bounds={"q": (1e-4, 1000.0)})
+    small = replace(TINY, k1_margin=1.0)
+    screened = tune_robust(P, "stsmc", small, measure, **kwargs)
+    monkeypatch.setattr(tuner, "LeaderScreen", lambda cost: cost)
+    plain = tune_robust(P, "stsmc", small, measure, **kwargs)
+    assert np.array_equal(screened.history, plain.history) and screened.gain_file.gains == plain.gain_file.gains
+    assert np.isfinite(screened.history[-1]) and screened.feasible[-1]
