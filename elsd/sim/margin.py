@@ -184,6 +184,9 @@ LIMIT_CYCLE_NM = 1.0        # issue 19: error content above OSC_HZ below 1 N.m r
 GROWTH = 1.2                # ... and not growing: the last quarter's at most 1.2 x the third's
 GROWTH_FLOOR_NM = 0.5       # (below half the limit the content is the forced response's and the chatter's)
 FORCING_GROWS = ("rated-chirp",)    # its frequency rises over the run: so does its forced error
+# a sine's forced harmonics set apart only below this (a 10 Hz sine's 3rd-5th): a periodic content
+# above it is a limit cycle locked to the forcing (measured: 85 Hz = 17 x 5 Hz on the rated 5 Hz sine)
+FORCED_HARMONICS_HZ = 60.0
 
 
 def periodic_part_removed(x: np.ndarray, dt: float, f_hz: float | None) -> np.ndarray:
@@ -202,13 +205,23 @@ def periodic_part_removed(x: np.ndarray, dt: float, f_hz: float | None) -> np.nd
     return whole - np.tile(whole.reshape(m, n0).mean(axis=0), m)
 
 
+def _free_rms(x: np.ndarray, dt: float, f0: float | None) -> float:
+    """RMS above OSC_HZ of x less a sine's forced harmonics below FORCED_HARMONICS_HZ."""
+    rest = periodic_part_removed(x, dt, f0)
+    if rest is x:
+        return high_passed_rms(x, dt, OSC_HZ)
+    periodic = x[x.size - rest.size:] - rest
+    return math.hypot(high_passed_rms(rest, dt, OSC_HZ), high_passed_rms(periodic, dt, FORCED_HARMONICS_HZ))
+
+
 def stability(setup: SimSetup, controller: str, gains) -> str | None:
     """Why a run is not stable on the bench's terms (None: it is), issue 19's rule: it trips a
     protection (the setup's, on); its error above OSC_HZ over the second half is LIMIT_CYCLE_NM
     rms or more; or that content grows (the last quarter's above GROWTH x the third quarter's and
     above GROWTH_FLOOR_NM; not judged on a scenario whose forcing grows by design,
-    FORCING_GROWS). On a sine scenario the content that repeats with the sine's period (the
-    forced response's harmonics: a 10 Hz sine's third is at 30 Hz) is set apart: the reason
+    FORCING_GROWS). On a sine scenario the content that repeats with the sine's period below
+    FORCED_HARMONICS_HZ (the forced response's harmonics: a 10 Hz sine's third is at 30 Hz) is
+    set apart: the reason
     starts "limit cycle" / "growing" for what remains, "harmonics" when only the forced
     harmonics reach LIMIT_CYCLE_NM (a fail of the rule as written, not a limit cycle)."""
     run = simulate_fast(setup, controller, gains)
@@ -218,11 +231,11 @@ def stability(setup: SimSetup, controller: str, gains) -> str | None:
     f0 = getattr(setup.scenario.actuator, "frequency_hz", None)
     half = run.error[n // 2:]
     total = high_passed_rms(half, setup.dt, OSC_HZ)
-    free = high_passed_rms(periodic_part_removed(half, setup.dt, f0), setup.dt, OSC_HZ)
+    free = _free_rms(half, setup.dt, f0)
     if free >= LIMIT_CYCLE_NM:
         return f"limit cycle: {free:.3g} N.m rms above {OSC_HZ:g} Hz ({total:.3g} with the forced harmonics)"
-    third = high_passed_rms(periodic_part_removed(run.error[n // 2:3 * n // 4], setup.dt, f0), setup.dt, OSC_HZ)
-    last = high_passed_rms(periodic_part_removed(run.error[3 * n // 4:], setup.dt, f0), setup.dt, OSC_HZ)
+    third = _free_rms(run.error[n // 2:3 * n // 4], setup.dt, f0)
+    last = _free_rms(run.error[3 * n // 4:], setup.dt, f0)
     if setup.scenario.name not in FORCING_GROWS and last > GROWTH * third and last > GROWTH_FLOOR_NM:
         return f"growing: {third:.3g} -> {last:.3g} N.m rms above {OSC_HZ:g} Hz"
     if total >= LIMIT_CYCLE_NM:
