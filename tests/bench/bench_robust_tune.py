@@ -1,14 +1,26 @@
 """Benchmark: the default robust tune as the shipped gain files were made (20 agents x 20
 iterations over the robust set: 4 scenarios x 8 plants, 2 guards, the K1-margin test), wall
-time of the whole command including start-up.
+time of the whole command including start-up, and the machine's load average before and after
+(a figure measured on a loaded machine is not the idle one: say which).
 
-    python tests/bench/bench_robust_tune.py [--controller stsmc|pid] [--repeats 1]
+    python tests/bench/bench_robust_tune.py [--controller stsmc|pid] [--repeats 1] [--set robust-joint]
     python tests/bench/bench_robust_tune.py --survey [--agents 60]
+
+--set robust-joint times the same command on issue 19's joint set (4 scenarios x 32 plants: the
+single corners, the 16 joint +-30 % corners, 8 Monte Carlo plants; the margin on every rated
+scenario). Both tunes run with the leader screen (elsd/tune/robust.py LeaderScreen): the runs and
+margin tests of vectors that cannot lead are not made, with the same result.
 
 --survey measures the two choices behind the robust cost (docs/model.md, "Robust tuning"): how
 many log-uniform random gain vectors of the default box are feasible (why infeasible vectors
 are ranked, not +inf), and whether "the K1 x 2 run does not trip" would do as the margin test
 (against the margin scan's own test at K1 x 2), with the time each takes.
+
+Measured 2026-12-24 (issue 19, 2 cores): the README's main job (stsmc, --set robust, seed 1)
+77.8 s wall with the leader screen at load average 0.6 before / 1.9 after (the tune's own two
+threads), 56,420 s simulated in the runs and 50 margin tests; without the screen 120.6 s at load
+1.8 / 2.7, 81,920 s and 174 tests; the same gain file. --set robust-joint (seed 1): no feasible
+vector in 20 x 20 (exit 2), 24 min 35 s wall, 520 s CPU at load 5.8-9.2: not within 90 s.
 
 One repeat takes minutes on the shared 2-core machine; the runs after a vector's first trip are
 skipped, so the time depends on how much of the pack is feasible.
@@ -75,27 +87,34 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--survey", action="store_true")
     ap.add_argument("--agents", type=int, default=60)
+    ap.add_argument("--set", dest="scenario_set", default="robust", help="the tune's set (default: the README's)")
     args = ap.parse_args()
     if args.survey:
         survey(args.agents)
         return
 
-    from elsd.tune.robust import DEFAULT_SET, RobustCost
+    from elsd.tune.robust import RobustCost
     from plant_emulator.params import load_params
 
     argv = ["tune", *SHIPPED[args.controller]]
-    cost = RobustCost(load_params(), args.controller, DEFAULT_SET)
+    argv[argv.index("--set") + 1] = args.scenario_set
+    cost = RobustCost(load_params(), args.controller, args.scenario_set)
     simulated = sum(c.sig.shape[1] * c.setup.dt for c in (*cost.cases, *cost.guard_cases))
     walls = []
+    load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.repeats):
             t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "elsd.cli", *argv, "--seed", str(1 + i), "--quiet",
-                            "--out", os.path.join(tmp, "g.yaml")], check=True, stdout=subprocess.DEVNULL)
+            done = subprocess.run([sys.executable, "-m", "elsd.cli", *argv, "--seed", str(1 + i), "--quiet",
+                                   "--out", os.path.join(tmp, "g.yaml")], stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.PIPE, text=True)
             walls.append(time.perf_counter() - t0)
+            if done.returncode != 0:        # e.g. no feasible vector on the joint set: timed, said
+                print(f"seed {1 + i}: exit {done.returncode}: {done.stderr.strip()}")
     print(f"elsd {' '.join(argv)} --seed 1..: {len(cost.cases)} runs + {len(cost.guard_cases)} guards "
-          f"({simulated:g} s simulated) per agent, 400 agents; wall median {statistics.median(walls):.1f} s, "
-          f"all {[round(w, 1) for w in walls]} s; load average {os.getloadavg()[0]:.1f}")
+          f"({simulated:g} s simulated) per agent, 400 agents, {len(cost.margin_setups)} margin scenario(s); "
+          f"wall median {statistics.median(walls):.1f} s, all {[round(w, 1) for w in walls]} s; "
+          f"load average {load_before:.1f} before, {os.getloadavg()[0]:.1f} after, {os.cpu_count()} cores")
 
 
 if __name__ == "__main__":
