@@ -261,3 +261,20 @@ def test_a_screened_tune_is_the_same_tune(measure, monkeypatch):
     plain = tune_robust(P, "stsmc", small, measure, **kwargs)
     assert np.array_equal(screened.history, plain.history) and screened.gain_file.gains == plain.gain_file.gains
     assert np.isfinite(screened.history[-1]) and screened.feasible[-1]
+
+
+def test_a_tune_on_joint_corners_and_a_monte_carlo_sample_writes_a_file_whose_cost_recomputes(tmp_path, monkeypatch):
+    from elsd.gains import write_gain_file
+    from elsd.tune.robust import MonteCarlo
+    joint = ScenarioSet("joint-tiny", "the 1 Hz sine, 1 s, on the nominal plant, the joint +-20 % corners "
+                        "and 3 Monte Carlo plants", ("rated-sine-1hz",), ("nominal",), margin_scenario="rated-sine-1hz",
+                        duration_s=1.0, k1_margin=1.0, joint=(0.2,), monte_carlo=MonteCarlo(3, 4, 0.2), screen=True)
+    monkeypatch.setitem(robust.SCENARIO_SETS, joint.name, joint)        # for gain_file_cost
+    result = tune_robust(P, "stsmc", joint, agents=4, iterations=2, seed=3, bounds={"q": (1e-4, 1000.0)})
+    gf = result.gain_file
+    assert len(gf.robust.corners) == 1 + 16 + 3 and gf.robust.corners[-1] == "mc4-2"
+    assert "J_d x0.8 K_s x1.2 K_d x1.2 J_a x0.8" in gf.robust.corners
+    write_gain_file(tmp_path / "g.yaml", gf)
+    back = load_gain_file(tmp_path / "g.yaml")
+    assert back.robust.corners == gf.robust.corners
+    assert gain_file_cost(back, P) == pytest.approx(gf.cost_value, rel=1e-12)
