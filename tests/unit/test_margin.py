@@ -94,15 +94,20 @@ def test_stability_names_a_trip_and_a_limit_cycle_and_passes_the_nominal_plant()
     gf, base = _shipped_setup("stsmc_gwo")
     assert stability(rated_setups(base)["rated-sine-10hz"], gf.controller, gf.gains) is None
     strong = joint_corners(P, 0.3)["J_d x0.7 K_s x1.3 K_d x1.3 J_a x0.7"]        # K1 x 2.41
-    why = stability(rated_setups(base.on(strong))["rated-sine-10hz"], gf.controller, gf.gains)
+    setups = rated_setups(base.on(strong))
+    # measured on the merged issue-19 tree: the 84 Hz cycle on the 1 Hz sine (8 N.m rms above
+    # 30 Hz); on the 10 Hz sine the cycle's current heats the motor past its I2t at 7.98 s
+    why = stability(setups["rated-sine-1hz"], gf.controller, gf.gains)
     assert why is not None and why.startswith("limit cycle")
-    assert "(13" in why or "(14" in why                    # the 84 Hz cycle, not the 10 Hz sine's harmonics
-    # a weak corner: over 1 N.m above 30 Hz, all of it the forced response's third harmonic (30 Hz)
+    assert stability(setups["rated-sine-10hz"], gf.controller, gf.gains).startswith("tripped: motor_overload")
+    # a weak corner: its 10 Hz sine's forced third harmonic (30 Hz) is under 1 N.m at the
+    # envelope's 0.219 rad (at 0.5 rad, before the envelope, it was over 1 N.m: "harmonics")
     weak = joint_corners(P, 0.3)["J_d x0.7 K_s x0.7 K_d x0.7 J_a x1.3"]
-    why = stability(rated_setups(base.on(weak))["rated-sine-10hz"], gf.controller, gf.gains)
-    assert why.startswith("harmonics: ") and float(why.split("(")[1].split(" N.m")[0]) < 0.5
+    assert stability(rated_setups(base.on(weak))["rated-sine-10hz"], gf.controller, gf.gains) is None
     kicked = replace(base.on(replace(P, K_d=4.0 * P.K_d)), scenario=base.scenario.with_(duration_s=10.0))
-    assert stability(kicked, gf.controller, gf.gains).startswith("tripped")
+    # K_d x 4 tripped overtorque until issue 19; the motor's current limit (350 N.m) now holds
+    # the loop in a limit cycle instead (8.8 N.m rms above 30 Hz, measured)
+    assert stability(kicked, gf.controller, gf.gains).startswith("limit cycle")
 
 
 def test_the_periodic_part_removed_leaves_what_does_not_repeat_with_the_forcing():

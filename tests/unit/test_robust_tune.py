@@ -148,10 +148,12 @@ def test_tune_set_and_risk_reject_bad_values_with_one_line_and_exit_2(tmp_path, 
 
 
 def test_a_trip_in_a_guard_makes_the_gain_vector_infeasible():
-    # today's GWO-PID overshoots the 100 N.m step past the 150 N.m torque limit
-    # (tests/unit/test_protections.py); the step is a guard of the set, not one of its runs
+    # the Ziegler-Nichols PID overshoots the 100 N.m step past the 150 N.m torque limit
+    # (tests/unit/test_protections.py) and runs the set's short sines; the step is a guard of the
+    # set, not one of its runs. (The nominal GWO-PID did until issue 19: the motor's current
+    # limit now holds its step's overshoot below the torque limit.)
     guarded = replace(TINY, corners=("nominal",), guards=("rated-step",), k1_margin=1.0)
-    pid = [load_gain_file(default_gain_path("pid_gwo", nominal=True)).gains[n] for n in ("Kp", "Ki", "Kd")]
+    pid = [load_gain_file(default_gain_path("pid_zn")).gains[n] for n in ("Kp", "Ki", "Kd")]
     cost = RobustCost(P, "pid", guarded)
     assert np.all(np.isfinite(cost.runs([pid])))
     assert not cost.feasible(cost([pid])[0])

@@ -15,7 +15,7 @@ period_s: 0.001
 scenario: robust
 cost:
   metric: iae
-  value: 109.41356841815006
+  value: 67.37980749389213
 plant_params_sha256: 096de7a8071a2c1c
 seed: 2
 method: gwo
@@ -26,8 +26,8 @@ observer: eso
 observer_bandwidth_hz: 50.0
 notes: 'bounds Kp=[0.0001, 25], Ki=[0.0001, 15], Kd=[0.0001, 10]; risk worst over
   32 runs; cost re-evaluated 2026-12-24 with the gains unchanged on the set''s scenarios
-  at the ratings envelope''s amplitudes (issue 19: rated-sine-10hz 0.219 rad, the
-  chirp shaped): IAE 219.776 tuned -> 109.414'
+  after issue 19 (the ratings envelope''s amplitudes, the motor''s current limit,
+  the power-normalised kappa): 219.776 tuned -> 67.3798'
 robust:
   set: robust
   risk: worst

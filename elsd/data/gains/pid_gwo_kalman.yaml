@@ -15,7 +15,7 @@ period_s: 0.001
 scenario: robust
 cost:
   metric: iae
-  value: 22.197571311023456
+  value: 20.949976879141825
 plant_params_sha256: 096de7a8071a2c1c
 seed: 2
 method: gwo
@@ -32,9 +32,9 @@ kalman:
   rate_noise: 2500.0
 notes: 'bounds Kp=[0.0001, 25], Ki=[0.0001, 15], Kd=[0.0001, 10]; risk worst over
   32 runs; tuned with filter kalman (docs/model.md section 21); cost re-evaluated
-  2026-12-24 with the gains unchanged on the set''s scenarios at the ratings envelope''s
-  amplitudes (issue 19: rated-sine-10hz 0.219 rad, the chirp shaped): IAE 35.8305
-  tuned -> 22.1976'
+  2026-12-24 with the gains unchanged on the set''s scenarios after issue 19 (the
+  ratings envelope''s amplitudes, the motor''s current limit, the power-normalised
+  kappa): 35.8305 tuned -> 20.95'
 robust:
   set: robust
   risk: worst

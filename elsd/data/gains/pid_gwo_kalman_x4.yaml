@@ -15,7 +15,7 @@ period_s: 0.001
 scenario: robust
 cost:
   metric: iae
-  value: 83.48104521704464
+  value: 58.84846083427561
 plant_params_sha256: 096de7a8071a2c1c
 seed: 2
 method: gwo
@@ -37,8 +37,9 @@ notes: 'bounds Kp=[0.01, 1], Ki=[0.0001, 1], Kd=[0.0001, 0.01]; tuned with filte
   at the x4 sensor of the excess of the command''s content above 50 Hz over half the
   svf file''s and of the IAE over the svf file''s (tests/bench/bench_kalman.py --tune-hf,
   docs/model.md section 21); cost: the set''s worst IAE alone; cost re-evaluated 2026-12-24
-  with the gains unchanged on the set''s scenarios at the ratings envelope''s amplitudes
-  (issue 19: rated-sine-10hz 0.219 rad, the chirp shaped): IAE 171.038 tuned -> 83.481'
+  with the gains unchanged on the set''s scenarios after issue 19 (the ratings envelope''s
+  amplitudes, the motor''s current limit, the power-normalised kappa): 171.038 tuned
+  -> 58.8485'
 robust:
   set: robust
   risk: worst

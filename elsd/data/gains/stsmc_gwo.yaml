@@ -15,7 +15,7 @@ period_s: 0.001
 scenario: robust
 cost:
   metric: iae
-  value: 10.885499810155487
+  value: 9.334725132159734
 plant_params_sha256: 096de7a8071a2c1c
 seed: 1
 method: gwo
@@ -26,8 +26,8 @@ observer: eso
 observer_bandwidth_hz: 50.0
 notes: 'bounds q=[0.0001, 1000], Y1=[0.0001, 15], Y2=[0.0001, 30]; risk worst over
   32 runs; cost re-evaluated 2026-12-24 with the gains unchanged on the set''s scenarios
-  at the ratings envelope''s amplitudes (issue 19: rated-sine-10hz 0.219 rad, the
-  chirp shaped): IAE 14.3151 tuned -> 10.8855'
+  after issue 19 (the ratings envelope''s amplitudes, the motor''s current limit,
+  the power-normalised kappa): 14.3151 tuned -> 9.33473'
 robust:
   set: robust
   risk: worst

@@ -15,7 +15,7 @@ period_s: 0.001
 scenario: robust
 cost:
   metric: iae
-  value: 5.766050822009996
+  value: 5.013748197323384
 plant_params_sha256: 096de7a8071a2c1c
 seed: 1
 method: manual
@@ -33,8 +33,8 @@ kalman:
 notes: 'stsmc_gwo.yaml''s gains (robust GWO tune with filter svf, cost 14.3151), not
   retuned; cost: the same set''s worst IAE with filter kalman (docs/model.md section
   21, tests/bench/bench_kalman.py); cost re-evaluated 2026-12-24 with the gains unchanged
-  on the set''s scenarios at the ratings envelope''s amplitudes (issue 19: rated-sine-10hz
-  0.219 rad, the chirp shaped): IAE 10.2251 tuned -> 5.76605'
+  on the set''s scenarios after issue 19 (the ratings envelope''s amplitudes, the
+  motor''s current limit, the power-normalised kappa): 10.2251 tuned -> 5.01375'
 robust:
   set: robust
   risk: worst

@@ -15,7 +15,7 @@ period_s: 0.001
 scenario: robust
 cost:
   metric: iae
-  value: 7.00937086936107
+  value: 6.16428913314935
 plant_params_sha256: 096de7a8071a2c1c
 seed: 1
 method: manual
@@ -35,8 +35,8 @@ notes: 'stsmc_gwo.yaml''s gains (robust GWO tune with filter svf, cost 14.3151),
   0.04), process and rate noise by the sweep of docs/model.md section 21 (tests/bench/bench_kalman.py
   --gains stsmc_gwo --rates ... --rate-noise ...); cost: the same set''s worst IAE
   with this filter; cost re-evaluated 2026-12-24 with the gains unchanged on the set''s
-  scenarios at the ratings envelope''s amplitudes (issue 19: rated-sine-10hz 0.219
-  rad, the chirp shaped): IAE 13.0401 tuned -> 7.00937'
+  scenarios after issue 19 (the ratings envelope''s amplitudes, the motor''s current
+  limit, the power-normalised kappa): 13.0401 tuned -> 6.16429'
 robust:
   set: robust
   risk: worst

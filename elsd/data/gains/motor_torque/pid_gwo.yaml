@@ -15,7 +15,7 @@ period_s: 0.001
 scenario: robust-1hz
 cost:
   metric: iae
-  value: 4.001722700123499
+  value: 3.9139419865418317
 plant_params_sha256: 096de7a8071a2c1c
 seed: 2
 method: gwo
@@ -24,8 +24,10 @@ created_utc: '2026-12-23T23:27:48Z'
 compensation: motion
 observer: eso
 observer_bandwidth_hz: 50.0
-notes: bounds Kp=[0.002, 500], Ki=[0.002, 300], Kd=[0.002, 200]; risk worst over 8
-  runs
+notes: 'bounds Kp=[0.002, 500], Ki=[0.002, 300], Kd=[0.002, 200]; risk worst over
+  8 runs; cost re-evaluated 2026-12-24 with the gains unchanged on the set''s scenarios
+  after issue 19 (the ratings envelope''s amplitudes, the motor''s current limit,
+  the power-normalised kappa): 4.00172 tuned -> 3.91394'
 robust:
   set: robust-1hz
   risk: worst

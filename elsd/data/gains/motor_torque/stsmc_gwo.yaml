@@ -15,7 +15,7 @@ period_s: 0.001
 scenario: robust-1hz
 cost:
   metric: iae
-  value: 1.2281611211514507
+  value: 1.1936271265888705
 plant_params_sha256: 096de7a8071a2c1c
 seed: 1
 method: gwo
@@ -24,8 +24,10 @@ created_utc: '2026-12-23T23:28:02Z'
 compensation: motion
 observer: eso
 observer_bandwidth_hz: 50.0
-notes: bounds q=[0.0001, 1000], Y1=[0.002, 300], Y2=[0.002, 600]; risk worst over
-  8 runs
+notes: 'bounds q=[0.0001, 1000], Y1=[0.002, 300], Y2=[0.002, 600]; risk worst over
+  8 runs; cost re-evaluated 2026-12-24 with the gains unchanged on the set''s scenarios
+  after issue 19 (the ratings envelope''s amplitudes, the motor''s current limit,
+  the power-normalised kappa): 1.22816 tuned -> 1.19363'
 robust:
   set: robust-1hz
   risk: worst
