@@ -21,7 +21,7 @@ from elsd.reference import Step
 from elsd.metrics import iae, max_abs, sine_fit, step_info, whole_periods
 from elsd.sim.corners import corners
 from elsd.sim.engine import Run, SimSetup, simulate_fast
-from elsd.sim.margin import gain_margin
+from elsd.sim.margin import min_margin, rated_setups
 from elsd.scenario import (
     ENVELOPE_HEADROOM, RATED_AMPLITUDE_RAD, RATED_C, RATED_RAMP_S, binding_constraint, envelope_amplitude,
     full_amplitude_limit_hz, get_scenario, rated_sine,
@@ -327,7 +327,8 @@ def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, 
     where the motor's speed, RMS or peak torque or the actuator's voltage forbids it, with
     SPEED_HEADROOM). Per frequency: amplitude ratio and phase of T against T_ref by sine fits
     over whole periods after the fade-in and settle_s; the dual-ten bandwidth; the gain margin
-    on K1 of each controller (on MARGIN_SCENARIO, nominal)."""
+    on K1 of each controller, nominal: the minimum over every rated scenario, each >= 10 s
+    (elsd.sim.margin.min_margin; MARGIN_SCENARIO is bisected first)."""
     check_set("bandwidth", scenario_set)
     plants = corners(params, command=command) if plants is None else plants
     freqs = list(frequencies)
@@ -341,10 +342,12 @@ def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, 
                      "amplitude_reduced_from_hz": full_hz, "envelope_headroom": SPEED_HEADROOM,
                      "controllers": {}}
     bw_rows, point_rows = [], []
-    margin_setup = SimSetup(get_scenario(MARGIN_SCENARIO).with_(duration_s=4.0), params, dt, command=command)
+    # the K1 margin's minimum over every rated scenario, each run >= 10 s (issue 19)
+    margin_base = SimSetup(get_scenario(MARGIN_SCENARIO), params, dt, command=command)
     for label, item in controllers.items():
-        margin = gain_margin(*configured(margin_setup, item))
-        entry = {"gain_margin_k1": margin, "plants": {}}
+        setups = {name: configured(s, item)[0] for name, s in rated_setups(margin_base).items()}
+        margin = min_margin(setups, *configured(margin_base, item)[1:])
+        entry = {"gain_margin_k1": margin.minimum, "gain_margin_scenario": margin.scenario, "plants": {}}
         for plant_name, plant in plants.items():
             points = []
             for f, a in zip(freqs, amplitudes):
@@ -364,7 +367,8 @@ def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, 
                                   "yes" if p["dual_ten"] else "no"]))
         results["controllers"][label] = entry
     _bode(out / "bode.png", results, plants)
-    margin_rows = [[display(k), f"{v['gain_margin_k1']:.3g}"] for k, v in results["controllers"].items()]
+    margin_rows = [[display(k), f"{v['gain_margin_k1']:.3g}", v["gain_margin_scenario"]]
+                   for k, v in results["controllers"].items()]
     text = (f"# Loading bandwidth (rated set, gradient loading C = {RATED_C:g} N.m/rad)\n\n"
             f"Dual-ten: |amplitude error| <= {100 * DUAL_TEN_AMPLITUDE:g} % and |phase lag| <= "
             f"{DUAL_TEN_PHASE_DEG:g} deg at every frequency up to the bandwidth. The actuator amplitude "
@@ -373,8 +377,9 @@ def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, 
             f"and peak torque and the actuator's voltage within {SPEED_HEADROOM:g} x their ratings "
             f"(binding: {_binding_text(freqs, binding)}).\n\n"
             + markdown_table(["controller", "plant", "dual-ten bandwidth", "tripped runs"], bw_rows)
-            + f"\nGain margin on K1 (plant {DRIVE_GAIN_FIELD[command]} scaled, controller model nominal, "
-            f"{MARGIN_SCENARIO}):\n\n" + markdown_table(["controller", "gain margin"], margin_rows)
+            + f"\nGain margin on K1 (plant {DRIVE_GAIN_FIELD[command]} scaled, controller model nominal): "
+            f"the minimum over every rated scenario, each run >= 10 s, and the scenario that sets it:\n\n"
+            + markdown_table(["controller", "gain margin", "set by"], margin_rows)
             + "\nNominal plant, per frequency (lag > 0: T behind T_ref):\n\n"
             + markdown_table(["controller", "f", "amplitude [rad]", "amplitude error", "phase lag [deg]",
                               "dual-ten"], point_rows))
