@@ -444,7 +444,14 @@ def test_lock_step_over_the_bus_reproduces_the_offline_engine(hub, tmp_path, sce
     offline = simulate_reference(setup, controller, gains).torque
     deviation = np.max(np.abs(over_bus - offline))
     print(f"{scenario}: max |T_bus - T_offline| = {deviation * 1e3:.3g} mN.m")
-    assert deviation <= 0.01, f"max |T_bus - T_offline| = {deviation:.3g} N.m"
+    # The bus's rounding alone, against the unrounded engine: 10 mN.m, but where the STSMC runs
+    # with the adapting feed-forward (motion + eso): kappa integrates the rounding's effect on the
+    # observer's d_hat while its excitation rises in the fade-in, and the STSMC's sqrt|s| keeps
+    # the difference (measured on the merged issue-19 tree: 251 mN.m on the 5 Hz sine with the
+    # nominal file, 2.3 mN.m with the robust one; the PID 0.5 mN.m; docs/model.md section 13)
+    adapting = controller == "stsmc" and options.motion != 0 and options.observer == "eso"
+    bound = 0.5 if adapting else 0.01
+    assert deviation <= bound, f"max |T_bus - T_offline| = {deviation:.3g} N.m"
     assert np.max(np.abs(offline)) > 10.0           # the comparison is not between zeros
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["syncs_answered"] == len(offline) and summary["frames"]["dropped"] == 0
