@@ -249,7 +249,8 @@ def _old_grid(params: PlantParams, controllers: Controllers, freqs: list[float],
 def _dense_bode(path: Path, results: dict) -> None:
     """Per controller (columns): amplitude ratio and phase against frequency, the median of the
     windows drawn and their spread (min to max) shaded, per plant; the dual-ten band green;
-    failing frequencies red ticks; the default experiment's grid points marked."""
+    the nominal plant's failing frequencies red ticks, every plant's tripped runs crosses; the
+    default experiment's grid points marked."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -262,12 +263,19 @@ def _dense_bode(path: Path, results: dict) -> None:
             ok = [p for p in data["points"] if p["windows"]]
             f = np.array([p["f_hz"] for p in ok])
             style = dict(linewidth=1.4, color="k") if name == "nominal" else dict(linewidth=0.7)
+            colour = style.get("color")
             for ax, key in ((amp_ax, "amplitude_ratio"), (ph_ax, "phase_deg")):
                 if not ok:
                     continue
                 line, = ax.plot(f, [p[f"{key}_median"] for p in ok], label=name, **style)
+                colour = line.get_color()
                 ax.fill_between(f, [p[f"{key}_min"] for p in ok], [p[f"{key}_max"] for p in ok],
-                                color=line.get_color(), alpha=0.25 if name == "nominal" else 0.1, linewidth=0)
+                                color=colour, alpha=0.25 if name == "nominal" else 0.1, linewidth=0)
+            # a run that tripped, on any plant: its windows before the trip may look fine
+            trips = [p["f_hz"] for p in data["points"] if "tripped" in p]
+            if trips:
+                amp_ax.plot(trips, [0.55] * len(trips), "x", markersize=4, color=colour or "r",
+                            label=f"{name}: tripped")
             if name == "nominal":
                 for p in data["points"]:
                     if not p["passes"]:
@@ -277,6 +285,9 @@ def _dense_bode(path: Path, results: dict) -> None:
             amp_ax.plot([p["f_hz"] for p in old], [p["amplitude_ratio"] for p in old], "o", mfc="none",
                         color="tab:blue", label="default grid (4 s run)")
             ph_ax.plot([p["f_hz"] for p in old], [p["phase_deg"] for p in old], "o", mfc="none", color="tab:blue")
+        if not any(p["windows"] for d in results["controllers"][label]["plants"].values() for p in d["points"]):
+            amp_ax.text(0.5, 0.75, "every run tripped before its first window", transform=amp_ax.transAxes,
+                        ha="center", fontsize=8)
         amp_ax.axhspan(1.0 - DUAL_TEN_AMPLITUDE, 1.0 + DUAL_TEN_AMPLITUDE, color="g", alpha=0.12)
         ph_ax.axhspan(-DUAL_TEN_PHASE_DEG, DUAL_TEN_PHASE_DEG, color="g", alpha=0.12)
         amp_ax.set_ylim(0.5, 1.5)
@@ -290,7 +301,8 @@ def _dense_bode(path: Path, results: dict) -> None:
         if amp_ax.get_legend_handles_labels()[0]:
             amp_ax.legend(fontsize=7, loc="lower left")
     fig.suptitle("Dense response: line median of the 1 s windows, shaded their spread; green dual-ten band; "
-                 "red: the frequency fails (a window or a trip); circles: the default grid", fontsize=8)
+                 "red: the frequency fails on the nominal plant (a window or a trip); x at 0.55: a run that "
+                 "tripped (any plant); circles: the default grid", fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
