@@ -57,6 +57,8 @@ def _number(what: str, low: float, high: float, unit: str):
 # the dense verification's frequencies and run length (elsd.experiments.dense's ranges)
 _hz = _number("a frequency in Hz", 0.001, 50.0, "Hz")
 _seconds = _number("a number of seconds", 3.0, 600.0, "s")
+# a joint corner box's half-width (elsd.sim.corners.joint_corners)
+_spread = _number("a joint spread such as 0.2", 0.01, 0.9, "(a fraction of each field)")
 
 
 def _text(text: str) -> str:
@@ -246,6 +248,9 @@ def _add_offline_commands(sub) -> None:
     exp.add_argument("--corners", action="store_true",
                      help="with --dense: also every single corner of the default experiment (default: "
                           "the nominal plant only)")
+    exp.add_argument("--joint", type=_spread, default=None, metavar="S",
+                     help="with `bandwidth --dense` or `extra-torque`: also every joint corner at +-S "
+                          "(J_d, K_s, the drive's gain and J_a together, 2^4 plants; e.g. 0.2)")
 
     camp = sub.add_parser("campaign", help="closed-loop runs over uncertain plants, delays, scenarios "
                                            "and gain sets (docs/campaigns.md)")
@@ -497,15 +502,16 @@ def cmd_experiment(args) -> int:
     check_output_dir(args.out, "--out")
     if args.flight is not None and args.name != "flight":
         raise ConfigError("--flight applies to `elsd experiment flight` only")
+    if args.joint is not None and not (args.dense or args.name == "extra-torque"):
+        raise ConfigError("--joint applies to `elsd experiment bandwidth --dense` and `extra-torque` only")
     dense = _dense_options(args)
     fn = EXPERIMENTS[args.name]
     if dense is not None:
         from elsd.experiments.dense import dense_bandwidth
-        from elsd.sim.corners import corners
 
         controllers = _load_gain_files(args.gains_dir, command)
         args.out.mkdir(parents=True, exist_ok=True)
-        plants = corners(params, command=command) if args.corners else None
+        plants = _plants(params, command, args.corners, args.joint)
         result = dense_bandwidth(params, controllers, args.out, frequencies=dense["frequencies"],
                                  duration_s=dense["duration_s"], plants=plants, command=command)
         print((args.out / "results.md").read_text())
@@ -529,7 +535,8 @@ def cmd_experiment(args) -> int:
         controllers = (None if args.gains_dir is None else
                        compensation_both_ways(_load_gain_files(args.gains_dir, command)))
         args.out.mkdir(parents=True, exist_ok=True)
-        fn(params, args.scenario_set, args.out, controllers=controllers, command=command)
+        plants = None if args.joint is None else _plants(params, command, True, args.joint)
+        fn(params, args.scenario_set, args.out, controllers=controllers, plants=plants, command=command)
     elif args.gains_dir is None and args.scenario_set == "thesis":
         args.out.mkdir(parents=True, exist_ok=True)
         fn(params, _tune_for_thesis_set(params, args.seed, args.out, command), args.scenario_set, args.out,
@@ -541,6 +548,19 @@ def cmd_experiment(args) -> int:
     print((args.out / "results.md").read_text())
     print(f"wrote {args.out}/results.json, results.md, CSV and PNG files")
     return 0
+
+
+def _plants(params, command: str, single: bool, joint: float | None) -> dict | None:
+    """The plants of an experiment: the nominal one, the single corners when `single`, the joint
+    corners at +-joint when given (None: the experiment's default)."""
+    from elsd.sim.corners import corners, joint_corners
+
+    if not single and joint is None:
+        return None
+    plants = corners(params, command=command) if single else {"nominal": params}
+    if joint is not None:
+        plants.update({f"joint {name}": p for name, p in joint_corners(params, joint, command).items()})
+    return plants
 
 
 def _dense_options(args) -> dict | None:

@@ -12,7 +12,9 @@ The default grid is linear, DENSE_STEP_HZ apart, from DENSE_FROM_HZ to DENSE_TO_
 stretch frequency): the failures issue 19 reports are 0.05 Hz wide (9.90 Hz fails, 10.00 Hz
 passes), and a log grid of 40 points per decade is 0.59 Hz apart at 10 Hz, so it would step
 over them. The amplitude at each frequency is the default experiment's rule: the ratings
-envelope's (elsd.scenario.envelope_amplitude, docs/model.md section 6).
+envelope's (elsd.scenario.envelope_amplitude, docs/model.md section 6), of the plant the run is
+on: a corner is a bench, and its envelope is its own (a heavier or weaker motor is rated for a
+smaller sine; elsd.sim.corners.moved). The controller keeps the nominal model either way.
 """
 from __future__ import annotations
 
@@ -107,7 +109,8 @@ def dense_rule_bandwidth(points: list[dict]) -> tuple[float, dict | None]:
 
 
 def amplitude_at(params: PlantParams, f_hz: float) -> float:
-    """The default bandwidth experiment's amplitude rule: the ratings envelope's."""
+    """The default bandwidth experiment's amplitude rule: the ratings envelope's of the plant
+    `params` (the bench the run is on)."""
     return envelope_amplitude(params, f_hz)
 
 
@@ -134,7 +137,7 @@ def dense_bandwidth(params: PlantParams, controllers: Controllers, out: Path, dt
                     frequencies=None, duration_s: float = DENSE_DURATION_S, settle_s: float = DENSE_SETTLE_S,
                     plants: dict[str, PlantParams] | None = None, command: str = ARMATURE_VOLTAGE) -> dict:
     """The dense verification of every controller on every plant (default: nominal only; the
-    controller keeps the nominal model), protections on; writes results.json, results.md,
+    controller keeps the nominal model), each plant at its own envelope, protections on; writes results.json, results.md,
     dense_points.csv, dense_windows.csv and dense_bode.png in out; returns the results."""
     freqs = dense_grid() if frequencies is None else [float(f) for f in frequencies]
     plants = {"nominal": params} if plants is None else plants
@@ -156,7 +159,7 @@ def dense_bandwidth(params: PlantParams, controllers: Controllers, out: Path, dt
         for plant_name, plant in plants.items():
             points = []
             for f in freqs:
-                a = amplitude_at(params, f)
+                a = amplitude_at(plant, f)
                 setup = SimSetup(rated_sine(f, a, duration_s), params, dt, command=command).on(plant)
                 setup, kind, gains = configured(setup, item)
                 point, windows = dense_point(setup, kind, gains, f, a, settle_s)
@@ -203,7 +206,8 @@ def dense_bandwidth(params: PlantParams, controllers: Controllers, out: Path, dt
             f"every window of the whole periods nearest {WINDOW_S:g} s judged: |amplitude error| <= "
             f"{100 * DUAL_TEN_AMPLITUDE:g} % and |phase| <= {DUAL_TEN_PHASE_DEG:g} deg of T against T_ref "
             f"(sine fits at the frequency). Dense-rule bandwidth: the highest frequency up to which every "
-            f"frequency passes in every window (a trip fails).\n\n"
+            f"frequency passes in every window (a trip fails). Each plant runs at its own ratings "
+            f"envelope (amplitude_rad in the CSV); the controller keeps the nominal model.\n\n"
             + markdown_table(["controller", "plant", "dense-rule bandwidth", "first failure", "failing frequencies"],
                              rows)
             + ("\nFailing frequencies [Hz]:\n\n" + "\n".join(fail_lines) + "\n" if fail_lines else "")

@@ -20,6 +20,14 @@ here, by the same s (the issue's joint box). `monte_carlo` draws n plants with i
 factors within +-s (uniform, or normal of sigma s / SIGMAS clipped to +-s), from a seed: the
 same seed, the same plants. In both, a field with a `std` in the parameter file takes its
 identified spread (`spreads`) in place of s, as the single corners do; J_a keeps s.
+
+A drive-gain corner is a motor with another torque constant (`moved`): its current ratings
+hold, so its torque ratings move with it. The DBC drive's K_d x f makes T_m_nominal and T_m_max
+x f (the command limit T_m_max / K_d, the drive's current limit, stays 17.5 V; the I2t's
+threshold on the command stays put, as the margin scan's K_d x g does); a torque drive's
+torque_gain x f makes T_m_nominal x f (its target is already the current: the clamp on it
+holds). So a weaker motor has its own, smaller envelope (elsd.scenario.envelope_amplitude of
+the corner), the one its bench's identified file would give (docs/model.md section 6).
 """
 from __future__ import annotations
 
@@ -36,6 +44,20 @@ SPREAD = 0.3                      # +-30 % on J_d, K_s and the drive's gain (K_d
 J_A_FACTOR = 1.3                  # the actuator's inertia only grows (a heavier control surface)
 SIGMAS = 3.0                      # an identified field's corners at +-3 sigma (99.7 % of a normal)
 MODEL_FLOOR = 0.05                # ... but never nearer than +-5 %: the model's own error
+
+
+# the torque ratings that move with a drive-gain corner, per drive-gain field (see the docstring)
+RATINGS_WITH_GAIN = {"K_d": ("T_m_nominal", "T_m_max"), "torque_gain": ("T_m_nominal",)}
+
+
+def moved(params: PlantParams, factors: Mapping[str, float]) -> PlantParams:
+    """params with each field in `factors` x its factor, and a drive gain's torque ratings
+    (RATINGS_WITH_GAIN) x the gain's factor."""
+    changes = {name: getattr(params, name) * float(f) for name, f in factors.items()}
+    for gain, ratings in RATINGS_WITH_GAIN.items():
+        if gain in factors:
+            changes.update({r: getattr(params, r) * float(factors[gain]) for r in ratings})
+    return replace(params, **changes)
 
 
 def corner_fields(command: str = ARMATURE_VOLTAGE) -> tuple[str, str, str]:
@@ -70,7 +92,7 @@ def corners(params: PlantParams, nominal: bool = True, command: str = ARMATURE_V
     out = {"nominal": params} if nominal else {}
     for name, s in spreads(params, command, uncertainty).items():
         for factor in (1.0 - s, 1.0 + s):
-            out[f"{name} x{factor:.4g}"] = replace(params, **{name: getattr(params, name) * factor})
+            out[f"{name} x{factor:.4g}"] = moved(params, {name: factor})
     out[f"J_a x{J_A_FACTOR:g}"] = replace(params, J_a=params.J_a * J_A_FACTOR)
     return out
 
@@ -112,10 +134,6 @@ def joint_spreads(params: PlantParams, s: float, command: str = ARMATURE_VOLTAGE
     return out
 
 
-def _moved(params: PlantParams, factors: Mapping[str, float]) -> PlantParams:
-    return replace(params, **{name: getattr(params, name) * float(f) for name, f in factors.items()})
-
-
 def joint_corners(params: PlantParams, s: float = 0.2, command: str = ARMATURE_VOLTAGE,
                   uncertainty: Mapping[str, float] | None = None) -> dict[str, PlantParams]:
     """{name: params} of the 2^4 vertices of the joint box (joint_spreads), each field at
@@ -125,7 +143,7 @@ def joint_corners(params: PlantParams, s: float = 0.2, command: str = ARMATURE_V
     out = {}
     for signs in itertools.product((-1.0, 1.0), repeat=len(sp)):
         factors = {name: 1.0 + sign * sp[name] for name, sign in zip(sp, signs)}
-        out[" ".join(f"{n} x{f:.4g}" for n, f in factors.items())] = _moved(params, factors)
+        out[" ".join(f"{n} x{f:.4g}" for n, f in factors.items())] = moved(params, factors)
     return out
 
 
@@ -153,7 +171,7 @@ def monte_carlo(params: PlantParams, n: int, seed: int, s: float = 0.3, distribu
             d = rng.uniform(-1.0, 1.0, width.size) * width
         else:
             d = np.clip(rng.normal(0.0, 1.0, width.size) * width / SIGMAS, -width, width)
-        out[f"mc{seed}-{i}"] = _moved(params, dict(zip(sp, 1.0 + d)))
+        out[f"mc{seed}-{i}"] = moved(params, dict(zip(sp, 1.0 + d)))
     return out
 
 

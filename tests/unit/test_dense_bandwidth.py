@@ -94,6 +94,10 @@ def test_the_dense_grids():
     (["bandwidth", "--dense", "--step", "0"], "argument --step: must be in [0.001, 50] Hz, got 0"),
     (["bandwidth", "--dense", "--duration", "2"], "argument --duration: must be in [3, 600] s, got 2"),
     (["bandwidth", "--dense", "--step", "0.001"], "makes 14501 frequencies, more than 2000"),
+    (["bandwidth", "--joint", "0.2"], "--joint applies to `elsd experiment bandwidth --dense` and `extra-torque` only"),
+    (["compare", "--joint", "0.2"], "--joint applies to `elsd experiment bandwidth --dense` and `extra-torque` only"),
+    (["bandwidth", "--dense", "--joint", "1"], "argument --joint: must be in [0.01, 0.9]"),
+    (["extra-torque", "--joint", "x"], "argument --joint: expected a joint spread such as 0.2, got 'x'"),
 ])
 def test_the_cli_refuses_a_misused_dense_option_with_one_line(tmp_path, capsys, argv, message):
     try:
@@ -140,3 +144,43 @@ def test_a_small_dense_run_writes_its_files_and_judges_between_the_grid_points(t
     printed = capsys.readouterr().out
     assert "stsmc_gwo nominal: dense-rule bandwidth 10 Hz, 0 of 3 frequencies fail" in printed
     assert "pid_zn nominal: dense-rule bandwidth 0 Hz, 3 of 3 frequencies fail" in printed
+
+
+def test_a_weaker_motor_runs_at_its_own_envelope_and_holds_its_rating():
+    # The K_d x0.7 corner is a motor with 70 % of the torque constant (elsd.sim.corners.moved).
+    # At the nominal bench's 10 Hz amplitude (0.219 rad) its 20 s run asks 1/0.7 of the current
+    # and tripped the I2t at 17.6 s (issue 19, the dense sweep's corners; a run beyond its
+    # rating). At its own envelope it completes and passes.
+    from elsd.cli import _load_gain_files
+    from elsd.experiments import configured
+    from elsd.experiments.dense import amplitude_at, dense_point
+    from elsd.scenario import rated_sine
+    from elsd.sim.corners import corners
+    from elsd.sim.engine import SimSetup
+    from plant_emulator.params import load_params
+
+    p = load_params()
+    weak = corners(p)["K_d x0.7"]
+    a_nominal, a_weak = amplitude_at(p, 10.0), amplitude_at(weak, 10.0)
+    assert a_nominal == pytest.approx(0.219, abs=5e-4) and a_weak == pytest.approx(0.153, abs=5e-4)
+    item = _load_gain_files(None)["stsmc_gwo"]
+    verdicts = {}
+    for a in (a_nominal, a_weak):
+        setup = SimSetup(rated_sine(10.0, a, 20.0), p).on(weak)
+        verdicts[a] = dense_point(*configured(setup, item), 10.0, a)[0]
+    assert verdicts[a_nominal]["tripped"] == "motor_overload" and verdicts[a_nominal]["trip_time_s"] > 15.0
+    assert "tripped" not in verdicts[a_weak] and verdicts[a_weak]["passes"]
+
+
+def test_the_experiments_plants_add_the_joint_corners_to_the_ones_asked_for():
+    from elsd.cli import _plants
+    from elsd.sim.corners import corners, joint_corners
+    from plant_emulator.params import ARMATURE_VOLTAGE, load_params
+
+    p = load_params()
+    assert _plants(p, ARMATURE_VOLTAGE, False, None) is None            # the experiment's default
+    only_joint = _plants(p, ARMATURE_VOLTAGE, False, 0.2)
+    assert list(only_joint) == ["nominal", *(f"joint {n}" for n in joint_corners(p, 0.2))]
+    both = _plants(p, ARMATURE_VOLTAGE, True, 0.3)
+    assert len(both) == 8 + 16 and list(both)[:8] == list(corners(p))
+    assert both["joint J_d x1.3 K_s x0.7 K_d x0.7 J_a x1.3"] == joint_corners(p, 0.3)["J_d x1.3 K_s x0.7 K_d x0.7 J_a x1.3"]

@@ -78,3 +78,23 @@ def test_the_monte_carlo_sample_is_reproducible_from_its_seed_and_stays_in_the_b
 def test_a_bad_monte_carlo_request_is_refused_naming_what(kwargs, message):
     with pytest.raises(ValueError, match=message):
         monte_carlo(P, **kwargs)
+
+
+def test_a_drive_gain_corner_is_a_motor_with_another_torque_constant():
+    # its current ratings hold, so its torque ratings move with the gain: the DBC drive's command
+    # limit (T_m_max / K_d, the current limit) stays 17.5 V and its continuous torque is x f
+    for name, f in (("K_d x0.7", 0.7), ("K_d x1.3", 1.3)):
+        c = corners(P)[name]
+        assert (c.T_m_nominal, c.T_m_max) == pytest.approx((P.T_m_nominal * f, P.T_m_max * f))
+        assert c.command_limit() == pytest.approx(P.command_limit()) == pytest.approx(17.5)
+    for p in joint_corners(P, 0.2).values():
+        assert p.T_m_nominal / P.T_m_nominal == pytest.approx(p.K_d / P.K_d)
+    for p in monte_carlo(P, 5, seed=3).values():
+        assert p.T_m_max / P.T_m_max == pytest.approx(p.K_d / P.K_d)
+    # the other fields' corners leave the ratings alone
+    assert all((c.T_m_nominal, c.T_m_max) == (P.T_m_nominal, P.T_m_max)
+               for n, c in corners(P).items() if not n.startswith("K_d"))
+    # a torque drive's target is its current already: the clamp on it (T_m_max) holds
+    t = corners(P, command=MOTOR_TORQUE)["torque_gain x0.7"]
+    assert t.T_m_nominal == pytest.approx(0.7 * P.T_m_nominal) and t.T_m_max == P.T_m_max
+    assert t.command_limit(MOTOR_TORQUE) == P.command_limit(MOTOR_TORQUE)
