@@ -325,7 +325,7 @@ def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, 
     and every corner (the controller keeps the nominal model), protections on. The amplitude
     is the ratings envelope's at each frequency (envelope_amplitude of params: 0.5 rad, reduced
     where the motor's speed, RMS or peak torque or the actuator's voltage forbids it, with
-    SPEED_HEADROOM). Per frequency: amplitude ratio and phase of T against T_ref by sine fits
+    SPEED_HEADROOM), a corner's its own (the bench it is: elsd.sim.corners.moved). Per frequency: amplitude ratio and phase of T against T_ref by sine fits
     over whole periods after the fade-in and settle_s; the dual-ten bandwidth; the gain margin
     on K1 of each controller, nominal: the minimum over every rated scenario, each >= 10 s
     (elsd.sim.margin.min_margin; MARGIN_SCENARIO is bisected first)."""
@@ -351,6 +351,7 @@ def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, 
         for plant_name, plant in plants.items():
             points = []
             for f, a in zip(freqs, amplitudes):
+                a = a if plant is params else envelope_amplitude(plant, f)      # each bench its own envelope
                 setup = SimSetup(rated_sine(f, a, duration[f]), params, dt, command=command).on(plant)
                 points.append({"f_hz": f, "amplitude_rad": a,
                                **frequency_point(*configured(setup, item), f, measure_s)})
@@ -375,7 +376,8 @@ def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, 
             f"is the ratings envelope's (docs/model.md section 6): {RATED_AMPLITUDE_RAD:g} rad up to "
             f"{full_hz:.2f} Hz, above it the largest that keeps the motor's speed, RMS torque (T_m_nominal) "
             f"and peak torque and the actuator's voltage within {SPEED_HEADROOM:g} x their ratings "
-            f"(binding: {_binding_text(freqs, binding)}).\n\n"
+            f"(binding: {_binding_text(freqs, binding)}), on the nominal plant; each corner runs at its own "
+            f"envelope (the bench it is: a heavier or weaker motor is rated for less).\n\n"
             + markdown_table(["controller", "plant", "dual-ten bandwidth", "tripped runs"], bw_rows)
             + f"\nGain margin on K1 (plant {DRIVE_GAIN_FIELD[command]} scaled, controller model nominal): "
             f"the minimum over every rated scenario, each run >= 10 s, and the scenario that sets it:\n\n"

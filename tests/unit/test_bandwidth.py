@@ -160,8 +160,8 @@ def test_the_cli_runs_extra_torques_closed_loop_on_the_gains_dir_files(tmp_path,
 
     seen = {}
 
-    def fake_extra_torque(params, scenario_set, out, controllers=None, command=None):
-        seen["controllers"] = controllers
+    def fake_extra_torque(params, scenario_set, out, controllers=None, plants=None, command=None):
+        seen["controllers"], seen["plants"] = controllers, plants
         (out / "results.md").write_text("stub\n")
     monkeypatch.setitem(experiments.EXPERIMENTS, "extra-torque", fake_extra_torque)
     gains_dir = Path(experiments.__file__).parent.parent / "data" / "gains" / "nominal"
@@ -173,3 +173,6 @@ def test_the_cli_runs_extra_torques_closed_loop_on_the_gains_dir_files(tmp_path,
                                         "pid_zn", "pid_zn+motion"}
     assert main(["experiment", "extra-torque", "--out", str(tmp_path / "p")]) == 0
     assert seen["controllers"] is None                   # the default: the shipped files
+    assert seen["plants"] is None                        # ... on the experiment's own corners
+    assert main(["experiment", "extra-torque", "--joint", "0.2", "--out", str(tmp_path / "q")]) == 0
+    assert len(seen["plants"]) == 8 + 16                 # the single corners and the joint ones
