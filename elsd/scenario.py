@@ -326,6 +326,21 @@ def envelope_amplitude(params, f_hz: float, c_nm_per_rad: float = RATED_C,
     return min(envelope_limits(params, f_hz, c_nm_per_rad, headroom).values())
 
 
+def on_bench(scenario: Scenario, params, nominal=SHIPPED_RATINGS) -> Scenario:
+    """A rated sine scenario (its actuator a Sine, tagged "rated") re-sized for the bench
+    `params`: its amplitude x envelope_amplitude(params) / envelope_amplitude(nominal) at its
+    frequency (`nominal`: the ratings the scenario was sized on), so a heavier or weaker bench
+    runs at its own envelope (elsd.sim.corners.moved; docs/model.md section 6). Any other
+    scenario, and a bench with the nominal envelope, unchanged."""
+    act = scenario.actuator
+    if "rated" not in scenario.tags or not isinstance(act, Sine):
+        return scenario
+    ratio = envelope_amplitude(params, act.frequency_hz) / envelope_amplitude(nominal, act.frequency_hz)
+    if ratio == 1.0:
+        return scenario
+    return scenario.with_(actuator=replace(act, amplitude=act.amplitude * ratio))
+
+
 def binding_constraint(params, f_hz: float, c_nm_per_rad: float = RATED_C,
                        headroom: float = ENVELOPE_HEADROOM) -> str:
     """Which of ENVELOPE_CONSTRAINTS sets envelope_amplitude at f_hz (the first on a tie)."""

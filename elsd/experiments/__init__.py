@@ -24,7 +24,7 @@ from elsd.sim.engine import Run, SimSetup, simulate_fast
 from elsd.sim.margin import min_margin, rated_setups
 from elsd.scenario import (
     ENVELOPE_HEADROOM, RATED_AMPLITUDE_RAD, RATED_C, RATED_RAMP_S, binding_constraint, envelope_amplitude,
-    full_amplitude_limit_hz, get_scenario, rated_sine,
+    full_amplitude_limit_hz, get_scenario, on_bench, rated_sine,
 )
 from elsd.schema import ConfigError
 from plant_emulator.params import ARMATURE_VOLTAGE, DRIVE_GAIN_FIELD, MOTOR_TORQUE, PlantParams
@@ -112,7 +112,8 @@ def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 
 
     Closed loop, T_ref = 0, the same actuator motion and disturbance, each controller on
     (default: the shipped gain files, compensation off and on), on the nominal plant and every
-    corner (controller model nominal), limits and protections as the set has them:
+    corner (controller model nominal; on the rated set each corner's motion at its own envelope,
+    elsd.scenario.on_bench), limits and protections as the set has them:
     suppression = 1 - peak |T_closed| / peak |T_open| of the same plant's open-loop total."""
     controllers = shipped_controllers(command) if controllers is None else controllers
     plants = corners(params, command=command) if plants is None else plants
@@ -134,13 +135,16 @@ def extra_torque(params: PlantParams, scenario_set: str, out: Path, dt: float = 
         closed = closed_extra_scenario(base, scenario_set)
         closed_series = {}
         results[str(f)]["closed_loop"] = {}
-        open_peaks = {name: peaks["total"] if plant is params else max_abs(torque(plant))
+        # each corner at its own envelope (on_bench: the bench it is), open and closed loop alike
+        open_peaks = {name: peaks["total"] if plant is params else max_abs(simulate_fast(SimSetup(
+                          on_bench(base, plant, params), params, dt, command=command).on(plant), None).torque)
                       for name, plant in plants.items()}
         for label, item in controllers.items():
             per_plant = {}
             for plant_name, plant in plants.items():
                 open_peak = open_peaks[plant_name]
-                run = simulate_fast(*configured(SimSetup(closed, params, dt, command=command).on(plant), item))
+                run = simulate_fast(*configured(SimSetup(on_bench(closed, plant, params), params, dt,
+                                                         command=command).on(plant), item))
                 if plant is params:
                     closed_series[label] = run
                 per_plant[plant_name] = tripped(run) or {

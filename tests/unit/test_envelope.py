@@ -198,3 +198,22 @@ def test_a_corner_plant_draws_what_the_model_of_that_plant_says(name):
         rms = float(np.sqrt(np.mean(tm[2000:] ** 2)))
         print(f"\n{name} {corner} 10 Hz: engine RMS {rms:.1f} N.m (of K_d,nominal U_d), model {model:.1f}", end="")
         assert model <= rms < 1.08 * model and rms > P.T_m_nominal
+
+
+def test_a_rated_sine_on_another_bench_runs_at_that_benchs_envelope():
+    from elsd.scenario import envelope_amplitude, get_scenario, on_bench
+    from elsd.sim.corners import corners
+
+    p = load_params()
+    cs = corners(p)
+    sc = get_scenario("rated-sine-10hz")
+    for name in ("K_d x0.7", "J_d x1.3", "K_d x1.3"):
+        a = on_bench(sc, cs[name], p).actuator.amplitude
+        assert a == pytest.approx(envelope_amplitude(cs[name], 10.0), rel=1e-9)
+    assert on_bench(sc, cs["K_d x0.7"], p).actuator.amplitude < 0.75 * sc.actuator.amplitude
+    assert on_bench(sc, cs["K_s x1.3"], p).actuator.amplitude != sc.actuator.amplitude   # K_s is in the model too
+    assert on_bench(sc, p, p) is sc                                   # the nominal bench: unchanged
+    assert on_bench(get_scenario("rated-sine-1hz"), cs["K_d x0.7"], p).actuator.amplitude == 0.5   # the cap binds
+    for name in ("thesis-sine-10hz", "rated-step", "rated-random", "rated-chirp"):
+        sc = get_scenario(name)
+        assert on_bench(sc, cs["K_d x0.7"], p) is sc                   # not a rated sine: as it is
