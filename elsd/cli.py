@@ -417,7 +417,7 @@ def cmd_tune(args) -> int:
     # a robust tune's corners sit at the file's uncertainty where it gives one (elsd/sim/corners.py)
     uncertainty = load_uncertainty(args.params) if robust else {}
     if robust:
-        print(f"corners: {corners_at(params, uncertainty, args.params, command)}")
+        print(f"corners: {corners_at(params, uncertainty, args.params, command, SCENARIO_SETS[args.scenario_set])}")
     options = ControlOptions(args.compensation, args.observer, filter=args.filter)
     setup = SimSetup(scenario, params, args.period,
                      options=options, command=command)

@@ -275,14 +275,7 @@ class RobustCost:
     def corner_text(self) -> str:
         """Where the corners are and why (elsd/sim/corners.py describe), and the set's joint
         corners and Monte Carlo sample if it has them."""
-        text = describe(self.params, self.command, self.uncertainty)
-        for s in self.set.joint:
-            text += f"; the 16 joint corners of J_d, K_s, the drive's gain and J_a at +-{s * 100:g} %"
-        mc = self.set.monte_carlo
-        if mc is not None:
-            text += (f"; {mc.n} Monte Carlo plants ({mc.distribution} within +-{mc.spread * 100:g} %, "
-                     f"seed {mc.seed})")
-        return text
+        return describe(self.params, self.command, self.uncertainty) + beyond_corners_text(self.set)
 
     def provenance(self) -> RobustProvenance:
         return RobustProvenance(set=self.set.name, risk=self.measure, scenarios=self.set.scenarios,
@@ -401,14 +394,27 @@ def report(params: PlantParams, files: dict[str, GainFile], scenario_set: str = 
     return "\n".join(text)
 
 
+def beyond_corners_text(scenario_set) -> str:
+    """"; the 16 joint corners ... at +-20 %; 16 Monte Carlo plants (...)": the plants a set
+    adds to the single corners ("" for none)."""
+    text = "".join(f"; the 16 joint corners of J_d, K_s, the drive's gain and J_a at +-{s * 100:g} %"
+                   for s in scenario_set.joint)
+    mc = scenario_set.monte_carlo
+    if mc is not None:
+        text += f"; {mc.n} Monte Carlo plants ({mc.distribution} within +-{mc.spread * 100:g} %, seed {mc.seed})"
+    return text
+
+
 def corners_at(params: PlantParams, uncertainty: Mapping[str, float], where,
-               command: str = ARMATURE_VOLTAGE) -> str:
-    """describe() of the corners at a parameter file's uncertainty; ConfigError naming the file
-    (`where`) and the field when a std cannot make a corner (the CLIs check it before any run)."""
+               command: str = ARMATURE_VOLTAGE, scenario_set=None) -> str:
+    """describe() of the corners at a parameter file's uncertainty, and the joint corners and
+    Monte Carlo plants of `scenario_set` if given; ConfigError naming the file (`where`) and the
+    field when a std cannot make a corner (the CLIs check it before any run)."""
     from elsd.schema import ConfigError
 
     try:
-        return describe(params, command, uncertainty)
+        return describe(params, command, uncertainty) + ("" if scenario_set is None else
+                                                         beyond_corners_text(scenario_set))
     except ValueError as exc:
         raise ConfigError(f"{where}: {exc}") from None
 

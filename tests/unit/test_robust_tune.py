@@ -219,6 +219,10 @@ def test_the_joint_set_runs_single_joint_and_monte_carlo_plants_and_the_margin_o
     assert tuple(s.scenario.name for s in cost.margin_setups) == RATED_SCENARIOS
     assert all(s.scenario.duration_s >= 10.0 and s.params == P for s in cost.margin_setups)
     assert "16 joint corners" in cost.corner_text() and "8 Monte Carlo plants" in cost.corner_text()
+    # what `elsd tune --set robust-joint` prints on its corners line before the tune starts
+    from elsd.tune.robust import SCENARIO_SETS, corners_at
+    assert corners_at(P, {}, "file", scenario_set=SCENARIO_SETS["robust-joint"]) == cost.corner_text()
+    assert corners_at(P, {}, "file", scenario_set=SCENARIO_SETS["robust"]) == corners_at(P, {}, "file")
 
 
 def test_screening_runs_the_strongest_plants_first_and_keeps_a_feasible_vectors_cost():
