@@ -252,34 +252,49 @@ def _old_grid(params: PlantParams, controllers: Controllers, freqs: list[float],
 
 def _dense_bode(path: Path, results: dict) -> None:
     """Per controller (columns): amplitude ratio and phase against frequency, the median of the
-    windows drawn and their spread (min to max) shaded, per plant; the dual-ten band green;
-    the nominal plant's failing frequencies red ticks, every plant's tripped runs crosses; the
-    default experiment's grid points marked."""
+    windows drawn and their spread (min to max) shaded, per plant (the nominal black, each single
+    corner its colour, the joint corners one grey); the dual-ten band green; the nominal plant's
+    failing frequencies red ticks, every plant's tripped runs crosses; the default experiment's
+    grid points marked; one legend under the panels."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
     labels = list(results["controllers"])
-    fig, axes = plt.subplots(2, len(labels), figsize=(4.6 * len(labels), 6.4), dpi=110, sharex=True, squeeze=False)
+    plants = list(results["controllers"][labels[0]]["plants"])
+    joint = [n for n in plants if n.startswith("joint ")]
+    single = [n for n in plants if n != "nominal" and n not in joint]
+    cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colours = {"nominal": "k", **{n: cycle[i % len(cycle)] for i, n in enumerate(single)},
+               **{n: "0.55" for n in joint}}
+    handles = [Line2D([], [], color=colours[n], linewidth=1.4 if n == "nominal" else 0.8, label=n)
+               for n in plants if n not in joint]
+    if joint:
+        handles.append(Line2D([], [], color="0.55", linewidth=0.6, label=f"the {len(joint)} joint corners"))
+    rows_of_legend = math.ceil((len(handles) + 2) / 4)
+    height = 6.4 + 0.22 * rows_of_legend
+    fig, axes = plt.subplots(2, len(labels), figsize=(4.6 * len(labels), height), dpi=110, sharex=True,
+                             squeeze=False)
     for col, label in enumerate(labels):
         amp_ax, ph_ax = axes[0, col], axes[1, col]
         for name, data in results["controllers"][label]["plants"].items():
             ok = [p for p in data["points"] if p["windows"]]
             f = np.array([p["f_hz"] for p in ok])
-            style = dict(linewidth=1.4, color="k") if name == "nominal" else dict(linewidth=0.7)
-            colour = style.get("color")
+            colour = colours[name]
+            width = 1.4 if name == "nominal" else 0.5 if name in joint else 0.7
             for ax, key in ((amp_ax, "amplitude_ratio"), (ph_ax, "phase_deg")):
                 if not ok:
                     continue
-                line, = ax.plot(f, [p[f"{key}_median"] for p in ok], label=name, **style)
-                colour = line.get_color()
+                ax.plot(f, [p[f"{key}_median"] for p in ok], color=colour, linewidth=width,
+                        zorder=3 if name == "nominal" else 2)
                 ax.fill_between(f, [p[f"{key}_min"] for p in ok], [p[f"{key}_max"] for p in ok],
-                                color=colour, alpha=0.25 if name == "nominal" else 0.1, linewidth=0)
+                                color=colour, alpha=0.25 if name == "nominal" else 0.05 if name in joint else 0.1,
+                                linewidth=0)
             # a run that tripped, on any plant: its windows before the trip may look fine
             trips = [p["f_hz"] for p in data["points"] if "tripped" in p]
             if trips:
-                amp_ax.plot(trips, [0.55] * len(trips), "x", markersize=4, color=colour or "r",
-                            label=f"{name}: tripped")
+                amp_ax.plot(trips, [0.55] * len(trips), "x", markersize=4, color=colour)
             if name == "nominal":
                 for p in data["points"]:
                     if not p["passes"]:
@@ -287,8 +302,9 @@ def _dense_bode(path: Path, results: dict) -> None:
         old = [p for p in results["old_grid"].get(label, []) if "tripped" not in p]
         if old:
             amp_ax.plot([p["f_hz"] for p in old], [p["amplitude_ratio"] for p in old], "o", mfc="none",
-                        color="tab:blue", label="default grid (4 s run)")
-            ph_ax.plot([p["f_hz"] for p in old], [p["phase_deg"] for p in old], "o", mfc="none", color="tab:blue")
+                        color="tab:blue", zorder=4)
+            ph_ax.plot([p["f_hz"] for p in old], [p["phase_deg"] for p in old], "o", mfc="none", color="tab:blue",
+                       zorder=4)
         if not any(p["windows"] for d in results["controllers"][label]["plants"].values() for p in d["points"]):
             amp_ax.text(0.5, 0.75, "every run tripped before its first window", transform=amp_ax.transAxes,
                         ha="center", fontsize=8)
@@ -302,11 +318,13 @@ def _dense_bode(path: Path, results: dict) -> None:
         amp_ax.set_ylabel("|T| / |T_ref| per window")
         ph_ax.set_ylabel("phase of T vs T_ref [deg]")
         ph_ax.set_xlabel("frequency [Hz]")
-        if amp_ax.get_legend_handles_labels()[0]:
-            amp_ax.legend(fontsize=7, loc="lower left")
-    fig.suptitle("Dense response: line median of the 1 s windows, shaded their spread; green dual-ten band; "
-                 "red: the frequency fails on the nominal plant (a window or a trip); x at 0.55: a run that "
-                 "tripped (any plant); circles: the default grid", fontsize=8)
-    fig.tight_layout()
+    handles += [Line2D([], [], marker="x", linestyle="none", color="0.3", label="x at 0.55: a run that tripped"),
+                Line2D([], [], marker="o", mfc="none", linestyle="none", color="tab:blue",
+                       label="the default grid (4 s run)")]
+    legend_h = 0.22 * rows_of_legend / height + 0.02
+    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=7, frameon=False)
+    fig.suptitle("Dense response: line the median of the 1 s windows, shaded their spread; green the dual-ten band;\n"
+                 "red: the frequency fails on the nominal plant (a window or a trip)", fontsize=8)
+    fig.tight_layout(rect=(0.0, legend_h, 1.0, 0.96))
     fig.savefig(path)
     plt.close(fig)
