@@ -31,7 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from elsd.sim.engine import SimSetup, simulate_fast
-from elsd.scenario import SIG_NOISE, get_scenario
+from elsd.scenario import SIG_NOISE, get_scenario, on_bench
 from plant_emulator.params import DRIVE_GAIN_FIELD
 
 PULSE_NM = 10.0         # 10 % of the rated torque, one sample: well above the STSMC's chatter
@@ -254,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
     """python -m elsd.sim.margin GAIN_FILE... : the K1 gain margin of each file, the minimum over
     every rated scenario (>= 10 s each), on the nominal plant and on each joint corner at
     --joint S; with --stable S, whether every joint corner at S is stable on every rated scenario
-    (`stability`, protections on)."""
+    (`stability`, protections on, each corner's sines at its own envelope: elsd.scenario.on_bench)."""
     import argparse
     import sys
     import time
@@ -305,6 +305,8 @@ def main(argv: list[str] | None = None) -> int:
             for name, plant in joint_corners(params, s, gf.command_quantity, uncertainty).items():
                 for sc, setup in rated_setups(base.on(plant), min_duration_s=args.duration).items():
                     runs += 1
+                    # protections on: each corner at its own envelope (the bench it is, on_bench)
+                    setup = replace(setup, scenario=on_bench(setup.scenario, plant, params))
                     why = stability(setup, gf.controller, gf.gains)
                     if why is not None:
                         bad.append(f"{name} / {sc}: {why}")

@@ -120,3 +120,22 @@ def test_the_periodic_part_removed_leaves_what_does_not_repeat_with_the_forcing(
     assert high_passed_rms(periodic_part_removed(forced, dt, 10.0), dt, OSC_HZ) < 1e-9
     assert high_passed_rms(rest, dt, OSC_HZ) == pytest.approx(2.0 / math.sqrt(2.0), rel=0.05)
     assert periodic_part_removed(forced, dt, None) is forced
+
+
+@pytest.mark.parametrize("name", ["stsmc_gwo", "pid_gwo"])
+def test_a_weak_joint_corner_is_stable_at_its_own_envelope(name):
+    # J_d x1.3 and K_d x0.7 together: 1.3 / 0.7 of the nominal motor's current on the rated 10 Hz
+    # sine at the nominal bench's 0.219 rad, so the I2t trips (measured 7.27 s STSMC, 6.67 s PID);
+    # at that bench's own envelope (on_bench: 0.110 rad) the run is stable, as --stable runs it
+    from dataclasses import replace
+
+    from elsd.scenario import on_bench
+    from elsd.sim.corners import joint_corners
+    from elsd.sim.margin import rated_setups, stability
+    gf, base = _shipped_setup(name)
+    weak = joint_corners(P, 0.3)["J_d x1.3 K_s x0.7 K_d x0.7 J_a x1.3"]
+    setup = rated_setups(base.on(weak))["rated-sine-10hz"]
+    assert stability(setup, gf.controller, gf.gains).startswith("tripped: motor_overload")
+    own = replace(setup, scenario=on_bench(setup.scenario, weak, P))
+    assert own.scenario.actuator.amplitude == pytest.approx(0.110, abs=1e-3)
+    assert stability(own, gf.controller, gf.gains) is None
