@@ -47,6 +47,9 @@ DEFAULT_GAIN_FILES = ("stsmc_gwo", "pid_gwo", "pid_zn")
 _REQUIRED_KEYS = ("schema", "controller", "command_quantity", "gains", "period_s", "scenario", "cost", "plant_params_sha256",
                   "seed", "method", "package_version", "created_utc")
 _OPTIONAL_KEYS = ("compensation", "observer", "observer_bandwidth_hz", "filter", "kalman", "notes", "robust")
+# the laws' structural settings (ControllerSpec.law_options, e.g. the STSMC's boundary layer):
+# optional top-level keys, each allowed only with a controller that declares it
+_LAW_OPTION_KEYS = tuple(dict.fromkeys(o.name for spec in CONTROLLERS.values() for o in spec.law_options))
 # The Kalman filter's noise parameters (elsd/control/kalman.py, docs/model.md section 21): the
 # sensor's white noise and step up to 10 N*m (the emulator's sensor accepts up to 100 N*m of
 # noise, but a filter designed for more than 10 % of the rated torque is no torque loop), and
@@ -112,6 +115,9 @@ class GainFile:
     absent: KalmanNoise()'s defaults.
     robust: for a robust tune, the set, risk measure and margin the cost was made with; None:
         tuned on the one scenario `scenario` (files without the block load as before).
+    law_options: {name: value} of the law's own settings the file gives (ControllerSpec.
+        law_options, each in its admissible range, e.g. stsmc's boundary_layer_nm_s); absent
+        keys take their defaults (the law of today).
     """
 
     controller: str
@@ -135,11 +141,16 @@ class GainFile:
 
     @property
     def options(self) -> ControlOptions:
-        """The controller's switches as the kernels take them."""
+        """The controller's switches as the kernels take them (a law option at its default is
+        left out: the options of a file that gives it are those of one that does not)."""
+        spec = CONTROLLERS.get(self.controller)
+        law = tuple((name, float(value)) for name, value in sorted((self.law_options or {}).items())
+                    if spec is None or spec.law_option(name) is None or value != spec.law_option(name).default)
         return ControlOptions(self.compensation, self.observer,
                               self.observer_bandwidth_hz or DEFAULT_OBSERVER_BANDWIDTH_HZ,
-                              self.filter, self.kalman or KalmanNoise())
+                              self.filter, self.kalman or KalmanNoise(), law)
     robust: RobustProvenance | None = None
+    law_options: dict[str, float] | None = None
 
 
 def default_gain_path(name: str, nominal: bool = False, command: str = ARMATURE_VOLTAGE) -> Path:
@@ -318,6 +329,8 @@ def _document(gain_file: GainFile) -> dict:
         k = gain_file.kalman
         doc["kalman"] = {"sensor_noise_nm": k.sensor_noise_nm, "sensor_step_nm": k.sensor_step_nm,
                          "process_noise": k.process_noise, "rate_noise": k.rate_noise}
+    for name, value in (gain_file.law_options or {}).items():
+        doc[name] = value
     if gain_file.notes is not None:
         doc["notes"] = gain_file.notes
     if gain_file.robust is not None:
@@ -334,7 +347,7 @@ def _parse(doc: object, where: str, expect_controller: str | None) -> GainFile:
         raise ConfigError(f"{where}: top level must be a mapping, got {type(doc).__name__}")
     if doc.get("schema") != SCHEMA:
         raise ConfigError(f"{where}: field 'schema' must be '{SCHEMA}', got {doc.get('schema')!r}")
-    checked_keys(where, "", doc, _REQUIRED_KEYS, _OPTIONAL_KEYS)
+    checked_keys(where, "", doc, _REQUIRED_KEYS, _OPTIONAL_KEYS + _LAW_OPTION_KEYS)
 
     controller = choice(where, "controller", doc["controller"], tuple(CONTROLLER_GAINS))
     if expect_controller is not None and controller != expect_controller:
@@ -389,6 +402,7 @@ def _parse(doc: object, where: str, expect_controller: str | None) -> GainFile:
                               f"(at most {OBSERVER_BANDWIDTH_MAX_PERIODS:g} / period_s)")
     filt = choice(where, "filter", doc.get("filter", "svf"), FILTERS)
     kalman = _kalman(where, doc["kalman"], filt) if "kalman" in doc else None
+    law_options = _law_options(where, doc, controller)
     return GainFile(
         controller=controller,
         command_quantity=command,
@@ -409,7 +423,30 @@ def _parse(doc: object, where: str, expect_controller: str | None) -> GainFile:
         filter=filt,
         kalman=kalman,
         robust=robust,
+        law_options=law_options,
     )
+
+
+def _law_options(where: str, doc: dict, controller: str) -> dict[str, float] | None:
+    """The file's law options ({name: value}, None if it gives none), each allowed only with a
+    controller that declares it and within its admissible range."""
+    spec = CONTROLLERS[controller]
+    out = {}
+    for name in _LAW_OPTION_KEYS:
+        if name not in doc:
+            continue
+        option = spec.law_option(name)
+        if option is None:
+            owners = ", ".join(n for n, s in CONTROLLERS.items() if s.law_option(name) is not None)
+            raise ConfigError(f"{where}: field '{name}' is allowed only with controller {owners}, "
+                              f"got controller {controller!r}")
+        value = typed_value(where, name, "float", doc[name], option.unit, quote=True)
+        lower, upper = option.admissible
+        if not lower <= value <= upper:
+            raise ConfigError(f"{where}: field '{name}' = {value:g} outside the admissible range "
+                              f"[{lower:g}, {upper:g}] {option.unit}")
+        out[name] = value
+    return out or None
 
 
 def _kalman(where: str, value, filt: str) -> KalmanNoise:

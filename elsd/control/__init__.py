@@ -114,12 +114,15 @@ N_STATE = S_PX + 1
 class ControlOptions:
     """compensation: none | motion (the default motion source) | one of MOTION_SOURCES (for the
     comparison in tests/bench/bench_compensation.py). observer: none | eso, with its bandwidth.
-    filter: svf | kalman | none (FILTERS), with the Kalman filter's noise parameters."""
+    filter: svf | kalman | none (FILTERS), with the Kalman filter's noise parameters.
+    law_options: ((name, value), ...) of the law's LawOptions (ControllerSpec.law_options, e.g.
+    the STSMC's boundary_layer_nm_s) that differ from their defaults; () the law of today."""
     compensation: str = "none"
     observer: str = "none"
     observer_bandwidth_hz: float = DEFAULT_OBSERVER_BANDWIDTH_HZ
     filter: str = "svf"
     kalman: KalmanNoise = KalmanNoise()
+    law_options: tuple[tuple[str, float], ...] = ()
 
     def __repr__(self) -> str:
         # the filter fields only when not the default: a campaign's digest (elsd/campaign/spec.py)
@@ -128,6 +131,8 @@ class ControlOptions:
                 f"observer_bandwidth_hz={self.observer_bandwidth_hz!r}")
         if self.filter != "svf" or self.kalman != KalmanNoise():
             text += f", filter={self.filter!r}, kalman={self.kalman!r}"
+        if self.law_options:
+            text += f", law_options={self.law_options!r}"
         return text + ")"
 
     @property
@@ -286,7 +291,13 @@ def coefficients(controller: str, gains, loading_model, u_max: float, dt: float,
     (PlantParams.command_lag_s: a torque drive's current loop; 0 for the voltage drive), which
     the command is led by (controller_step)."""
     spec = controller_spec(controller)
-    law = spec.pack(spec.gain_values(gains), loading_model, u_max, dt, diff_bandwidth_hz)
+    law_options = {}
+    for name, value in options.law_options:
+        if spec.law_option(name) is None:
+            raise ValueError(f"{name} is not an option of the {controller} law "
+                             f"(its options: {', '.join(o.name for o in spec.law_options) or 'none'})")
+        law_options[name] = float(value)
+    law = spec.pack(spec.gain_values(gains), loading_model, u_max, dt, diff_bandwidth_hz, **law_options)
     if options.observer not in OBSERVERS:
         raise ValueError(f"observer must be one of {', '.join(OBSERVERS)}, got {options.observer!r}")
     if options.filter not in FILTERS:

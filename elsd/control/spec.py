@@ -54,6 +54,22 @@ class GainSpec:
 
 
 @dataclass(frozen=True)
+class LawOption:
+    """A setting of one law's structure (not a tuned gain), an optional gain-file field.
+
+    name: the gain file's top-level key, allowed only with a controller that declares it.
+    unit: its unit, the same for either drive (it must not multiply into the command).
+    admissible: (lower, upper) a file may hold, inclusive.
+    default: the value of a file without the key: the law of today, bit for bit.
+    """
+
+    name: str
+    unit: str
+    admissible: tuple[float, float]
+    default: float = 0.0
+
+
+@dataclass(frozen=True)
 class ControllerSpec:
     """One control law.
 
@@ -68,6 +84,8 @@ class ControllerSpec:
         error, dt_ref: e and T_ref' of the last sample stepped on.
     default_gain_file: the shipped gain file (elsd/data/gains/) the daemon runs it with unless
         its configuration names another.
+    law_options: its LawOptions; pack takes each as a keyword argument of its name, and is
+        called without it for the default.
     """
 
     name: str
@@ -79,6 +97,11 @@ class ControllerSpec:
     pack: Callable[..., np.ndarray]
     default_gain_file: str
     retune: Callable[[np.ndarray, np.ndarray, np.ndarray, float, float], None] | None = None
+    law_options: tuple[LawOption, ...] = ()
+
+    def law_option(self, name: str) -> LawOption | None:
+        """Its LawOption `name`, None if it declares none of that name."""
+        return next((o for o in self.law_options if o.name == name), None)
 
     def gains_for(self, command: str) -> tuple[GainSpec, ...]:
         """The gains' units and bounds for a drive taking `command`."""

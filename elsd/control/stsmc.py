@@ -33,11 +33,14 @@ from numba import njit
 from elsd.control.differentiator import (
     N_COEF as SVF_N_COEF, N_STATE as SVF_N_STATE, svf_coefficients, svf_reset, svf_update,
 )
-from elsd.control.spec import ControllerSpec, GainSpec
+from elsd.control.spec import ControllerSpec, GainSpec, LawOption
 
-# coefficient vector
+# coefficient vector: the gains and model, the SVF's block, then the boundary layer phi and
+# 1 / sqrt(phi) (both 0: none, the law of the thesis)
 C_Q, C_Y1, C_Y2, C_K1, C_K2, C_K3, C_UMAX, C_DT, C_SVF = range(9)
-N_COEF = C_SVF + SVF_N_COEF
+C_PHI = C_SVF + SVF_N_COEF
+C_RPHI = C_PHI + 1
+N_COEF = C_RPHI + 1
 # state vector: differentiator, super-twisting integral, initialized flag
 S_DIFF, S_INT, S_INIT = 0, SVF_N_STATE, SVF_N_STATE + 1
 N_STATE = SVF_N_STATE + 2
@@ -68,21 +71,37 @@ def stsmc_law(state, coef, torque, d_torque, t_ref, dt_ref, ddt_ref):
     sgn = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
     u_equ = (ddt_ref + coef[C_K2] * d_torque + coef[C_K3] * torque + q * de) / coef[C_K1]
     u_max = coef[C_UMAX]
-    u = u_equ + coef[C_Y1] * math.sqrt(abs(s)) * sgn + state[S_INT]
+    if abs(s) < coef[C_PHI]:
+        # inside the boundary layer (phi > 0 only): the switching part's secant through
+        # (+-phi, +-Y1 sqrt(phi)) and sgn(s) -> s / phi, continuous at |s| = phi, its local gain
+        # finite (Y1 / sqrt(phi), Y2 / phi): docs/measurements/issue19-margin.md
+        switching = coef[C_Y1] * s * coef[C_RPHI]
+        sgn = s / coef[C_PHI]
+    else:
+        switching = coef[C_Y1] * math.sqrt(abs(s)) * sgn
+    u = u_equ + switching + state[S_INT]
     integral = state[S_INT] + coef[C_Y2] * sgn * coef[C_DT]
     state[S_INT] = max(-u_max, min(u_max, integral))
     return max(-u_max, min(u_max, u))
 
 
-def stsmc_coefficients(q, Y1, Y2, loading_model, u_max, dt, diff_bandwidth_hz):
+def stsmc_coefficients(q, Y1, Y2, loading_model, u_max, dt, diff_bandwidth_hz, boundary_layer=0.0):
+    """boundary_layer: phi [N*m/s of s], 0 for none (the thesis' law, bit for bit)."""
     K1, K2, K3 = loading_model[:3]
+    if not (math.isfinite(boundary_layer) and boundary_layer >= 0.0):
+        raise ValueError(f"boundary_layer must be a finite number >= 0 N*m/s, got {boundary_layer!r}")
+    rphi = 1.0 / math.sqrt(boundary_layer) if boundary_layer > 0.0 else 0.0
     return np.array([q, Y1, Y2, K1, K2, K3, u_max, dt,
-                     *svf_coefficients(diff_bandwidth_hz, dt)], dtype=np.float64)
+                     *svf_coefficients(diff_bandwidth_hz, dt), boundary_layer, rphi], dtype=np.float64)
 
 
-def _pack(gains, loading_model, u_max, dt, diff_bandwidth_hz):
-    return stsmc_coefficients(*gains, loading_model, u_max, dt, diff_bandwidth_hz)
+def _pack(gains, loading_model, u_max, dt, diff_bandwidth_hz, boundary_layer_nm_s=0.0):
+    return stsmc_coefficients(*gains, loading_model, u_max, dt, diff_bandwidth_hz, boundary_layer_nm_s)
 
+
+# The gain file's field of the boundary layer phi (N*m/s, the unit of s)
+BOUNDARY_LAYER = "boundary_layer_nm_s"
+BOUNDARY_LAYER_MAX = 1e6
 
 # Gains: the project's tuning box is Table 4.4's except q: q <= 10 1/s caps the error dynamics
 # on the surface (de/dt = -q e) and the optimum lies on that bound (IAE 1.8 on rated-sine-1hz);
@@ -99,4 +118,7 @@ SPEC = ControllerSpec(
         GainSpec("Y2", "V/s", (1e-4, 30.0), (1e-4, 30.0), (1e-4, 300.0), "N*m/s"),
     ),
     n_coef=N_COEF, n_state=N_STATE, step=stsmc_step, pack=_pack, default_gain_file="stsmc_gwo",
+    # the boundary layer: 0 (absent) the thesis' law; at most 1e6 N*m/s (an error rate of
+    # 1e6 N*m/s is 10^4 rated torques a second: beyond, the law is linear everywhere it runs)
+    law_options=(LawOption(BOUNDARY_LAYER, "N*m/s", (0.0, BOUNDARY_LAYER_MAX)),),
 )
