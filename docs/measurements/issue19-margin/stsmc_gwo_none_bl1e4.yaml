@@ -1,0 +1,51 @@
+schema: els-gains/1
+controller: stsmc
+command_quantity: armature_voltage
+gains:
+  q:
+    value: 144.98193340389983
+    unit: 1/s
+  Y1:
+    value: 0.031866056426841184
+    unit: V/(N*m/s)^0.5
+  Y2:
+    value: 0.026422644920554746
+    unit: V/s
+period_s: 0.001
+scenario: robust
+cost:
+  metric: iae
+  value: 9.334725132159734
+plant_params_sha256: 096de7a8071a2c1c
+seed: 1
+method: gwo
+package_version: 0.1.0
+created_utc: '2026-12-16T16:00:52Z'
+compensation: motion
+observer: eso
+observer_bandwidth_hz: 50.0
+notes: 'bounds q=[0.0001, 1000], Y1=[0.0001, 15], Y2=[0.0001, 30]; risk worst over
+  32 runs; cost re-evaluated 2026-12-24 with the gains unchanged on the set''s scenarios
+  after issue 19 (the ratings envelope''s amplitudes, the motor''s current limit,
+  the power-normalised kappa): 14.3151 tuned -> 9.33473; issue 19 MARGIN variant:
+  the shipped gains with {''filter'': ''none'', ''boundary_layer_nm_s'': 10000.0}'
+robust:
+  set: robust
+  risk: worst
+  scenarios:
+  - rated-sine-1hz
+  - rated-sine-5hz
+  - rated-sine-10hz
+  - rated-chirp
+  corners:
+  - nominal
+  - J_d x0.7
+  - J_d x1.3
+  - K_s x0.7
+  - K_s x1.3
+  - K_d x0.7
+  - K_d x1.3
+  - J_a x1.3
+  k1_margin: 2.0
+filter: none
+boundary_layer_nm_s: 10000.0
