@@ -128,6 +128,17 @@ SCENARIO_SETS = {
         ("rated-sine-1hz", "rated-sine-5hz", "rated-sine-10hz", "rated-chirp"), None,
         margin_scenario="rated-sine-10hz", guards=("rated-step", "rated-random"), margin_duration_s=MIN_DURATION_S,
         joint=(0.3,), monte_carlo=MonteCarlo(8, 1, 0.3), margin_scenarios=RATED_SCENARIOS, screen=True),
+    # issue 19: the README's set with the K1 margin x 3 held on every rated scenario, 10 s each
+    # (the joint +-20 % box spans K1 x 0.53-1.8: 3 / 1.8 leaves 1.67 on its strongest corner).
+    # With the torque rate by the backward difference (--filter none: the SVF lags 37 deg at
+    # the loop's 84 Hz phase crossover) it makes elsd/data/gains/stsmc_gwo_margin.yaml
+    # (docs/measurements/issue19-margin.md).
+    "robust-margin": ScenarioSet(
+        "robust-margin", "rated 1, 5, 10 Hz sines and the rated chirp on the nominal plant and its "
+        "corners; the K1 margin x 3 on every rated scenario",
+        ("rated-sine-1hz", "rated-sine-5hz", "rated-sine-10hz", "rated-chirp"), None,
+        margin_scenario="rated-sine-10hz", guards=("rated-step", "rated-random"), k1_margin=3.0,
+        margin_duration_s=MIN_DURATION_S, margin_scenarios=RATED_SCENARIOS, screen=True),
 }
 DEFAULT_SET = "robust"
 DEFAULT_RISK = "worst"

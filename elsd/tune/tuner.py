@@ -78,7 +78,7 @@ def _file(controller, gains, period_s, scenario, params, options: ControlOptions
         compensation=options.compensation, observer=options.observer,
         observer_bandwidth_hz=options.observer_bandwidth_hz if eso else None,
         filter=options.filter, kalman=options.kalman if options.filter == "kalman" else None,
-        robust=robust)
+        law_options=dict(options.law_options) or None, robust=robust)
 
 
 def _gwo_log(cost, controller, agents, iterations, seed, bounds, progress, command):
