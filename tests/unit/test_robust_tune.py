@@ -284,3 +284,17 @@ def test_a_tune_on_joint_corners_and_a_monte_carlo_sample_writes_a_file_whose_co
     back = load_gain_file(tmp_path / "g.yaml")
     assert back.robust.corners == gf.robust.corners
     assert gain_file_cost(back, P) == pytest.approx(gf.cost_value, rel=1e-12)
+
+
+def test_a_tune_with_a_law_option_writes_it_into_its_gain_file(tmp_path):
+    # the tuner's file carried no law options (the MARGIN branch's finding): a file tuned with a
+    # boundary layer must run with it, or its cost is another law's
+    from elsd.control import ControlOptions
+    from elsd.gains import write_gain_file
+    from elsd.tune.tuner import tune_robust
+    options = ControlOptions("motion", "eso", law_options=(("boundary_layer_nm_s", 1000.0),))
+    gf = tune_robust(P, "stsmc", TINY, agents=3, iterations=1, seed=2, options=options).gain_file
+    assert gf.law_options == {"boundary_layer_nm_s": 1000.0}
+    write_gain_file(tmp_path / "b.yaml", gf)
+    back = load_gain_file(tmp_path / "b.yaml")
+    assert back.options.law_options == options.law_options
