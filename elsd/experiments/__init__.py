@@ -329,8 +329,9 @@ def bandwidth(params: PlantParams, controllers: Controllers, scenario_set: str, 
     and every corner (the controller keeps the nominal model), protections on. The amplitude
     is the ratings envelope's at each frequency (envelope_amplitude of params: 0.5 rad, reduced
     where the motor's speed, RMS or peak torque or the actuator's voltage forbids it, with
-    SPEED_HEADROOM), a corner's its own (the bench it is: elsd.sim.corners.moved). Per frequency: amplitude ratio and phase of T against T_ref by sine fits
-    over whole periods after the fade-in and settle_s; the dual-ten bandwidth; the gain margin
+    SPEED_HEADROOM), a corner's its own (the bench it is: elsd.sim.corners.moved). Per
+    frequency: amplitude ratio and phase of T against T_ref by sine fits over whole periods
+    after the fade-in and settle_s; the dual-ten bandwidth; the gain margin
     on K1 of each controller, nominal: the minimum over every rated scenario, each >= 10 s
     (elsd.sim.margin.min_margin; MARGIN_SCENARIO is bisected first)."""
     check_set("bandwidth", scenario_set)
