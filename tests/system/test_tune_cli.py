@@ -155,13 +155,14 @@ SHIPPED_CURVES = sorted(default_gain_path("stsmc_gwo").parent.glob("*.convergenc
 
 
 def test_the_shipped_gwo_files_have_their_convergence_curves():
-    assert [p.name for p in SHIPPED_CURVES] == ["pid_gwo.convergence.csv", "stsmc_gwo.convergence.csv"]
+    assert [p.name for p in SHIPPED_CURVES] == ["pid_gwo.convergence.csv", "stsmc_gwo.convergence.csv",
+                                                "stsmc_gwo_margin.convergence.csv"]
 
 
 @pytest.mark.parametrize("csv", SHIPPED_CURVES, ids=[p.name for p in SHIPPED_CURVES])
 def test_shipped_convergence_plots_are_drawn_from_their_csv_by_this_code(tmp_path, csv):
     name = csv.name.removesuffix(".convergence.csv")
-    gains = default_gain_path(name)
+    gains = csv.with_name(f"{name}.yaml")
     data = np.loadtxt(csv, delimiter=",", skiprows=1)
     gf = load_gain_file(gains)
     redrawn = tmp_path / "redrawn.png"
