@@ -30,7 +30,8 @@ from elsd.gains import load_gain_file
 from elsd.scenario import SIG_LOAD_C, SIG_LOAD_K, SIG_OMEGA_REF, SIG_T_REF, SIG_THETA_REF, get_scenario
 from elsd.sim.engine import SimSetup, simulate_fast
 from plant_emulator.params import load_params
-from tests.support.rig import SENSOR_OFF, lock_step_run
+from tests.support.rig import DRIVES, SENSOR_OFF, lock_step_run
+from tests.support.side_by_side import shared_run
 from tests.support.through_the_bus import offline_through_the_bus
 
 PROFILE = "live-varying-1hz"
@@ -55,13 +56,20 @@ def engines(setup: SimSetup, gain_file):
     return stepped, simulate_fast(setup, "stsmc", gain_file.gains)
 
 
+@pytest.fixture(scope="module")
+def live_runs() -> dict:
+    """Both drives' runs of PROFILE, started together by the first test (tests/support/side_by_side.py)."""
+    return {}
+
+
 @pytest.mark.slow
-def test_a_live_loaded_profile_runs_in_lock_step_with_the_offline_engine(tmp_path, bus_under_test,
-                                                                         drive_protocol):
+def test_a_live_loaded_profile_runs_in_lock_step_with_the_offline_engine(tmp_path_factory, bus_under_test,
+                                                                         drive_protocol, live_runs):
     if bus_under_test.time_scale != 1.0:
         pytest.skip("host only: lock-step in slow motion at 1 kHz")
-    out, summary = lock_step_run(tmp_path, bus_under_test, drive_protocol, PROFILE, DURATION_S,
-                                 emulator=SENSOR_OFF, period_s=PERIOD_S)
+    out, summary = shared_run(live_runs, DRIVES, lambda drive, bus: lock_step_run(
+        tmp_path_factory.mktemp(f"live-{drive}"), bus, drive, PROFILE, DURATION_S, emulator=SENSOR_OFF,
+        period_s=PERIOD_S), bus_under_test, drive_protocol)
     run = load_run(out)
     m = run.profile_samples
     gain_file = load_gain_file(summary["gain_file"])
@@ -105,15 +113,24 @@ FLIGHT_TIME_SCALE = 10.0
 FLIGHT_TORQUE_NM = 20.0     # the run reaches at least this (not a comparison between zeros)
 
 
+@pytest.fixture(scope="module")
+def flights() -> dict:
+    """Both drives' flight runs, started together by the first test (tests/support/side_by_side.py:
+    55 s of wall clock each at x10, paced by the slow motion, not the CPU)."""
+    return {}
+
+
 @pytest.mark.slow
-def test_a_flight_runs_in_lock_step_with_the_offline_engine(tmp_path, bus_under_test, drive_protocol):
+def test_a_flight_runs_in_lock_step_with_the_offline_engine(tmp_path_factory, bus_under_test, drive_protocol,
+                                                            flights):
     """Issue 21's target on a flight profile: the shipped pull-up, loaded from the measured
     position, on the lock-step emulator is the compiled engine through the bus's steps to 1 mN*m,
     on both drives; the daemon's t_ref is the flight's hinge moment on the encoder it received."""
     if bus_under_test.time_scale != 1.0:
         pytest.skip("host only: lock-step in slow motion at 1 kHz")
-    out, summary = lock_step_run(tmp_path, bus_under_test, drive_protocol, FLIGHT, FLIGHT_S,
-                                 emulator=SENSOR_OFF, period_s=PERIOD_S, time_scale=FLIGHT_TIME_SCALE)
+    out, summary = shared_run(flights, DRIVES, lambda drive, bus: lock_step_run(
+        tmp_path_factory.mktemp(f"flight-{drive}"), bus, drive, FLIGHT, FLIGHT_S, emulator=SENSOR_OFF,
+        period_s=PERIOD_S, time_scale=FLIGHT_TIME_SCALE), bus_under_test, drive_protocol)
     run = load_run(out)
     m = run.profile_samples
     gain_file = load_gain_file(summary["gain_file"])

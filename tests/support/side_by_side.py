@@ -1,0 +1,58 @@
+"""Independent lock-step runs side by side, for the host's slow tests (issue 19, CI time).
+
+A lock-step run on the loopback bus is paced by the daemon's slow motion (x5 .. x10 of a 1 kHz
+period: 5-10 ms of wall clock per period, ~10 % of a core for the daemon, the emulator and the
+hub together), not by the CPU: runs whose results do not depend on one another can share the
+wall clock. Each runs on a private hub (its own abstract unix socket name), in its own folder
+and processes, in a thread of the test process; the lock-step timing contract (the emulator
+steps once per SYNC, the daemon's answer window, the stale-sample re-runs of
+tests/support/rig.py lock_step_run) is each run's own, as when they ran one after another.
+
+On vcan0 (the QEMU guest) the runs would share one bus and its node ids: there each runs alone.
+"""
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Iterable, Hashable
+from concurrent.futures import ThreadPoolExecutor
+from typing import TypeVar
+
+from tests.support.buses import BusUnderTest
+
+T = TypeVar("T")
+
+
+def private_hub(bus: BusUnderTest, key: Hashable) -> BusUnderTest:
+    """The unix bus on a hub of its own for run `key` (vcan0 is vcan0)."""
+    if bus.interface != "unix":
+        return bus
+    return dataclasses.replace(bus, config={**bus.config, "channel": f"{bus.config['channel']}-{key}"})
+
+
+def together(runs: dict[Hashable, Callable[[], T]]) -> dict[Hashable, T | BaseException]:
+    """Each call of `runs` in its own thread, all at once; {key: its result or what it raised}
+    (pytest's skip and fail included: BaseException)."""
+    with ThreadPoolExecutor(max_workers=len(runs), thread_name_prefix="side-by-side") as pool:
+        futures = {key: pool.submit(run) for key, run in runs.items()}
+    return {key: future.exception() or future.result() for key, future in futures.items()}
+
+
+def outcome(value: T | BaseException) -> T:
+    """A result of together(), or what its run raised, raised here."""
+    if isinstance(value, BaseException):
+        raise value
+    return value
+
+
+def shared_run(cache: dict, keys: Iterable[Hashable], start: Callable[[Hashable, BusUnderTest], T],
+               bus: BusUnderTest, key: Hashable) -> T:
+    """Run `key`'s result for one of several parametrised tests: the first of them on the unix
+    bus starts the runs of every key in `keys` not yet in `cache` (a module-scoped dict)
+    together, each on its private hub (start(key, bus)); each test then gets its own run's
+    result, or its skip or failure. On any other bus only `key`'s run, alone."""
+    if bus.interface != "unix":
+        return start(key, bus)
+    if key not in cache:
+        pending = [k for k in dict.fromkeys([key, *keys]) if k not in cache]
+        cache.update(together({k: (lambda k=k: start(k, private_hub(bus, k))) for k in pending}))
+    return outcome(cache.pop(key))
