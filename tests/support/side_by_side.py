@@ -8,6 +8,11 @@ and processes, in a thread of the test process; the lock-step timing contract (t
 steps once per SYNC, the daemon's answer window, the stale-sample re-runs of
 tests/support/rig.py lock_step_run) is each run's own, as when they ran one after another.
 
+Two at a time (AT_ONCE): measured here at load ~5 (other jobs on the 2 cores), two 4 s runs at x5
+side by side stepped on no stale sample, two 8 s runs on 3 and 1, three 4 s runs on 8, 7 and 4
+(answer latency max 3.2-6.5 ms against a 3.5 ms window); each stale run is run again
+(lock_step_run), so more at once costs time instead of saving it.
+
 On vcan0 (the QEMU guest) the runs would share one bus and its node ids: there each runs alone.
 """
 from __future__ import annotations
@@ -20,6 +25,7 @@ from typing import TypeVar
 from tests.support.buses import BusUnderTest
 
 T = TypeVar("T")
+AT_ONCE = 2
 
 
 def private_hub(bus: BusUnderTest, key: Hashable) -> BusUnderTest:
@@ -30,9 +36,9 @@ def private_hub(bus: BusUnderTest, key: Hashable) -> BusUnderTest:
 
 
 def together(runs: dict[Hashable, Callable[[], T]]) -> dict[Hashable, T | BaseException]:
-    """Each call of `runs` in its own thread, all at once; {key: its result or what it raised}
-    (pytest's skip and fail included: BaseException)."""
-    with ThreadPoolExecutor(max_workers=len(runs), thread_name_prefix="side-by-side") as pool:
+    """Each call of `runs` in a thread, AT_ONCE at a time, in order; {key: its result or what
+    it raised} (pytest's skip and fail included: BaseException)."""
+    with ThreadPoolExecutor(max_workers=AT_ONCE, thread_name_prefix="side-by-side") as pool:
         futures = {key: pool.submit(run) for key, run in runs.items()}
     return {key: future.exception() or future.result() for key, future in futures.items()}
 

@@ -28,6 +28,7 @@ from elsd.sim.engine import SimSetup
 from elsd.gains import load_gain_file
 from plant_emulator.params import load_params
 from tests.support.commission import bench_params, bench_run, elsd
+from tests.support.side_by_side import outcome, private_hub, together
 
 AMPLITUDE_PCT, PHASE_DEG = 1.0, 0.5
 PERIOD_S = 0.001            # the shipped period: the shipped gains run the identification
@@ -42,11 +43,14 @@ def test_the_commissioning_loop_identifies_tunes_and_reports_on_a_bench_it_was_n
     bench = bench_params(tmp_path / "bench_params.yaml")
     truth = load_params(bench)
 
-    # 1. the identification runs
-    chirp = bench_run(tmp_path / "chirp", bus_under_test, bench, "ident-chirp", 8.0, period_s=PERIOD_S)
-    multisine = bench_run(tmp_path / "multisine", bus_under_test, bench, "ident-multisine", 8.0,
-                          period_s=PERIOD_S)
-    holdout = bench_run(tmp_path / "holdout", bus_under_test, bench, "rated-sine-1hz", 3.0, period_s=PERIOD_S)
+    # 1. the identification runs, two at a time, each on a hub of its own (independent runs paced
+    # by the daemon's slow motion: tests/support/side_by_side.py): the chirp beside the held-out
+    # run, then beside the multisine
+    runs = together({name: (lambda name=name, profile=profile, duration=duration: bench_run(
+        tmp_path / name, private_hub(bus_under_test, name), bench, profile, duration, period_s=PERIOD_S))
+        for name, profile, duration in (("chirp", "ident-chirp", 8.0), ("holdout", "rated-sine-1hz", 3.0),
+                                        ("multisine", "ident-multisine", 8.0))})
+    chirp, multisine, holdout = (outcome(runs[name]) for name in ("chirp", "multisine", "holdout"))
 
     # 2. identify
     identified = tmp_path / "identified.yaml"

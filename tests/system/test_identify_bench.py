@@ -10,6 +10,7 @@ import subprocess
 import pytest
 
 from tests.support.commission import bench_params, bench_run, elsd
+from tests.support.side_by_side import outcome, private_hub, together
 
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
@@ -24,6 +25,11 @@ def identify_cli(*args) -> subprocess.CompletedProcess:
 def test_identify_refuses_bad_runs_with_one_line(tmp_path, bus_under_test, bench):
     if bus_under_test.time_scale != 1.0:
         pytest.skip("host only: lock-step in slow motion")
+    # the three runs below, side by side, each on a hub of its own (tests/support/side_by_side.py):
+    # 20 ms of the chirp (no excitation), 2 s of it on each drive
+    runs = together({name: (lambda name=name, duration=duration, drive=drive: bench_run(
+        tmp_path / name, private_hub(bus_under_test, name), bench, "ident-chirp", duration, drive=drive))
+        for name, duration, drive in (("quiet", 0.02, "dbc"), ("dbc", 2.0, "dbc"), ("cia", 2.0, "cia402"))})
     out = tmp_path / "p.yaml"
     done = identify_cli(tmp_path / "missing", "--out", out)
     assert done.returncode == 2 and "no such run folder" in done.stderr
@@ -39,13 +45,12 @@ def test_identify_refuses_bad_runs_with_one_line(tmp_path, bus_under_test, bench
     assert done.returncode == 2 and "outcome is 'fault'" in done.stderr and "OVERTORQUE" in done.stderr
     assert done.stderr.count("\n") == 1, done.stderr
     # a run without excitation: 20 ms of the chirp
-    quiet = bench_run(tmp_path / "quiet", bus_under_test, bench, "ident-chirp", 0.02)
+    quiet = outcome(runs["quiet"])
     done = identify_cli(quiet, "--out", out)
     assert done.returncode == 2 and "no excitation" in done.stderr, done.stderr
     assert done.stderr.count("\n") == 1, done.stderr
     # a DBC run with a CiA 402 one
-    dbc = bench_run(tmp_path / "dbc", bus_under_test, bench, "ident-chirp", 2.0)
-    cia = bench_run(tmp_path / "cia", bus_under_test, bench, "ident-chirp", 2.0, drive="cia402")
+    dbc, cia = outcome(runs["dbc"]), outcome(runs["cia"])
     done = identify_cli(dbc, cia, "--out", out)
     assert done.returncode == 2 and "identify the runs of one drive together" in done.stderr, done.stderr
     assert done.stderr.count("\n") == 1, done.stderr

@@ -33,6 +33,7 @@ from plant_emulator.config import load_config
 from plant_emulator.params import load_params
 from tests.support.buses import HOST_PERIOD_S, BusUnderTest, fresh_bus
 from tests.support.timing import lost_periods, skip_if_the_machine_cannot_hold_real_time
+from tests.support.side_by_side import outcome, private_hub, together
 from elsd.protocol import cia402
 from tests.support.rig import (EMULATOR_WATCHDOG_S, HOST_STALL_ATTEMPTS, LOGIC_PERIOD_S, NODE_ID, PROFILE,
                                 RAMP_S, SENSOR_OFF, Rig, bad_torque_frames, ended_by_a_timeout, rpdos_after,
@@ -528,9 +529,10 @@ def test_the_cia402_drives_lock_step_iae_is_the_dbc_drives_within_10_percent(tmp
     (elsd.gains.for_command, as `elsd demo --drive cia402` does; the rig does it)."""
     if bus_under_test.time_scale != 1.0:
         pytest.skip("host only: the guest checks the frames, not the IAE")
-    iae = {}
-    for drive in ("dbc", "cia402"):
-        _, summary = lock_step_run(tmp_path, bus_under_test, drive, PROFILE, 2.0)
-        iae[drive] = summary["runs"][0]["iae_nm_s"]
+    # the two runs side by side, each on a hub of its own (tests/support/side_by_side.py)
+    runs = together({drive: (lambda drive=drive: lock_step_run(tmp_path, private_hub(bus_under_test, drive),
+                                                               drive, PROFILE, 2.0))
+                     for drive in ("dbc", "cia402")})
+    iae = {drive: outcome(run)[1]["runs"][0]["iae_nm_s"] for drive, run in runs.items()}
     print(f"\nlock-step IAE: DBC {iae['dbc']:.6f}, CiA 402 {iae['cia402']:.6f} N*m*s")
     assert iae["cia402"] == pytest.approx(iae["dbc"], rel=IAE_REL), iae

@@ -17,27 +17,43 @@ from elsd.gains import for_command, kalman_gain_path, load_gain_file, write_gain
 from elsd.scenario import get_scenario
 from elsd.sim.engine import SimSetup, simulate_fast
 from plant_emulator.params import DRIVE_COMMANDS, load_params
-from tests.support.rig import SENSOR_OFF, lock_step_run
+from tests.support.rig import DRIVES, SENSOR_OFF, lock_step_run
+from tests.support.side_by_side import shared_run
 
 PROFILE = "rated-sine-1hz"
 DURATION_S = 1.5
 IAE_REL = {"dbc": 0.01, "cia402": 0.05}     # the bus's steps (measured: 0.13 %, 0.07 %)
 
 
+def kalman_run(tmp_path, bus, drive: str):
+    """(the gain file the daemon ran, its run folder, its summary): the shipped Kalman file, on a
+    CiA 402 drive converted to motor torque, in one lock-step run of PROFILE."""
+    shipped = load_gain_file(kalman_gain_path("stsmc_gwo"))
+    gain_path = kalman_gain_path("stsmc_gwo")
+    if drive == "cia402":
+        gain_path = tmp_path / "stsmc_gwo_kalman_motor_torque.yaml"
+        write_gain_file(gain_path, for_command(shipped, DRIVE_COMMANDS["cia402"], load_params().K_d))
+    return (gain_path, *lock_step_run(tmp_path, bus, drive, PROFILE, DURATION_S, emulator=SENSOR_OFF,
+                                      daemon={"controller": {"gain_file": str(gain_path)}}, period_s=0.001))
+
+
+@pytest.fixture(scope="module")
+def kalman_runs() -> dict:
+    """Both drives' runs, started together by the first test (tests/support/side_by_side.py)."""
+    return {}
+
+
 @pytest.mark.slow
-def test_the_daemon_runs_the_shipped_kalman_file_as_the_engine_does(tmp_path, bus_under_test, drive_protocol):
+def test_the_daemon_runs_the_shipped_kalman_file_as_the_engine_does(tmp_path_factory, bus_under_test,
+                                                                     drive_protocol, kalman_runs):
     if bus_under_test.time_scale != 1.0:
         pytest.skip("host only: lock-step in slow motion at 1 kHz")
     params = load_params()
     shipped = load_gain_file(kalman_gain_path("stsmc_gwo"))
     assert shipped.options.filter == "kalman"
-    gain_path = kalman_gain_path("stsmc_gwo")
-    if drive_protocol == "cia402":
-        gain_path = tmp_path / "stsmc_gwo_kalman_motor_torque.yaml"
-        write_gain_file(gain_path, for_command(shipped, DRIVE_COMMANDS["cia402"], params.K_d))
-    out, summary = lock_step_run(tmp_path, bus_under_test, drive_protocol, PROFILE, DURATION_S,
-                                 emulator=SENSOR_OFF, daemon={"controller": {"gain_file": str(gain_path)}},
-                                 period_s=0.001)
+    gain_path, out, summary = shared_run(
+        kalman_runs, DRIVES, lambda drive, bus: kalman_run(tmp_path_factory.mktemp(f"kalman-{drive}"), bus, drive),
+        bus_under_test, drive_protocol)
     assert summary["gain_file"] == str(gain_path)
     gain_file = load_gain_file(gain_path)
     assert gain_file.options.filter == "kalman"

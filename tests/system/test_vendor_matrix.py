@@ -17,6 +17,7 @@ from elsd.daemon.config import load_config
 from elsd.protocol import cia402
 from tests.support.buses import fresh_bus
 from tests.support.rig import LOGIC_PERIOD_S, Rig, stale_periods
+from tests.support.side_by_side import shared_run
 from tests.support.timing import skip_if_the_machine_cannot_hold_real_time
 from tests.support.vendor_eds import VENDOR_EDS
 
@@ -82,10 +83,23 @@ def reference_iae(tmp_path_factory) -> dict:
     return {}
 
 
-def shipped_iae(reference_iae: dict, tmp_path_factory, bus) -> float:
+@pytest.fixture(scope="module")
+def matrix_runs() -> dict:
+    """On the host's unix bus, every drive's run (the shipped EDS's and each vendor's), started
+    together by the first test that needs one (tests/support/side_by_side.py: 10 s each at x5,
+    paced by the slow motion, not the CPU); on vcan0 each alone."""
+    return {}
+
+
+def matrix_run(matrix_runs: dict, tmp_path_factory, bus, name: str) -> dict:
+    """The summary of `name`'s lock_step_run (its skip or failure raised here)."""
+    return shared_run(matrix_runs, DRIVES if bus.time_scale == 1.0 else [name],
+                      lambda n, b: lock_step_run(tmp_path_factory.mktemp(n), b, *DRIVES[n]), bus, name)
+
+
+def shipped_iae(reference_iae: dict, matrix_runs: dict, tmp_path_factory, bus) -> float:
     if bus.interface not in reference_iae:
-        eds, config = DRIVES[SHIPPED]
-        summary = lock_step_run(tmp_path_factory.mktemp("shipped"), bus, eds, config)
+        summary = matrix_run(matrix_runs, tmp_path_factory, bus, SHIPPED)
         reference_iae[bus.interface] = summary["runs"][0]["iae_nm_s"]
     return reference_iae[bus.interface]
 
@@ -101,9 +115,9 @@ def test_the_config_loads_with_the_fallbacks_the_matrix_names(tmp_path, name):
 
 @pytest.mark.parametrize("name", [n for n in DRIVES if n != SHIPPED])
 def test_a_vendor_drive_starts_up_and_runs_the_shipped_drives_closed_loop(
-        tmp_path, tmp_path_factory, bus_under_test, reference_iae, name):
+        tmp_path_factory, bus_under_test, reference_iae, matrix_runs, name):
     eds, config = DRIVES[name]
-    summary = lock_step_run(tmp_path, bus_under_test, eds, config)
+    summary = matrix_run(matrix_runs, tmp_path_factory, bus_under_test, name)
     cia = summary["frames"]["cia402"]
     assert cia["sdo_after_nmt_start"] == {"requests": 0, "responses": 0}
     assert cia["first_emcy"] is None, cia["first_emcy"]
@@ -119,6 +133,6 @@ def test_a_vendor_drive_starts_up_and_runs_the_shipped_drives_closed_loop(
         assert "drive.velocity_unit" in startup["units"]["velocity"], startup["units"]
     if bus_under_test.time_scale == 1.0:
         iae = summary["runs"][0]["iae_nm_s"]
-        reference = shipped_iae(reference_iae, tmp_path_factory, bus_under_test)
+        reference = shipped_iae(reference_iae, matrix_runs, tmp_path_factory, bus_under_test)
         print(f"\n{name}: IAE {iae:.6f} N*m*s, the shipped EDS's {reference:.6f}")
         assert iae == pytest.approx(reference, rel=IAE_REL)
