@@ -341,7 +341,9 @@ def test_operator_estop_sends_the_estop_frame_and_faults(tmp_path, bus_under_tes
 @pytest.mark.slow
 def test_bad_frames_are_dropped_and_counted_and_the_run_goes_on(tmp_path, bus_under_test,
                                                                 drive_protocol):
-    duration = 2.0
+    # 2 s on the host (real time: the injection below takes ~0.5 s of it); 1 s in the TCG guest,
+    # 20 s of wall clock at x20 for an injection of ~1-3 s there (issue 19: 20 s less of the guest)
+    duration = 2.0 if bus_under_test.time_scale == 1.0 else 1.0
     # a late answer or two from a stalled host costs a stale sample, not the run (seen once:
     # TORQUE_TIMEOUT at 3 periods in a full suite run); the timeout has its own test
     with Rig(tmp_path, bus_under_test, daemon={"supervisor": {"torque_timeout_periods": 20}},

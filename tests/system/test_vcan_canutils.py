@@ -38,6 +38,12 @@ pytestmark = [pytest.mark.socketcan, pytest.mark.slow]
 
 DBC_PATH = Path(__file__).resolve().parents[2] / "elsd" / "data" / "els.dbc"
 RUN_S = 2.0
+# The recorded run (the capture's four tests and the replay): 1 s of control time, 20 s of wall
+# clock at x20, 250 periods. Its tests count more than RECORDED_S / VM_PERIOD_S SYNCs and answers:
+# the periods besides the profile's samples (ARMED's, 22 in a guest run's log, the approach's, the
+# ramp-down's) are the margin, as many at 1 s as at the 2 s it ran until issue 19; the replay
+# lasts as long as the capture: ~20 s less of the TCG guest for each of the two runs.
+RECORDED_S = 1.0
 MARKER_ID = 0x7F0            # sent until candump shows it, so we know candump is listening
 FOREIGN_ID = 0x7FF           # not in the DBC: the flood
 UNKNOWN_ID = 0x123           # not in the DBC: single injected frames
@@ -230,7 +236,7 @@ def recorded(vcan, tmp_path_factory):
     started until after it exited."""
     tmp = tmp_path_factory.mktemp("recorded")
     with CaptureRig(tmp, vcan) as rig:
-        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(RUN_S))
+        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(RECORDED_S))
         status = rig.finish()
         summary = rig.summary()
         capture = rig.candump.frames()
@@ -250,7 +256,7 @@ def test_sync_cycle_counts_up_by_one_per_frame_but_for_the_periods_the_loop_skip
     _, capture, _, summary = recorded
     cycles = [s["CYCLE"] for s in Decoded(dbc, capture).named("SYNC")]
     steps = [b - a for a, b in pairwise(cycles)]
-    assert len(cycles) > RUN_S / VM_PERIOD_S
+    assert len(cycles) > RECORDED_S / VM_PERIOD_S
     assert min(steps) == 1, "strictly increasing, no repeats (the run is far from the 16-bit wrap)"
     assert sum(s - 1 for s in steps) == summary["runs"][0]["loop"]["skipped"]
 
@@ -278,7 +284,7 @@ def test_each_answer_on_the_bus_is_what_the_daemon_received_for_that_cycle(recor
     for name, signal_name in (("TORQUE", "T_S"), ("DRIVE_STATUS", "OMEGA_M"), ("ACT_FB", "THETA_A")):
         bus_values = {c: s[signal_name] for c, s in by_cycle(on_bus, name).items()}
         logged_values = {c: s[signal_name] for c, s in by_cycle(logged, name).items()}
-        assert len(bus_values) > RUN_S / VM_PERIOD_S, name
+        assert len(bus_values) > RECORDED_S / VM_PERIOD_S, name
         assert bus_values.keys() == logged_values.keys(), name
         assert logged_values == pytest.approx(bus_values, abs=resolution(dbc, name, signal_name)), name
 
