@@ -352,9 +352,9 @@ def test_an_estop_from_cansend_disables_the_drive_and_faults_the_daemon(vcan, db
 
 @pytest.fixture(scope="module")
 def injected(vcan, tmp_path_factory):
-    """One completed run on vcan0 into which, once RUNNING, cansend injects corrupt, short,
-    unknown and stale frames (INJECTED_EACH of each), then cangen a flood on a foreign
-    identifier; candump records the bus. The two tests below read it: what each asserts of
+    """One completed run on vcan0 into which, once RUNNING, cangen sends a flood on a foreign
+    identifier and meanwhile cansend injects corrupt, short, unknown and stale frames
+    (INJECTED_EACH of each); candump records the bus. The two tests below read it: what each asserts of
     the run (the drops by kind; the period kept and no FAULT) holds with the other's frames in
     it, and one run instead of two saves the TCG guest a start-up of both processes and a run
     (~75 s). A valid frame the daemon has no use for (HEARTBEAT) is sent twice: the second
@@ -367,16 +367,23 @@ def injected(vcan, tmp_path_factory):
     with CaptureRig(tmp_path_factory.mktemp("injected"), vcan) as rig:
         rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(RUN_S))
         rig.wait_state("RUNNING", RUNNING_TIMEOUT_S)
-        for _ in range(INJECTED_EACH):
-            for msg in (bad_crc, short, unknown):
-                cansend(channel, msg)
-            heartbeat = tx.encode("HEARTBEAT", {"STATE": running})
-            cansend(channel, heartbeat)
-            cansend(channel, heartbeat)
+        # the flood from RUNNING on, as when it had a run of its own; cansend's frames meanwhile
+        # (after them, the flood outlasted the run: 5,824 of its 9,000 frames in it, at load ~3)
         gap_ms = round(FLOOD_FRAME_BITS / 1e6 * vcan.time_scale * 1e3)
-        subprocess.run([_tool("cangen"), channel, "-I", f"{FOREIGN_ID:03X}", "-L", "8",
-                        "-D", "i", "-g", str(gap_ms), "-p", "10", "-n", str(FLOOD_FRAMES)],
-                       check=True, timeout=120)
+        flood = subprocess.Popen([_tool("cangen"), channel, "-I", f"{FOREIGN_ID:03X}", "-L", "8",
+                                  "-D", "i", "-g", str(gap_ms), "-p", "10", "-n", str(FLOOD_FRAMES)])
+        try:
+            for _ in range(INJECTED_EACH):
+                for msg in (bad_crc, short, unknown):
+                    cansend(channel, msg)
+                heartbeat = tx.encode("HEARTBEAT", {"STATE": running})
+                cansend(channel, heartbeat)
+                cansend(channel, heartbeat)
+            assert flood.wait(120) == 0, "cangen failed"
+        finally:
+            if flood.poll() is None:
+                flood.kill()
+                flood.wait()
         # the flood was sent while the run went on (its duration is RUN_S x the slow motion)
         flood_over_in = rig.state()
         status = rig.finish()
