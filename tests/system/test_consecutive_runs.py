@@ -11,31 +11,45 @@ from __future__ import annotations
 
 import pytest
 
-from tests.support.rig import EMULATOR_WATCHDOG_S, LOGIC_PERIOD_S, PROFILE, SENSOR_OFF, Rig
+from tests.support.rig import DRIVES, EMULATOR_WATCHDOG_S, LOGIC_PERIOD_S, PROFILE, SENSOR_OFF, Rig
+from tests.support.side_by_side import shared_run
 
 RUNS = 10
 SECONDS = 1.5
 MAX_STALE = 0
 
 
-@pytest.mark.slow
-def test_ten_runs_of_one_daemon_start_unloaded_and_their_iae_agree(tmp_path, bus_under_test,
-                                                                    drive_protocol):
-    with Rig(tmp_path, bus_under_test, LOGIC_PERIOD_S,
+def ten_runs(tmp_path, bus, drive: str) -> dict:
+    """The summary of one daemon that ran PROFILE RUNS times on `drive`, each run ending IDLE."""
+    with Rig(tmp_path, bus, LOGIC_PERIOD_S,
              # each run gets another stretch of the sensor's noise: SENSOR_OFF says what that does
              emulator={"mode": "lock-step", **SENSOR_OFF,
                        "drive": {"watchdog_timeout_s": EMULATOR_WATCHDOG_S, "max_cycle_gap": 15}},
-             daemon={"supervisor": {"torque_timeout_periods": 20}}, drive=drive_protocol) as rig:
+             daemon={"supervisor": {"torque_timeout_periods": 20}}, drive=drive) as rig:
         rig.start_daemon()
         for k in range(RUNS):
             reply = rig.ctl("start", profile=PROFILE, duration_s=SECONDS)
             assert reply["ok"], reply
             rig.wait_for(lambda: rig.state() in ("IDLE", "FAULT") and rig.ctl("status")["run"] is None,
-                         SECONDS * bus_under_test.time_scale + 60, f"the end of run {k + 1}")
+                         SECONDS * bus.time_scale + 60, f"the end of run {k + 1}")
             assert rig.state() == "IDLE", rig.summary()["fault"]
         rig.daemon.terminate()
         assert rig.wait_exit(60) == 0
-        summary = rig.summary()
+        return rig.summary()
+
+
+@pytest.fixture(scope="module")
+def daemons() -> dict:
+    """Both drives' daemons, started together by the first test on the unix bus
+    (tests/support/side_by_side.py: ~20 s each, paced by the 4 ms period, not the CPU)."""
+    return {}
+
+
+@pytest.mark.slow
+def test_ten_runs_of_one_daemon_start_unloaded_and_their_iae_agree(tmp_path_factory, bus_under_test,
+                                                                    drive_protocol, daemons):
+    summary = shared_run(daemons, DRIVES, lambda drive, bus: ten_runs(
+        tmp_path_factory.mktemp(f"ten-runs-{drive}"), bus, drive), bus_under_test, drive_protocol)
     runs = summary["runs"]
     assert len(runs) == RUNS and all(r["outcome"] == "completed" for r in runs)
     report = [(r["initial_abs_error_nm"], r["iae_nm_s"], r["loop"]["answers_missing"]) for r in runs]

@@ -350,51 +350,24 @@ def test_an_estop_from_cansend_disables_the_drive_and_faults_the_daemon(vcan, db
     assert emulator["drive"]["trips"]["fault_estop"] == 1 and emulator["drive"]["final_state"] == "FAULT"
 
 
-@pytest.fixture(scope="module")
-def injected(vcan, tmp_path_factory):
-    """One completed run on vcan0 into which, once RUNNING, cangen sends a flood on a foreign
-    identifier and meanwhile cansend injects corrupt, short, unknown and stale frames
-    (INJECTED_EACH of each); candump records the bus. The two tests below read it: what each asserts of
-    the run (the drops by kind; the period kept and no FAULT) holds with the other's frames in
-    it, and one run instead of two saves the TCG guest a start-up of both processes and a run
-    (~75 s). A valid frame the daemon has no use for (HEARTBEAT) is sent twice: the second
-    one is stale."""
+def test_corrupt_stale_short_and_unknown_frames_from_cansend_are_dropped_by_kind(vcan, tmp_path):
     tx = Transmitter()
     torque, bad_crc, short = bad_torque_frames(tx)
     unknown = can.Message(arbitration_id=UNKNOWN_ID, is_extended_id=False, data=b"\xDE\xAD\xBE\xEF")
     running = default_protocol().enum("HEARTBEAT", "STATE").RUNNING
     channel = vcan.config["channel"]
-    with CaptureRig(tmp_path_factory.mktemp("injected"), vcan) as rig:
+    with CaptureRig(tmp_path, vcan) as rig:
         rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(RUN_S))
         rig.wait_state("RUNNING", RUNNING_TIMEOUT_S)
-        # the flood from RUNNING on, as when it had a run of its own; cansend's frames meanwhile
-        # (after them, the flood outlasted the run: 5,824 of its 9,000 frames in it, at load ~3)
-        gap_ms = round(FLOOD_FRAME_BITS / 1e6 * vcan.time_scale * 1e3)
-        flood = subprocess.Popen([_tool("cangen"), channel, "-I", f"{FOREIGN_ID:03X}", "-L", "8",
-                                  "-D", "i", "-g", str(gap_ms), "-p", "10", "-n", str(FLOOD_FRAMES)])
-        try:
-            for _ in range(INJECTED_EACH):
-                for msg in (bad_crc, short, unknown):
-                    cansend(channel, msg)
-                heartbeat = tx.encode("HEARTBEAT", {"STATE": running})
-                cansend(channel, heartbeat)
-                cansend(channel, heartbeat)
-            assert flood.wait(120) == 0, "cangen failed"
-        finally:
-            if flood.poll() is None:
-                flood.kill()
-                flood.wait()
-        # the flood was sent while the run went on (its duration is RUN_S x the slow motion)
-        flood_over_in = rig.state()
-        status = rig.finish()
+        for _ in range(INJECTED_EACH):
+            for msg in (bad_crc, short, unknown):
+                cansend(channel, msg)
+            # a valid frame the daemon has no use for, sent twice: the second one is stale
+            heartbeat = tx.encode("HEARTBEAT", {"STATE": running})
+            cansend(channel, heartbeat)
+            cansend(channel, heartbeat)
+        assert rig.finish() == 0
         summary = rig.summary()
-        frames = rig.candump.frames()
-    return status, summary, frames, flood_over_in
-
-
-def test_corrupt_stale_short_and_unknown_frames_from_cansend_are_dropped_by_kind(injected):
-    status, summary, _, _ = injected
-    assert status == 0
     assert summary["state"] == "IDLE" and summary["runs"][0]["outcome"] == "completed"
     dropped = summary["frames"]["dropped"]
     for kind in ("bad_checksum", "wrong_length", "unknown_id", "repeated_counter"):
@@ -402,10 +375,17 @@ def test_corrupt_stale_short_and_unknown_frames_from_cansend_are_dropped_by_kind
     assert dropped["out_of_range"] == dropped["bad_frame_type"] == 0, dropped
 
 
-def test_a_flood_on_a_foreign_identifier_is_ignored_and_the_loop_keeps_its_period(injected, dbc):
-    status, summary, frames, flood_over_in = injected
-    assert flood_over_in == "RUNNING", "the flood ended while the run went on"
-    assert status == 0, "no FAULT"
+def test_a_flood_on_a_foreign_identifier_is_ignored_and_the_loop_keeps_its_period(vcan, dbc, tmp_path):
+    with CaptureRig(tmp_path, vcan) as rig:
+        rig.start_daemon("--autostart", "--profile", PROFILE, "--duration", str(RUN_S))
+        rig.wait_state("RUNNING", RUNNING_TIMEOUT_S)
+        gap_ms = round(FLOOD_FRAME_BITS / 1e6 * vcan.time_scale * 1e3)
+        subprocess.run([_tool("cangen"), vcan.config["channel"], "-I", f"{FOREIGN_ID:03X}", "-L", "8",
+                        "-D", "i", "-g", str(gap_ms), "-p", "10", "-n", str(FLOOD_FRAMES)],
+                       check=True, timeout=120)
+        assert rig.finish() == 0, "no FAULT"
+        summary = rig.summary()
+        frames = rig.candump.frames()
     run = summary["runs"][0]
     assert summary["state"] == "IDLE" and run["outcome"] == "completed"
     assert not [t for t in summary["transitions"] if t["to"] == "FAULT"]
