@@ -1,8 +1,8 @@
 """Independent lock-step runs side by side, for the host's slow tests (issue 19, CI time).
 
 A lock-step run on the loopback bus is paced by the daemon's slow motion (x5 .. x10 of a 1 kHz
-period: 5-10 ms of wall clock per period, ~10 % of a core for the daemon, the emulator and the
-hub together), not by the CPU: runs whose results do not depend on one another can share the
+period: 5-10 ms of wall clock per period; a 4 s run at x5 took ~5 s of CPU for 20 s of wall clock,
+the daemon, the emulator, the hub and the recorders together), not by the CPU: runs whose results do not depend on one another can share the
 wall clock. Each runs on a private hub (its own abstract unix socket name), in its own folder
 and processes, in a thread of the test process; the lock-step timing contract (the emulator
 steps once per SYNC, the daemon's answer window, the stale-sample re-runs of
