@@ -1,16 +1,17 @@
 """Independent lock-step runs side by side, for the host's slow tests (issue 19, CI time).
 
 A lock-step run on the loopback bus is paced by the daemon's slow motion (x5 .. x10 of a 1 kHz
-period: 5-10 ms of wall clock per period; a 4 s run at x5 took ~5 s of CPU for 20 s of wall clock,
-the daemon, the emulator, the hub and the recorders together), not by the CPU: runs whose results do not depend on one another can share the
-wall clock. Each runs on a private hub (its own abstract unix socket name), in its own folder
-and processes, in a thread of the test process; the lock-step timing contract (the emulator
-steps once per SYNC, the daemon's answer window, the stale-sample re-runs of
-tests/support/rig.py lock_step_run) is each run's own, as when they ran one after another.
+period: 5-10 ms of wall clock per period; a 4 s run at x5 took ~5 s of CPU for 20 s of wall
+clock, the daemon, the emulator, the hub and the recorders together), not by the CPU: runs whose
+results do not depend on one another can share the wall clock. Each runs on a private hub (its
+own abstract unix socket name), in its own folder and processes, in a thread of the test
+process; the lock-step timing contract (the emulator steps once per SYNC, the daemon's answer
+window, the stale-sample re-runs of tests/support/rig.py lock_step_run) is each run's own, as
+when they ran one after another.
 
-Two at a time (AT_ONCE): measured here at load ~5 (other jobs on the 2 cores), two 4 s runs at x5
-side by side stepped on no stale sample, two 8 s runs on 3 and 1, three 4 s runs on 8, 7 and 4
-(answer latency max 3.2-6.5 ms against a 3.5 ms window); each stale run is run again
+Two at a time (AT_ONCE): measured here at load ~5 (other jobs on the 2 cores), two 4 s runs at
+x5 side by side stepped on no stale sample, two 8 s runs on 3 and 1, three 4 s runs on 8, 7 and
+4 (answer latency max 3.2-6.5 ms against a 3.5 ms window); each stale run is run again
 (lock_step_run), so more at once costs time instead of saving it.
 
 On vcan0 (the QEMU guest) the runs would share one bus and its node ids: there each runs alone.
