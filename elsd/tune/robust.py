@@ -406,8 +406,8 @@ def report(params: PlantParams, files: dict[str, GainFile], scenario_set: str = 
 
 
 def beyond_corners_text(scenario_set) -> str:
-    """"; the 16 joint corners ... at +-20 %; 16 Monte Carlo plants (...)": the plants a set
-    adds to the single corners ("" for none)."""
+    """The plants a set adds to the single corners, as the corners line goes on ("; the 16 joint
+    corners of ... at +-30 %; 8 Monte Carlo plants (...)"), or "" for none."""
     text = "".join(f"; the 16 joint corners of J_d, K_s, the drive's gain and J_a at +-{s * 100:g} %"
                    for s in scenario_set.joint)
     mc = scenario_set.monte_carlo
