@@ -30,6 +30,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from elsd.sim.corners import moved
 from elsd.sim.engine import SimSetup, simulate_fast
 from elsd.scenario import SIG_NOISE, get_scenario, on_bench
 from plant_emulator.params import DRIVE_GAIN_FIELD
@@ -51,14 +52,10 @@ def high_passed_rms(x: np.ndarray, dt: float, f_hz: float) -> float:
 
 def instability(setup: SimSetup, controller: str, gains, g: float) -> str | None:
     """Why the loop is unstable with the plant's drive gain (K_d or torque_gain) x g (None: it is stable)."""
-    field = DRIVE_GAIN_FIELD[setup.command]
-    stronger = {field: getattr(setup.params, field) * g}
-    if field == "K_d":
-        # the voltage drive's current limit is on its command (T_m_max / K_d, 17.5 V): a motor
-        # g x stronger per volt is g x stronger at that limit too, as a torque drive's torque
-        # gain scales the torque at its clamped target
-        stronger["T_m_max"] = setup.params.T_m_max * g
-    s = replace(setup.on(replace(setup.params, **stronger)), protect=False)
+    # a motor g x stronger per volt is g x stronger at its current limit too (elsd.sim.corners
+    # moved: the voltage drive's T_m_max x g, its command limit T_m_max / K_d = 17.5 V held; a
+    # torque drive's torque gain scales the torque at its clamped target by itself)
+    s = replace(setup.on(moved(setup.params, {DRIVE_GAIN_FIELD[setup.command]: g})), protect=False)
     sig = s.signals()
     n = sig.shape[1]
     base = simulate_fast(s, controller, gains, sig=sig)
