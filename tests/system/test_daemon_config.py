@@ -68,9 +68,12 @@ def test_the_switches_are_the_gain_files_unless_the_configuration_sets_them(tmp_
                                                     "observer_bandwidth_hz": 60.0}}))
     assert control_options(c, c.gain_file) == ControlOptions("none", "eso", 60.0)
     c = load_config(write(tmp_path, {"controller": {"compensation": "motion", "observer": "eso"}}))
-    assert control_options(c, c.gain_file) == ControlOptions("motion", "eso", DEFAULT_OBSERVER_BANDWIDTH_HZ)
+    # the filter is the default file's (stsmc_gwo.yaml: none), the configuration sets no filter
+    assert control_options(c, c.gain_file) == ControlOptions("motion", "eso", DEFAULT_OBSERVER_BANDWIDTH_HZ,
+                                                             filter="none")
     # no switch in the configuration: the shipped (robust) stsmc_gwo.yaml's own
-    assert control_options(load_config(), load_config().gain_file) == ControlOptions("motion", "eso", 50.0)
+    assert control_options(load_config(), load_config().gain_file) == ControlOptions("motion", "eso", 50.0,
+                                                                                     filter="none")
 
 
 def test_5_khz_is_allowed(tmp_path):

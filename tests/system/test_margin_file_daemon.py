@@ -1,5 +1,5 @@
 """The margin tune's gain file in the daemon (issue 19: "the daemon runs the shipped files
-unchanged"): `stsmc_gwo_margin.yaml` (filter none: the torque rate by the backward difference)
+unchanged"): the shipped `stsmc_gwo.yaml` (filter none: the torque rate by the backward difference)
 unchanged on the DBC drive, in lock-step, against the offline engine of the same file. The
 emulator's sensor is off (tests/support/rig.py SENSOR_OFF)."""
 from __future__ import annotations
@@ -20,7 +20,7 @@ IAE_REL = 0.01          # the bus's steps (the Kalman file's: 0.13 %)
 @pytest.mark.slow
 @pytest.mark.parametrize("bus_under_test", ["unix"], indirect=True)
 def test_the_daemon_runs_the_margin_file_as_the_engine_does(tmp_path, bus_under_test):
-    gain_path = default_gain_path("stsmc_gwo").with_name("stsmc_gwo_margin.yaml")
+    gain_path = default_gain_path("stsmc_gwo")
     gain_file = load_gain_file(gain_path)
     assert gain_file.options.filter == "none" and gain_file.robust.k1_margin == 3.0
     out, summary = lock_step_run(tmp_path, bus_under_test, "dbc", PROFILE, DURATION_S, emulator=SENSOR_OFF,

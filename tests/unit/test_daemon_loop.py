@@ -18,6 +18,7 @@ from elsd.daemon.state import (
 from elsd.gains import default_gain_path
 from elsd.sim.engine import SimSetup, simulate_fast
 from elsd.scenario import get_scenario
+from tests.support.issue11_gains import issue11_stsmc
 from tests.support.loop_bench import (
     DT, GAINS, LIMITS, PARAMS, RAMP_S, BenchDrive, StepClock, make_loop, profile, run_cycles, running, start,
     start_in_fault,
@@ -375,9 +376,16 @@ def play(loop, k, prof):
         assert loop.state is not State.FAULT and k < 100_000, loop.transitions[-1].reason
 
 
-@pytest.mark.parametrize("options", [ControlOptions(), ControlOptions("motion", "eso"),
-                                     ControlOptions("motion")], ids=["thesis-law", "shipped", "motion"])
-def test_ten_runs_of_one_daemon_start_unloaded_and_their_iae_agree(options):
+# The motion compensation without its observer runs the robust tune of issue 11 (stsmc_gwo.yaml
+# before issue 19): the shipped margin tune (q = 17.9 1/s) leaves 1.3-1.8 N.m of friction twist at
+# rest without the ESO, above the approach's 1 N.m, and the approach faults (APPROACH_TIMEOUT).
+ISSUE_11_GAINS = issue11_stsmc().gains
+
+
+@pytest.mark.parametrize("options, gains", [(ControlOptions(), GAINS.gains), (GAINS.options, GAINS.gains),
+                                            (ControlOptions("motion"), ISSUE_11_GAINS)],
+                         ids=["thesis-law", "shipped", "motion"])
+def test_ten_runs_of_one_daemon_start_unloaded_and_their_iae_agree(options, gains):
     """Issue 20: the approach with the drive disabled dragged the motor through its friction, so
     every run after the first started with the twist it left (34.5 N.m of error at sample 0
     here, whole-run IAE 1.52 against 0.91 N.m.s). The approach with the drive enabled and the
@@ -386,7 +394,7 @@ def test_ten_runs_of_one_daemon_start_unloaded_and_their_iae_agree(options):
     compensation's runs after the first had 2.3 times the first's IAE)."""
     from elsd.daemon.loop import STEADY_FROM_S
     drive = BenchDrive()
-    loop = make_loop(drive, options=options)
+    loop = make_loop(drive, gains=gains, options=options)
     k, errors = 1, []
     for _ in range(10):
         k, e = play(loop, k, profile(duration_s=1.0))

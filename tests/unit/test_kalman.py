@@ -25,6 +25,7 @@ from elsd.scenario import get_scenario
 from elsd.schema import ConfigError
 from elsd.sim.engine import SimSetup, simulate_fast, simulate_reference
 from plant_emulator.params import load_params
+from tests.support.issue11_gains import ISSUE_11_STSMC
 
 P = load_params()
 MODEL = P.loading_model()
@@ -284,7 +285,7 @@ def test_the_gain_file_refuses_a_wrong_filter_field_in_one_line(tmp_path, change
 
 
 def test_the_filter_fields_load_round_trip_and_default_to_svf(tmp_path):
-    assert load_gain_file(default_gain_path("stsmc_gwo")).options.filter == "svf"
+    assert load_gain_file(default_gain_path("pid_gwo")).options.filter == "svf"
     path = tmp_path / "k.yaml"
     path.write_text(yaml.safe_dump(_doc(filter="kalman")))
     bare = load_gain_file(path)
@@ -302,10 +303,11 @@ def test_the_filter_fields_load_round_trip_and_default_to_svf(tmp_path):
 @pytest.mark.parametrize("name,sensor", SHIPPED_KALMAN)
 def test_the_shipped_kalman_files_state_their_own_cost_and_the_daemon_takes_them(name, sensor):
     from elsd.tune.tuner import gain_file_cost
-    svf = load_gain_file(default_gain_path(name))
+    svf = load_gain_file(ISSUE_11_STSMC if name == "stsmc_gwo" else default_gain_path(name))
     kal = load_gain_file(kalman_gain_path(name, sensor=sensor))
     assert kal.plant_params_sha256 == svf.plant_params_sha256 == P.digest
-    # stsmc: the robust file's gains, not retuned; pid: retuned on the same set with the filter.
+    # stsmc: the gains of issue 11's robust file (the shipped one before issue 19's margin tune),
+    # not retuned; pid: retuned on the same set with the filter.
     # Either way the file's cost is its own: the set's worst IAE with its switches
     assert (kal.gains == svf.gains) == (name == "stsmc_gwo")
     assert kal.robust == svf.robust or (kal.robust.set, kal.robust.risk) == (svf.robust.set, svf.robust.risk)

@@ -227,16 +227,19 @@ def test_the_derived_limits_and_the_lag_moves_them_little():
     assert delayed_limit(P, "c2", 0.002) == pytest.approx(c2, rel=2e-3)
 
 
-@pytest.mark.parametrize("which", ["c1", "c2"])
-def test_the_engine_is_stable_at_0_8_of_the_limit_and_trips_at_1_2(which):
+# c2's boundary sits at 19.5 Hz, where the loading loop's response to the live t_ref is not 1:
+# with the shipped file the engine's c2 limit is 1.26 x the derived one (docs/model.md section 20,
+# `python -m elsd.sim.live_limit`: 101.2 N.m.s/rad on the DBC drive), so c2 is tripped at 1.5 x
+@pytest.mark.parametrize("which, above", [("c1", 1.2), ("c2", 1.5)])
+def test_the_engine_is_stable_at_0_8_of_the_limit_and_trips_above_it(which, above):
     limit = routh_limits(P)[0 if which == "c1" else 1]
     runs = {}
-    for factor in (0.8, 1.2):
+    for factor in (0.8, above):
         c = factor * limit
         sc = probe_scenario(c, 0.0) if which == "c1" else probe_scenario(0.0, c)
         runs[factor] = simulate_fast(setup_of(sc), "stsmc", GAIN_FILE.gains)
     assert not runs[0.8].tripped and growth(runs[0.8], DT) <= 1.0 + 1e-3
-    assert runs[1.2].tripped and runs[1.2].trip_name == "overtorque"
+    assert runs[above].tripped and runs[above].trip_name == "overtorque"
 
 
 def test_the_engines_limit_of_the_shipped_gains_is_the_derived_one_within_2_percent():

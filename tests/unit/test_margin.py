@@ -91,7 +91,10 @@ def test_stability_names_a_trip_and_a_limit_cycle_and_passes_the_nominal_plant()
 
     from elsd.sim.corners import joint_corners
     from elsd.sim.margin import rated_setups, stability
-    gf, base = _shipped_setup("stsmc_gwo")
+    from tests.support.issue11_gains import issue11_stsmc
+    # issue 11's robust STSMC: the shipped margin tune is stable there (test_margin_file.py)
+    gf = issue11_stsmc()
+    base = SimSetup(get_scenario("rated-sine-1hz"), P, gf.period_s, options=gf.options, command=gf.command_quantity)
     assert stability(rated_setups(base)["rated-sine-10hz"], gf.controller, gf.gains) is None
     strong = joint_corners(P, 0.3)["J_d x0.7 K_s x1.3 K_d x1.3 J_a x0.7"]        # K1 x 2.41
     setups = rated_setups(base.on(strong))

@@ -1,4 +1,4 @@
-"""elsd/data/gains/stsmc_gwo_margin.yaml (issue 19): the robust STSMC tuned on the set
+"""elsd/data/gains/stsmc_gwo.yaml, the margin tune (issue 19): the robust STSMC tuned on the set
 robust-margin (the K1 margin x 3 held on every rated scenario, 10 s each) with the torque rate by
 the backward difference. What it claims, checked on the engine: its cost recomputes, the margin
 it was tuned to hold, the joint +-20 % box's margin and the +-30 % box's stability, and that the
@@ -17,7 +17,7 @@ from elsd.tune.tuner import gain_file_cost
 from plant_emulator.params import load_params
 
 P = load_params()
-GF = load_gain_file(default_gain_path("stsmc_gwo").with_name("stsmc_gwo_margin.yaml"), expect_controller="stsmc")
+GF = load_gain_file(default_gain_path("stsmc_gwo"), expect_controller="stsmc")
 
 
 def base(plant=P):

@@ -116,17 +116,17 @@ def test_a_robust_tune_compares_with_the_shipped_file_through_its_own_set(tmp_pa
     shipped = load_gain_file(default_gain_path("stsmc_gwo"))
     assert shipped.robust is not None and shipped.robust.risk == "worst"
     out = tmp_path / "r.yaml"
-    assert main(["tune", "--controller", "stsmc", "--set", "robust", "--agents", "3", "--iterations", "1",
-                 "--seed", "4", "--compensation", "motion", "--observer", "eso",
-                 "--bounds", "q=100:200,Y1=0.02:0.04,Y2=0.02:0.03", "--quiet", "--out", str(out)]) == 0
+    assert main(["tune", "--controller", "stsmc", "--set", "robust-margin", "--agents", "3", "--iterations", "1",
+                 "--seed", "4", "--compensation", "motion", "--observer", "eso", "--filter", "none",
+                 "--bounds", "q=15:20,Y1=0.04:0.06,Y2=0.05:0.07", "--quiet", "--out", str(out)]) == 0
     last = capsys.readouterr().out.strip().splitlines()[-1]
     # the shipped gains evaluated now, with their switches, through the same set and risk
     assert f"(stsmc_gwo.yaml: IAE {shipped.cost_value:.4g} evaluated now" in last, last
-    assert main(["tune", "--controller", "stsmc", "--set", "robust", "--risk", "mean+2std", "--agents", "3",
-                 "--iterations", "1", "--seed", "4", "--compensation", "motion", "--observer", "eso",
-                 "--bounds", "q=100:200,Y1=0.02:0.04,Y2=0.02:0.03", "--quiet", "--out", str(out)]) == 0
+    assert main(["tune", "--controller", "stsmc", "--set", "robust-margin", "--risk", "mean+2std", "--agents", "3",
+                 "--iterations", "1", "--seed", "4", "--compensation", "motion", "--observer", "eso", "--filter", "none",
+                 "--bounds", "q=15:20,Y1=0.04:0.06,Y2=0.05:0.07", "--quiet", "--out", str(out)]) == 0
     last = capsys.readouterr().out.strip().splitlines()[-1]
-    assert last == "no shipped gain file for stsmc (gwo) on robust with risk mean+2std to compare with"
+    assert last == "no shipped gain file for stsmc (gwo) on robust-margin with risk mean+2std to compare with"
 
 
 @pytest.mark.parametrize("argv,message", [

@@ -26,6 +26,7 @@ from elsd.sim.corners import joint_corners
 from elsd.sim.engine import SimSetup, simulate_fast
 from elsd.sim.margin import OSC_HZ, high_passed_rms, rated_setups, stability
 from plant_emulator.params import load_params
+from tests.support.issue11_gains import issue11_stsmc
 
 P = load_params()
 MODEL = P.loading_model()
@@ -86,10 +87,11 @@ def test_the_coefficients_refuse_a_negative_or_unknown_law_option():
         coefficients("pid", (1.0, 0.0, 0.0), MODEL, 150.0, DT, options=ControlOptions(law_options=((BL, 1.0),)))
 
 
-# --- the loop: the shipped robust STSMC on a plant K1 x 2.41 stronger ---------------------
+# --- the loop: issue 11's robust STSMC (the shipped file before the margin tune) on a plant
+# K1 x 2.41 stronger -------------------------------------------------------------------------
 
 def _shipped(phi: float | None):
-    gf = load_gain_file(default_gain_path("stsmc_gwo"))
+    gf = issue11_stsmc()
     options = gf.options if phi is None else replace(gf.options, law_options=((BL, phi),))
     return gf, SimSetup(get_scenario("rated-sine-1hz"), P, gf.period_s, options=options,
                         command=gf.command_quantity)

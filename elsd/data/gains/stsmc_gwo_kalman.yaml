@@ -30,8 +30,8 @@ kalman:
   sensor_step_nm: 0.0153
   process_noise: 100000000.0
   rate_noise: 1500.0
-notes: 'stsmc_gwo.yaml''s gains (robust GWO tune with filter svf, cost 14.3151), not
-  retuned; cost: the same set''s worst IAE with filter kalman (docs/model.md section
+notes: 'the gains of the issue-11 robust GWO tune with filter svf (stsmc_gwo.yaml up
+  to b096580, tests/data/gains/stsmc_gwo_issue11.yaml; cost 14.3151), not retuned; cost: the same set''s worst IAE with filter kalman (docs/model.md section
   21, tests/bench/bench_kalman.py); cost re-evaluated 2026-12-24 with the gains unchanged
   on the set''s scenarios after issue 19 (the ratings envelope''s amplitudes, the
   motor''s current limit, the power-normalised kappa): 10.2251 tuned -> 5.01375'

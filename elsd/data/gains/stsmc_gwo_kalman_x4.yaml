@@ -30,8 +30,8 @@ kalman:
   sensor_step_nm: 0.0153
   process_noise: 150000000.0
   rate_noise: 3500.0
-notes: 'stsmc_gwo.yaml''s gains (robust GWO tune with filter svf, cost 14.3151), not
-  retuned; the filter designed for a sensor with 4x the emulator''s noise (sensor_noise_nm
+notes: 'the gains of the issue-11 robust GWO tune with filter svf (stsmc_gwo.yaml up
+  to b096580, tests/data/gains/stsmc_gwo_issue11.yaml; cost 14.3151), not retuned; the filter designed for a sensor with 4x the emulator''s noise (sensor_noise_nm
   0.04), process and rate noise by the sweep of docs/model.md section 21 (tests/bench/bench_kalman.py
   --gains stsmc_gwo --rates ... --rate-noise ...); cost: the same set''s worst IAE
   with this filter; cost re-evaluated 2026-12-24 with the gains unchanged on the set''s

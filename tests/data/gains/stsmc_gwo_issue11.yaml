@@ -3,32 +3,33 @@ controller: stsmc
 command_quantity: armature_voltage
 gains:
   q:
-    value: 17.945442198850674
+    value: 144.98193340389983
     unit: 1/s
   Y1:
-    value: 0.05011228725792345
+    value: 0.031866056426841184
     unit: V/(N*m/s)^0.5
   Y2:
-    value: 0.058151211182187065
+    value: 0.026422644920554746
     unit: V/s
 period_s: 0.001
-scenario: robust-margin
+scenario: robust
 cost:
   metric: iae
-  value: 13.101934906872083
+  value: 9.334725132159734
 plant_params_sha256: 096de7a8071a2c1c
 seed: 1
 method: gwo
 package_version: 0.1.0
-created_utc: '2026-12-24T12:08:15Z'
+created_utc: '2026-12-16T16:00:52Z'
 compensation: motion
 observer: eso
 observer_bandwidth_hz: 50.0
-filter: none
-notes: bounds q=[0.0001, 1000], Y1=[0.0001, 15], Y2=[0.0001, 30]; risk worst over
-  32 runs
+notes: 'bounds q=[0.0001, 1000], Y1=[0.0001, 15], Y2=[0.0001, 30]; risk worst over
+  32 runs; cost re-evaluated 2026-12-24 with the gains unchanged on the set''s scenarios
+  after issue 19 (the ratings envelope''s amplitudes, the motor''s current limit,
+  the power-normalised kappa): 14.3151 tuned -> 9.33473'
 robust:
-  set: robust-margin
+  set: robust
   risk: worst
   scenarios:
   - rated-sine-1hz
@@ -44,5 +45,4 @@ robust:
   - K_d x0.7
   - K_d x1.3
   - J_a x1.3
-  k1_margin: 3.0
-  executor: local
+  k1_margin: 2.0
