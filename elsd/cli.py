@@ -108,6 +108,18 @@ def _bounds(text: str) -> tuple[bool, dict[str, tuple[float, float]]]:
     return thesis, out
 
 
+def _law_option(text: str) -> tuple[str, float]:
+    """NAME=VALUE of a law option (ControllerSpec.law_options), checked against the law in cmd_tune."""
+    try:
+        name, value = text.split("=")
+        number = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}") from None
+    if not math.isfinite(number):
+        raise argparse.ArgumentTypeError(f"{text!r}: VALUE must be a finite number")
+    return name.strip(), number
+
+
 class _Parser(argparse.ArgumentParser):
     """A usage error is one line, the shape of every other refusal: what is wrong with which
     argument, and where the usage is (`elsd tune: error: argument --agents: must be >= 3, got 1
@@ -198,6 +210,11 @@ def _add_offline_commands(sub) -> None:
                            "measured torque and its SVF derivative), kalman (the default noise "
                            "parameters of docs/model.md §21; edit the file's kalman: block for your "
                            "sensor), none")
+    tune.add_argument("--law-option", dest="law_options", type=_law_option, action="append", default=[],
+                      metavar="NAME=VALUE",
+                      help="a setting of the law's structure the gains are tuned with and the file "
+                           "records, repeatable: stsmc boundary_layer_nm_s, pid reference_feedforward "
+                           "and feedforward_lead_s (default: none, the law of today)")
     _executor_options(tune)
     tune.add_argument("--agents", type=_agents, default=20, help="GWO pack size, >= 3 (default 20)")
     tune.add_argument("--iterations", type=_positive_int, default=20)
@@ -418,7 +435,24 @@ def cmd_tune(args) -> int:
     uncertainty = load_uncertainty(args.params) if robust else {}
     if robust:
         print(f"corners: {corners_at(params, uncertainty, args.params, command, SCENARIO_SETS[args.scenario_set])}")
-    options = ControlOptions(args.compensation, args.observer, filter=args.filter)
+    if args.method == "zn" and args.law_options:
+        raise ConfigError("--method zn tunes the thesis' PID: drop --law-option")
+    spec = CONTROLLERS[args.controller]
+    law_options = {}
+    for name, value in args.law_options:
+        option = spec.law_option(name)
+        if option is None:
+            raise ConfigError(f"--law-option {name}: not an option of the {args.controller} law "
+                              f"(its options: {', '.join(o.name for o in spec.law_options) or 'none'})")
+        low, high = option.admissible
+        if not low <= value <= high:
+            raise ConfigError(f"--law-option {name}={value:g}: must be in [{low:g}, {high:g}] {option.unit}")
+        if value != option.default:
+            law_options[name] = value
+        else:
+            law_options.pop(name, None)
+    options = ControlOptions(args.compensation, args.observer, filter=args.filter,
+                             law_options=tuple(sorted(law_options.items())))
     setup = SimSetup(scenario, params, args.period,
                      options=options, command=command)
     if args.method == "zn":
