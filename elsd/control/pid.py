@@ -21,14 +21,14 @@ feed-forward (the integrator shift covers Kp and Kd).
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
 from elsd.control.differentiator import (
     N_COEF as SVF_N_COEF, N_STATE as SVF_N_STATE, svf_coefficients, svf_reset, svf_update,
 )
-import math
-
 from elsd.control.spec import ControllerSpec, GainSpec, LawOption
 
 C_KP, C_KI, C_KD, C_UMAX, C_DT, C_SVF = range(6)

@@ -62,11 +62,13 @@ def test_the_switches_are_the_gain_files_unless_the_configuration_sets_them(tmp_
     gain_doc.update(compensation="motion", observer="eso", observer_bandwidth_hz=30.0)
     (tmp_path / "g.yaml").write_text(yaml.safe_dump(gain_doc))
     base = {"controller": {"type": "pid", "gain_file": "g.yaml"}}
+    # the shipped PID's filter (none) and reference feed-forward come with its file
+    own = {"filter": "none", "law_options": (("reference_feedforward", 1.0),)}
     c = load_config(write(tmp_path, base))
-    assert control_options(c, c.gain_file) == ControlOptions("motion", "eso", 30.0)
+    assert control_options(c, c.gain_file) == ControlOptions("motion", "eso", 30.0, **own)
     c = load_config(write(tmp_path, {"controller": {**base["controller"], "compensation": "none",
                                                     "observer_bandwidth_hz": 60.0}}))
-    assert control_options(c, c.gain_file) == ControlOptions("none", "eso", 60.0)
+    assert control_options(c, c.gain_file) == ControlOptions("none", "eso", 60.0, **own)
     c = load_config(write(tmp_path, {"controller": {"compensation": "motion", "observer": "eso"}}))
     # the filter is the default file's (stsmc_gwo.yaml: none), the configuration sets no filter
     assert control_options(c, c.gain_file) == ControlOptions("motion", "eso", DEFAULT_OBSERVER_BANDWIDTH_HZ,

@@ -155,8 +155,7 @@ SHIPPED_CURVES = sorted(default_gain_path("stsmc_gwo").parent.glob("*.convergenc
 
 
 def test_the_shipped_gwo_files_have_their_convergence_curves():
-    assert [p.name for p in SHIPPED_CURVES] == ["pid_gwo.convergence.csv", "pid_gwo_margin.convergence.csv",
-                                                "stsmc_gwo.convergence.csv"]
+    assert [p.name for p in SHIPPED_CURVES] == ["pid_gwo.convergence.csv", "stsmc_gwo.convergence.csv"]
 
 
 @pytest.mark.parametrize("csv", SHIPPED_CURVES, ids=[p.name for p in SHIPPED_CURVES])

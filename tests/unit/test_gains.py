@@ -116,10 +116,12 @@ def test_a_file_without_the_switches_runs_the_thesis_law_and_a_written_one_keeps
     # the thesis-reproduction files name no switches; the shipped robust GWO files were tuned with them
     for name in gains.DEFAULT_GAIN_FILES:
         assert load_gain_file(default_gain_path(name, nominal=True)).options == ControlOptions()
-    assert load_gain_file(default_gain_path("pid_gwo")).options == ControlOptions("motion", "eso", 50.0)
-    # the STSMC's margin tune takes the torque rate by the backward difference (issue 19)
+    # the margin tunes take the torque rate by the backward difference, the PID its reference
+    # feed-forward (issue 19)
     assert load_gain_file(default_gain_path("stsmc_gwo")).options == ControlOptions("motion", "eso", 50.0,
                                                                                    filter="none")
+    assert load_gain_file(default_gain_path("pid_gwo")).options == ControlOptions(
+        "motion", "eso", 50.0, filter="none", law_options=(("reference_feedforward", 1.0),))
     switched = replace(PID_GAIN_FILE, compensation="motion", observer="eso", observer_bandwidth_hz=80.0)
     path = tmp_path / "switched.yaml"
     write_gain_file(path, switched)

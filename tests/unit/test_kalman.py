@@ -25,7 +25,7 @@ from elsd.scenario import get_scenario
 from elsd.schema import ConfigError
 from elsd.sim.engine import SimSetup, simulate_fast, simulate_reference
 from plant_emulator.params import load_params
-from tests.support.issue11_gains import ISSUE_11_STSMC
+from tests.support.issue11_gains import ISSUE_11_PID, ISSUE_11_STSMC
 
 P = load_params()
 MODEL = P.loading_model()
@@ -237,7 +237,9 @@ def test_the_options_repr_keeps_the_campaign_digest_of_a_file_without_the_filter
 # --- the gain file ---------------------------------------------------------------------------
 
 def _doc(**changes):
+    # the shipped PID without its filter field (filter: none): a file that names none is svf's
     doc = yaml.safe_load(default_gain_path("pid_gwo").read_text())
+    del doc["filter"]
     doc.update(changes)
     return doc
 
@@ -285,8 +287,9 @@ def test_the_gain_file_refuses_a_wrong_filter_field_in_one_line(tmp_path, change
 
 
 def test_the_filter_fields_load_round_trip_and_default_to_svf(tmp_path):
-    assert load_gain_file(default_gain_path("pid_gwo")).options.filter == "svf"
     path = tmp_path / "k.yaml"
+    path.write_text(yaml.safe_dump(_doc()))
+    assert load_gain_file(path).options.filter == "svf"
     path.write_text(yaml.safe_dump(_doc(filter="kalman")))
     bare = load_gain_file(path)
     assert bare.options.filter == "kalman" and bare.options.kalman == KalmanNoise()
@@ -303,11 +306,11 @@ def test_the_filter_fields_load_round_trip_and_default_to_svf(tmp_path):
 @pytest.mark.parametrize("name,sensor", SHIPPED_KALMAN)
 def test_the_shipped_kalman_files_state_their_own_cost_and_the_daemon_takes_them(name, sensor):
     from elsd.tune.tuner import gain_file_cost
-    svf = load_gain_file(ISSUE_11_STSMC if name == "stsmc_gwo" else default_gain_path(name))
+    svf = load_gain_file(ISSUE_11_STSMC if name == "stsmc_gwo" else ISSUE_11_PID)
     kal = load_gain_file(kalman_gain_path(name, sensor=sensor))
     assert kal.plant_params_sha256 == svf.plant_params_sha256 == P.digest
-    # stsmc: the gains of issue 11's robust file (the shipped one before issue 19's margin tune),
-    # not retuned; pid: retuned on the same set with the filter.
+    # against issue 11's robust files (the shipped ones before issue 19's margin tunes): stsmc
+    # has their gains, not retuned; pid was retuned on the same set with the filter.
     # Either way the file's cost is its own: the set's worst IAE with its switches
     assert (kal.gains == svf.gains) == (name == "stsmc_gwo")
     assert kal.robust == svf.robust or (kal.robust.set, kal.robust.risk) == (svf.robust.set, svf.robust.risk)

@@ -64,7 +64,11 @@ def test_the_minimum_margin_is_the_least_of_every_scenarios_margin_and_names_it(
     10 Hz sines; the minimum over the rated scenarios finds it, with fewer tests than a bisection
     of each."""
     from elsd.sim.margin import min_margin, rated_setups
-    gf, base = _shipped_setup("pid_gwo")
+    # issue 11's PID: its 4 s 1 Hz run said 2.02; the 10 s rated sines say 1.95 (the shipped
+    # margin tune holds 3: test_pid_margin_file.py)
+    from tests.support.issue11_gains import issue11_pid
+    gf = issue11_pid()
+    base = SimSetup(get_scenario("rated-sine-1hz"), P, gf.period_s, options=gf.options, command=gf.command_quantity)
     setups = rated_setups(base)
     each = {name: gain_margin(s, gf.controller, gf.gains, rel_tol=0.02) for name, s in setups.items()}
     m = min_margin(setups, gf.controller, gf.gains, rel_tol=0.02)

@@ -22,6 +22,7 @@ from elsd.schema import ConfigError
 from elsd.scenario import get_scenario
 from elsd.sim.engine import SimSetup, simulate_fast
 from plant_emulator.params import load_params
+from tests.support.issue11_gains import issue11_pid
 
 P = load_params()
 MODEL = P.loading_model()
@@ -90,7 +91,8 @@ def test_the_coefficients_refuse_an_out_of_range_feedforward_or_lead():
 
 
 def _tracking_rms(options):
-    gf = load_gain_file(default_gain_path("pid_gwo"))
+    # issue 11's PID (its gains tuned without the feed-forward, its filter svf)
+    gf = issue11_pid()
     setup = SimSetup(get_scenario("rated-sine-10hz"), P, gf.period_s, options=replace(gf.options, **options),
                      command=gf.command_quantity)
     run = simulate_fast(setup, gf.controller, gf.gains)
@@ -100,7 +102,7 @@ def _tracking_rms(options):
 
 
 def test_on_the_nominal_plant_the_feedforward_takes_most_of_the_10_hz_tracking_error():
-    without = _tracking_rms({})
+    without = _tracking_rms({"law_options": ()})
     with_ff = _tracking_rms({"law_options": ((FF, 1.0),)})
     assert with_ff < 0.2 * without, (without, with_ff)
 
@@ -118,7 +120,10 @@ def _load(tmp_path, doc):
 
 
 def test_the_fields_load_round_trip_and_default_to_todays_options(tmp_path):
-    shipped = load_gain_file(default_gain_path("pid_gwo"))
+    # the shipped file runs the feed-forward (issue 19); without the fields, today's options
+    bare = _document()
+    del bare[FF]
+    shipped = _load(tmp_path, bare)
     assert shipped.law_options is None and shipped.options.law_options == ()
     gf = _load(tmp_path, _document(**{FF: 1.0, LEAD: 0.0015}))
     assert gf.options.law_options == ((LEAD, 0.0015), (FF, 1.0))

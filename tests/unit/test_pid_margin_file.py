@@ -1,4 +1,4 @@
-"""elsd/data/gains/pid_gwo_margin.yaml (issue 19): the robust PID tuned on the set robust-margin
+"""elsd/data/gains/pid_gwo.yaml, the margin tune (issue 19): the robust PID tuned on the set robust-margin
 (the K1 margin x 3 held on every rated scenario, 10 s each) with the torque rate by the backward
 difference and the reference feed-forward (reference_feedforward: 1, the nominal model's inverse
 on the reference). What it claims, checked on the engine: the tune and its law option, its cost
@@ -21,7 +21,7 @@ from elsd.tune.tuner import gain_file_cost
 from plant_emulator.params import load_params
 
 P = load_params()
-GF = load_gain_file(default_gain_path("pid_gwo").with_name("pid_gwo_margin.yaml"), expect_controller="pid")
+GF = load_gain_file(default_gain_path("pid_gwo"), expect_controller="pid")
 
 
 def base(plant=P, options=None):

@@ -15,6 +15,7 @@ from elsd.sim.margin import instability
 from elsd.tune.robust import RISKS, RobustCost, ScenarioSet, risk
 from elsd.tune.tuner import gain_file_cost, tune_robust
 from plant_emulator.params import load_params
+from tests.support.issue11_gains import issue11_pid
 
 P = load_params()
 STSMC = load_gain_file(default_gain_path("stsmc_gwo", nominal=True)).gains
@@ -185,8 +186,9 @@ def _shipped(name):
 
 def test_the_reported_margin_is_the_minimum_over_every_rated_scenario():
     """issue 19: the shipped GWO-PID's reported margin was 2.02, its 4 s 1 Hz run's; it goes
-    unstable at K1 x 1.95 on the rated 10 Hz sine (10 s): the report now says so and names it."""
-    gf, _ = _shipped("pid_gwo")
+    unstable at K1 x 1.95 on the rated 10 Hz sine (10 s): the report now says so and names it
+    (issue 11's file; the shipped margin tune holds 3)."""
+    gf = issue11_pid()
     r = robust.evaluate(P, gf)
     assert r["gain_margin_k1"] < 2.0
     assert r["gain_margin_scenario"] in ("rated-sine-5hz", "rated-sine-10hz", "rated-chirp")
@@ -194,9 +196,10 @@ def test_the_reported_margin_is_the_minimum_over_every_rated_scenario():
 
 
 def test_a_set_with_margin_scenarios_holds_the_margin_on_every_one_of_them():
-    # the shipped GWO-PID keeps K1 x 2 on the 4 s 1 Hz run (the robust set's margin test) but
+    # issue 11's GWO-PID keeps K1 x 2 on the 4 s 1 Hz run (the robust set's margin test) but
     # not on the rated 10 Hz sine run for 10 s
-    gf, pid = _shipped("pid_gwo")
+    gf = issue11_pid()
+    pid = [gf.gains[n] for n in ("Kp", "Ki", "Kd")]
     one = replace(TINY, corners=("nominal",))
     every = replace(one, margin_scenarios=("rated-sine-1hz", "rated-sine-10hz"), margin_duration_s=10.0)
     old = RobustCost(P, "pid", one, options=gf.options)
