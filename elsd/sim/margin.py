@@ -30,8 +30,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+import numba
+from numba import njit, prange
+
 from elsd.sim.corners import moved
-from elsd.sim.engine import SimSetup, simulate_fast
+from elsd.sim.engine import (METRICS, TRACE_ROWS, TR_ERR, TR_TORQUE, TRIP_NONE, Batch, SimSetup, _closed_loop,
+                             check_signals, simulate_fast)
 from elsd.scenario import SIG_NOISE, get_scenario, on_bench
 from plant_emulator.params import DRIVE_GAIN_FIELD
 
@@ -50,31 +54,156 @@ def high_passed_rms(x: np.ndarray, dt: float, f_hz: float) -> float:
     return float(np.sqrt(np.mean(np.fft.irfft(spectrum, x.size) ** 2)))
 
 
-def instability(setup: SimSetup, controller: str, gains, g: float) -> str | None:
-    """Why the loop is unstable with the plant's drive gain (K_d or torque_gain) x g (None: it is stable)."""
+def margin_setup(setup: SimSetup, g: float) -> SimSetup:
+    """The setup `instability` runs at K1 x g: the plant's drive gain x g, protections off."""
     # a motor g x stronger per volt is g x stronger at its current limit too (elsd.sim.corners
     # moved: the voltage drive's T_m_max x g, its command limit T_m_max / K_d = 17.5 V held; a
     # torque drive's torque gain scales the torque at its clamped target by itself)
-    s = replace(setup.on(moved(setup.params, {DRIVE_GAIN_FIELD[setup.command]: g})), protect=False)
-    sig = s.signals()
-    n = sig.shape[1]
-    base = simulate_fast(s, controller, gains, sig=sig)
-    if base.tripped:
-        return "diverged"
-    osc = high_passed_rms(base.error[n // 2:], s.dt, OSC_HZ)
+    return replace(setup.on(moved(setup.params, {DRIVE_GAIN_FIELD[setup.command]: g})), protect=False)
+
+
+def kicked(sig: np.ndarray) -> np.ndarray:
+    """The margin run's signals with the one-sample pulse of PULSE_NM at PULSE_AT of the run."""
+    out = sig.copy()
+    out[SIG_NOISE, int(PULSE_AT * sig.shape[1])] += PULSE_NM
+    return out
+
+
+def _oscillation(s: SimSetup, error: np.ndarray) -> str | None:
+    n = error.size
+    osc = high_passed_rms(error[n // 2:], s.dt, OSC_HZ)
     if osc > OSC_FRACTION * s.controller_model.T_rated:
         return f"oscillation: {osc:.3g} N.m rms above {OSC_HZ:g} Hz"
+    return None
+
+
+def _undamped(base_torque: np.ndarray, pulsed_torque: np.ndarray) -> str | None:
+    n = base_torque.size
     k0, w = int(PULSE_AT * n), max(1, int(WINDOW * n))
-    kicked = sig.copy()
-    kicked[SIG_NOISE, k0] += PULSE_NM
-    pulsed = simulate_fast(s, controller, gains, sig=kicked)
-    if pulsed.tripped:
-        return "diverged"
-    d = np.abs(pulsed.torque - base.torque)
+    d = np.abs(pulsed_torque - base_torque)
     first, last = float(np.max(d[k0:k0 + w])), float(np.max(d[n - w:]))
     if not last < DECAY * first:
         return f"undamped: a kick's effect {last:.3g} N.m at the end, {first:.3g} N.m after it"
     return None
+
+
+def instability(setup: SimSetup, controller: str, gains, g: float) -> str | None:
+    """Why the loop is unstable with the plant's drive gain (K_d or torque_gain) x g (None: it is stable)."""
+    s = margin_setup(setup, g)
+    sig = s.signals()
+    base = simulate_fast(s, controller, gains, sig=sig)
+    if base.tripped:
+        return "diverged"
+    why = _oscillation(s, base.error)
+    if why is not None:
+        return why
+    pulsed = simulate_fast(s, controller, gains, sig=kicked(sig))
+    if pulsed.tripped:
+        return "diverged"
+    return _undamped(base.torque, pulsed.torque)
+
+
+@njit(parallel=True, cache=True)
+def _jobs(kind, coefs, ps, flags, lims, sigs, which, lengths, dt, n_sub, metric, delay, resolutions, steps,
+          traces):
+    """Run j: the closed loop of coefs[j] on plant ps[j] with signals sigs[which[j], :, :lengths[j]]
+    (the engine's own _closed_loop); its traces in traces[j] where traces has columns."""
+    n = coefs.shape[0]
+    costs = np.empty(n)
+    trips = np.empty(n, dtype=np.int64)
+    samples = np.empty(n, dtype=np.int64)
+    for j in prange(n):
+        costs[j], trips[j], samples[j] = _closed_loop(
+            kind, coefs[j], ps[j], flags[j], lims[j], sigs[which[j], :, :lengths[j]], dt, n_sub, metric, delay,
+            resolutions[j], steps, traces[j, :, :lengths[j]])
+    return costs, trips, samples
+
+
+def run_jobs(runs, controller: str, metric: str = "iae", record: bool = False):
+    """Several runs of one controller at once, on the engine's kernel in parallel over the runs
+    (not only over the gain vectors of one setup, as simulate_batch): runs is a sequence of
+    (setup, gains vector, signals); the setups share the period, substeps, delay and bus.
+    Returns (Batch, traces): each run's cost, trip and trip sample exactly as simulate_batch
+    gives them, and with record its traces (runs x TRACE_ROWS x samples, as simulate_fast's
+    up to each run's length; None without record)."""
+    runs = list(runs)
+    if not runs:
+        empty = np.zeros(0)
+        return Batch(empty, empty.astype(np.int64), empty.astype(np.int64)), None
+    first = runs[0][0]
+    key = (first.dt, first.n_sub, first.delay_periods, first.bus)
+    if any((s.dt, s.n_sub, s.delay_periods, s.bus) != key for s, _, _ in runs):
+        raise ValueError("run_jobs: the runs must share the period, substeps, delay and bus")
+    sig_index: dict[int, int] = {}
+    sig_list = []
+    for _, _, sig in runs:
+        if id(sig) not in sig_index:
+            sig_index[id(sig)] = len(sig_list)
+            sig_list.append(check_signals(sig))
+    width = max(sig.shape[1] for sig in sig_list)
+    sigs = np.zeros((len(sig_list), sig_list[0].shape[0], width))
+    for i, sig in enumerate(sig_list):
+        sigs[i, :, :sig.shape[1]] = sig
+    which = np.array([sig_index[id(sig)] for _, _, sig in runs], dtype=np.int64)
+    lengths = np.array([sig.shape[1] for _, _, sig in runs], dtype=np.int64)
+    kinds = {s.kind(controller) for s, _, _ in runs}
+    if len(kinds) != 1:
+        raise ValueError("run_jobs: the runs must be of one kind (all closed loop)")
+    coefs = np.stack([s.coefficients(controller, g) for s, g, _ in runs])
+    ps = np.stack([s.params.vector() for s, _, _ in runs])
+    flags = np.array([s.flags for s, _, _ in runs], dtype=np.int64)
+    lims = np.stack([s.limits() for s, _, _ in runs])
+    resolutions = np.array([s.scenario.torque_resolution_nm for s, _, _ in runs], dtype=np.float64)
+    traces = np.zeros((len(runs), TRACE_ROWS, width if record else 0))
+    # one run at a time to each thread as it frees (the runs' lengths differ: a trip ends one)
+    chunk = numba.get_parallel_chunksize()
+    numba.set_parallel_chunksize(1)
+    try:
+        out = _jobs(kinds.pop(), coefs, ps, flags, lims, sigs, which, lengths, first.dt, first.n_sub,
+                    METRICS[metric], first.delay_periods, resolutions, first.steps(), traces)
+    finally:
+        numba.set_parallel_chunksize(chunk)
+    return Batch(*out), (traces if record else None)
+
+
+def stable_pack(setups, controller: str, pack, g: float, wave: int = 8) -> np.ndarray:
+    """True per gain vector of pack (rows) where `instability` finds the loop stable at K1 x g
+    on every setup of `setups`: the same runs and the same criteria, the base and the pulsed
+    run of each vector made together and several vectors (and, when few are left, several
+    setups) at once on run_jobs. A vector's tests stop at its first unstable setup, except
+    that the runs of one wave are made together (`wave`: the runs a wave aims at)."""
+    pack = np.atleast_2d(np.asarray(pack, dtype=np.float64))
+    ok = np.ones(len(pack), dtype=bool)
+    prepared = []
+    for setup in setups:
+        s = margin_setup(setup, g)
+        sig = s.signals()
+        prepared.append((s, sig, kicked(sig)))
+    pos = 0
+    while pos < len(prepared):
+        idx = np.flatnonzero(ok)
+        if idx.size == 0:
+            break
+        count = max(1, min(len(prepared) - pos, -(-wave // (2 * idx.size))))
+        block = prepared[pos:pos + count]
+        runs = [(s, pack[a], sig) for s, base, pulsed in block for a in idx for sig in (base, pulsed)]
+        batch, traces = run_jobs(runs, controller, record=True)
+        for b, (s, base, _) in enumerate(block):
+            n = base.shape[1]
+            for i, a in enumerate(idx):
+                j = 2 * (b * idx.size + i)
+                if not ok[a]:
+                    continue
+                if batch.trips[j] != TRIP_NONE:
+                    ok[a] = False           # "diverged"
+                elif _oscillation(s, traces[j, TR_ERR, :n]) is not None:
+                    ok[a] = False
+                elif batch.trips[j + 1] != TRIP_NONE:
+                    ok[a] = False           # "diverged"
+                elif _undamped(traces[j, TR_TORQUE, :n], traces[j + 1, TR_TORQUE, :n]) is not None:
+                    ok[a] = False
+        pos += count
+    return ok
 
 
 def _bracket(stable, g_max: float, rel_tol: float, below: float | None = None) -> tuple[float, float]:

@@ -42,7 +42,8 @@ from elsd.experiments.output import markdown_table
 from elsd.gains import GainFile, RobustProvenance
 from elsd.sim.corners import corners, describe, joint_corners, k1_factor, monte_carlo
 from elsd.sim.engine import LIM_TORQUE, TRIP_NONE, Batch, SimSetup, simulate_batch, simulate_fast
-from elsd.sim.margin import MIN_DURATION_S, RATED_SCENARIOS, instability, min_margin, rated_setups
+from elsd.sim.margin import (MIN_DURATION_S, RATED_SCENARIOS, instability, min_margin, rated_setups, run_jobs,
+                             stable_pack)
 from elsd.scenario import SIG_T_REF, get_scenario
 from plant_emulator.params import ARMATURE_VOLTAGE, PlantParams
 
@@ -144,6 +145,12 @@ DEFAULT_SET = "robust"
 DEFAULT_RISK = "worst"
 
 
+# the runs a wave of the cost (RobustCost.__call__) or of the margin tests (stable_pack) aims at:
+# enough for both cores to stay busy when few vectors are left, few enough that little is run
+# that the one-case-at-a-time order would have skipped
+WAVE_RUNS = 8
+
+
 @dataclass(frozen=True)
 class Case:
     """One run of the set: a scenario on a plant (setup.params), the controller on the nominal model."""
@@ -167,6 +174,7 @@ class RobustCost:
         uncertainty: {field: std} of the parameter file (load_uncertainty): the corners of the
         fields it gives sit at their uncertainty (elsd/sim/corners.py); ValueError if one cannot."""
         self.executor = executor
+        self.wave_runs = WAVE_RUNS
         self.command = command
         self.uncertainty = dict(uncertainty or {})
         if isinstance(scenario_set, str):
@@ -217,14 +225,15 @@ class RobustCost:
         return np.stack([simulate_batch(c.setup, self.controller, pack, self.metric, c.sig).costs
                          for c in self.cases])
 
-    def margin_kept(self, pack) -> np.ndarray:
+    def margin_kept(self, pack, start: int = 0) -> np.ndarray:
         """True where the loop is stable with K1 x k1_margin (the margin scan's test) on every
-        margin scenario (a vector's tests stop at its first failure)."""
+        margin scenario from the start-th (a vector's tests stop at its first failure)."""
         pack = np.atleast_2d(pack)
         if self.executor is None or len(pack) == 0:
-            return _margin_test((self.margin_setups, self.controller, pack, self.set.k1_margin), True)
+            return stable_pack(self.margin_setups[start:], self.controller, pack, self.set.k1_margin,
+                               self.wave_runs)
         chunks = np.array_split(np.arange(len(pack)), min(len(pack), self.executor.workers))
-        items = [(self.margin_setups, self.controller, pack[c], self.set.k1_margin, c) for c in chunks]
+        items = [(self.margin_setups[start:], self.controller, pack[c], self.set.k1_margin, c) for c in chunks]
         kept = np.zeros(len(pack), dtype=bool)
         for item, result in self.executor.map(_margin_test, items):
             kept[item[-1]] = result
@@ -245,7 +254,14 @@ class RobustCost:
         so far, `LeaderScreen`): a vector shown to cost more than it (under `worst`, one run's
         cost above it) is not run further and gets that lower bound; a vector whose risk is at
         or above it skips the margin test and gets its risk. Either way it cannot be one of
-        GWO's leaders, whose costs are exact: the tune's result is the same as with above = inf."""
+        GWO's leaders, whose costs are exact: the tune's result is the same as with above = inf.
+
+        Without an executor the runs are made in waves (elsd/sim/margin.py run_jobs): each wave
+        runs the next cases in the order for the vectors still running, as many cases as make
+        about `WAVE_RUNS` runs, in parallel over both the cases and the vectors; the wave's
+        results are then taken case by case as the one-case-at-a-time order would (a vector
+        tripped or pruned at one case of the wave ignores its later ones), so every cost, trip
+        and lost share is that order's: only runs are added that the order would not make."""
         pack = np.atleast_2d(pack)
         g = len(self.guard_cases)
         order = [*range(g), *(g + i for i in self.run_order)]   # the short guards first: they prune most
@@ -257,25 +273,52 @@ class RobustCost:
         costs = np.zeros((len(self.cases), len(pack)))
         made = self._all_cases(cases, pack)
         screen = self.measure == "worst" and above < np.inf
-        for i in order:
-            case = cases[i]
-            idx = np.flatnonzero(alive & ~pruned)
-            if idx.size == 0:
+        # With three feasible leaders (above below the floor) an infeasible vector cannot lead
+        # whatever share it lost: its checks may then come in any order, and the cheapest to
+        # fail come first, the first margin scenario's test (two runs; it fails most vectors
+        # that pass every case) right after the guards, before the cases' 32 runs.
+        early = made is None and above < self.infeasible_floor
+        margin_from = 0
+        pos = 0
+        while pos < len(order):
+            running = np.flatnonzero(alive & ~pruned)
+            if running.size == 0:
                 break
-            b = (simulate_batch(case.setup, self.controller, pack[idx], self.metric, case.sig) if made is None
-                 else Batch(*(a[idx] for a in made[i])))
-            ok = b.trips == TRIP_NONE
-            lost[i, idx] = np.where(ok, 0.0, 1.0 - b.samples / case.sig.shape[1])
-            if i >= g:
-                costs[i - g, idx] = np.where(ok, b.costs, 0.0)
-                worst[idx] = np.maximum(worst[idx], costs[i - g, idx])
-            alive[idx[~ok]] = False
-            if screen:
-                pruned |= alive & (worst > above)
+            if early and pos == g and margin_from == 0:
+                alive[running] = stable_pack(self.margin_setups[:1], self.controller, pack[running],
+                                             self.set.k1_margin, self.wave_runs)
+                margin_from = 1
+                continue
+            if made is None:
+                count = max(1, min(len(order) - pos, -(-self.wave_runs // running.size)))
+                wave = order[pos:pos + count]
+                batch, _ = run_jobs([(cases[i].setup, pack[a], cases[i].sig) for i in wave for a in running],
+                                    self.controller, self.metric)
+            else:
+                wave = order[pos:pos + 1]
+            for w, i in enumerate(wave):
+                case = cases[i]
+                idx = np.flatnonzero(alive & ~pruned)
+                if idx.size == 0:
+                    break
+                if made is None:
+                    at = w * running.size + np.searchsorted(running, idx)
+                    b = Batch(*(a[at] for a in batch))
+                else:
+                    b = Batch(*(a[idx] for a in made[i]))
+                ok = b.trips == TRIP_NONE
+                lost[i, idx] = np.where(ok, 0.0, 1.0 - b.samples / case.sig.shape[1])
+                if i >= g:
+                    costs[i - g, idx] = np.where(ok, b.costs, 0.0)
+                    worst[idx] = np.maximum(worst[idx], costs[i - g, idx])
+                alive[idx[~ok]] = False
+                if screen:
+                    pruned |= alive & (worst > above)
+            pos += len(wave)
         r = risk(costs, self.measure)
         tested = alive & ~pruned & (r < above)
         feasible = alive & ~pruned
-        feasible[tested] = self.margin_kept(pack[tested])
+        feasible[tested] = self.margin_kept(pack[tested], margin_from)
         lost[-1, feasible] = 0.0
         out = np.where(feasible, r, self.infeasible_floor * (1.0 + lost.mean(axis=0)))
         return np.where(pruned, worst, out)
