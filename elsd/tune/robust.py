@@ -175,6 +175,8 @@ class RobustCost:
         fields it gives sit at their uncertainty (elsd/sim/corners.py); ValueError if one cannot."""
         self.executor = executor
         self.wave_runs = WAVE_RUNS
+        # the cost of each case summed over the feasible vectors seen (the order of early checks)
+        self._seen_n = 0
         self.command = command
         self.uncertainty = dict(uncertainty or {})
         if isinstance(scenario_set, str):
@@ -198,6 +200,7 @@ class RobustCost:
                                                     scenario_set.margin_duration_s).values())
         self.margin_setup = self.margin_setups[0]
         self.infeasible_floor = 2.0 * max(self._cost_bound(c) for c in self.cases)
+        self._seen = np.zeros(len(self.cases))
         if scenario_set.screen:
             # the plants of the highest K1 first (the ones a too-strong loop trips on), stable
             # sort: the cost of a vector that passes them all is the same as in the set's order
@@ -264,20 +267,24 @@ class RobustCost:
         and lost share is that order's: only runs are added that the order would not make."""
         pack = np.atleast_2d(pack)
         g = len(self.guard_cases)
-        order = [*range(g), *(g + i for i in self.run_order)]   # the short guards first: they prune most
+        made = self._all_cases((*self.guard_cases, *self.cases), pack)
+        # With three feasible leaders (above below the floor) an infeasible vector cannot lead
+        # whatever share it lost: its checks may then come in any order, and the cheapest to
+        # fail come first: the first margin scenario's test (two runs; it fails most vectors
+        # that pass every case) right after the guards, then the cases where the feasible
+        # vectors seen so far cost most (where a vector that cannot lead passes `above` soonest).
+        early = made is None and above < self.infeasible_floor
+        run_order = self.run_order
+        if early and self._seen_n:
+            run_order = list(np.argsort(-self._seen, kind="stable"))
+        order = [*range(g), *(g + i for i in run_order)]   # the short guards first: they prune most
         cases = (*self.guard_cases, *self.cases)
         alive = np.ones(len(pack), dtype=bool)          # no trip so far
         pruned = np.zeros(len(pack), dtype=bool)        # shown to cost more than `above`
         worst = np.zeros(len(pack))                     # the largest run cost so far
         lost = np.ones((len(cases) + 1, len(pack)))     # a run not made (after a trip) is lost
         costs = np.zeros((len(self.cases), len(pack)))
-        made = self._all_cases(cases, pack)
         screen = self.measure == "worst" and above < np.inf
-        # With three feasible leaders (above below the floor) an infeasible vector cannot lead
-        # whatever share it lost: its checks may then come in any order, and the cheapest to
-        # fail come first, the first margin scenario's test (two runs; it fails most vectors
-        # that pass every case) right after the guards, before the cases' 32 runs.
-        early = made is None and above < self.infeasible_floor
         margin_from = 0
         pos = 0
         while pos < len(order):
@@ -320,6 +327,9 @@ class RobustCost:
         feasible = alive & ~pruned
         feasible[tested] = self.margin_kept(pack[tested], margin_from)
         lost[-1, feasible] = 0.0
+        if np.any(feasible):
+            self._seen += costs[:, feasible].sum(axis=1)
+            self._seen_n += int(feasible.sum())
         out = np.where(feasible, r, self.infeasible_floor * (1.0 + lost.mean(axis=0)))
         return np.where(pruned, worst, out)
 

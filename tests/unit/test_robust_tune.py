@@ -240,20 +240,35 @@ def test_screening_runs_the_strongest_plants_first_and_keeps_a_feasible_vectors_
     assert not plain.feasible(a[1]) and not screened.feasible(b[1])
 
 
-def test_the_leader_screen_gives_exact_costs_below_its_bound_and_a_bound_above_it():
+def test_the_leader_screen_gives_exact_costs_below_its_bound_and_a_bound_above_it(monkeypatch):
+    from elsd.sim.margin import run_jobs
     gf, stsmc = _shipped("stsmc_gwo")
     small = replace(TINY, k1_margin=1.0)
     cost = RobustCost(P, "stsmc", small, options=gf.options)
+    cost.wave_runs = 1          # one case at a time: no run the order would skip
     pack = np.array([stsmc, [300.0, 0.004, 0.017], [30.0, 0.001, 0.3], [1000.0, 15.0, 30.0]])
     exact = cost(pack)
     above = float(np.sort(exact)[1])            # between the best and the rest
+    made = []
+
+    def counted(runs, *args, **kwargs):
+        runs = list(runs)
+        made.extend(tuple(g) for _, g, _ in runs)
+        return run_jobs(runs, *args, **kwargs)
+
+    monkeypatch.setattr(robust, "run_jobs", counted)
     screened = cost(pack, above=above)
     for e, s in zip(exact, screened):
         if e < above:
             assert s == e                       # a vector that may lead: its exact cost
-        else:
+        elif cost.feasible(e):
             assert above <= s <= e              # one that cannot: a bound, still not below `above`
-    assert screened[2] < exact[2]               # its first run already cost more: not run further
+        else:
+            # an infeasible one: not below `above` (with three feasible leaders its share lost
+            # does not rank it: its checks come cheapest-to-fail first, the margin after the guards)
+            assert s >= above
+    # its first run (the case the feasible vectors seen cost most on) already cost more: not run further
+    assert made.count(tuple(pack[2])) == 1 < len(cost.cases)
     assert np.array_equal(cost(pack, above=np.inf), exact)
 
 
@@ -298,3 +313,94 @@ def test_a_tune_with_a_law_option_writes_it_into_its_gain_file(tmp_path):
     write_gain_file(tmp_path / "b.yaml", gf)
     back = load_gain_file(tmp_path / "b.yaml")
     assert back.options.law_options == options.law_options
+
+
+# issue 19 (speed): the runs of a pack in waves over cases x vectors (elsd.sim.margin run_jobs),
+# the margin tests batched (stable_pack), the cheapest-to-fail checks first once three feasible
+# vectors lead. A small set whose margin is held on two 10 s scenarios; the pack holds a vector
+# stable on the first margin scenario and unstable on the second, one unstable on both, one
+# that trips a run, and feasible ones.
+MARGIN_PAIR = ScenarioSet("pair", "two 1 s sines on three plants, the margin x 3 on two 10 s scenarios",
+                          ("rated-sine-1hz", "rated-sine-10hz"), ("nominal", "K_d x1.3", "J_d x0.7"),
+                          margin_scenario="rated-chirp", guards=("rated-step",), duration_s=1.0, k1_margin=3.0,
+                          margin_duration_s=10.0, margin_scenarios=("rated-chirp", "rated-sine-10hz"), screen=True)
+
+
+def _margin_pack():
+    gf = load_gain_file(robust.__file__.replace("tune/robust.py", "data/gains/stsmc_gwo_margin.yaml"))
+    g0 = np.array([gf.gains[n] for n in ("q", "Y1", "Y2")])
+    return gf, np.array([g0, g0 * [1, 2, 1], g0 * [3, 1, 1], g0 * [1, 0.5, 0.5], [1000.0, 15.0, 30.0],
+                         g0 * [0.5, 1, 1], g0 * [1, 1.5, 1]])
+
+
+def _one_at_a_time(cost, pack):
+    """The cost as it was made before the waves: each case in the set's order for the vectors
+    not tripped yet, one vector at a time (simulate_fast), then the margin scan's instability on
+    every margin scenario for the vectors that passed every run."""
+    cases = (*cost.guard_cases, *cost.cases)
+    order = [*range(len(cost.guard_cases)), *(len(cost.guard_cases) + i for i in cost.run_order)]
+    out = []
+    for gains in pack:
+        lost, runs = np.ones(len(cases) + 1), np.zeros(len(cost.cases))
+        for i in order:
+            run = simulate_fast(cases[i].setup, cost.controller, gains, cost.metric, cases[i].sig)
+            lost[i] = 1 - run.trip_sample / cases[i].sig.shape[1] if run.tripped else 0.0
+            if run.tripped:
+                break
+            if i >= len(cost.guard_cases):
+                runs[i - len(cost.guard_cases)] = run.cost
+        else:
+            if all(instability(s, cost.controller, gains, cost.set.k1_margin) is None for s in cost.margin_setups):
+                out.append(runs.max())
+                continue
+        out.append(cost.infeasible_floor * (1 + lost.mean()))
+    return np.array(out)
+
+
+def test_run_jobs_gives_the_engines_costs_and_traces_for_runs_of_several_setups_at_once():
+    from elsd.sim.margin import run_jobs
+    gf, pack = _margin_pack()
+    cost = RobustCost(P, "stsmc", MARGIN_PAIR, options=gf.options)
+    cases = (*cost.guard_cases, *cost.cases)     # a 3 s guard and 1 s cases: runs of two lengths
+    batch, traces = run_jobs([(c.setup, g, c.sig) for c in cases for g in pack], "stsmc", record=True)
+    j = 0
+    for c in cases:
+        for g in pack:
+            run = simulate_fast(c.setup, "stsmc", g, sig=c.sig)
+            assert batch.costs[j] == run.cost and batch.trips[j] == run.trip
+            assert np.array_equal(traces[j][:, :run.trace.shape[1]], run.trace)
+            j += 1
+    assert np.isinf(batch.costs).any() and np.isfinite(batch.costs).any()
+
+
+def test_the_batched_margin_test_judges_every_vector_as_the_scan_does():
+    from elsd.sim.margin import stable_pack
+    gf, pack = _margin_pack()
+    cost = RobustCost(P, "stsmc", MARGIN_PAIR, options=gf.options)
+    verdicts = [[instability(s, "stsmc", g, 3.0) for s in cost.margin_setups] for g in pack]
+    expected = np.array([all(v is None for v in per) for per in verdicts])
+    assert any(per[0] is None and per[1] is not None for per in verdicts)    # passes one, not the other
+    assert expected.any() and not expected.all()
+    for wave in (1, 4, 64):     # one run at a time, a few, every run at once
+        assert np.array_equal(stable_pack(cost.margin_setups, "stsmc", pack, 3.0, wave), expected)
+
+
+def test_the_batched_screened_cost_is_the_one_case_at_a_time_cost():
+    gf, pack = _margin_pack()
+    cost = RobustCost(P, "stsmc", MARGIN_PAIR, options=gf.options)
+    ref = _one_at_a_time(cost, pack)
+    assert cost.feasible(ref[0]) and not cost.feasible(ref[2]) and not cost.feasible(ref[4])
+    for wave in (1, 8, 64):
+        cost.wave_runs = wave
+        assert np.array_equal(cost(pack), ref)          # above = inf: every cost exact, every lost share
+    # three feasible leaders below the floor: the margin's first scenario comes after the guard and
+    # the cases in the order of their costs; a vector that may lead keeps its exact cost, one that
+    # cannot gets a cost at or above `above`
+    above = float(np.sort(ref)[1]) + 0.1
+    assert above < cost.infeasible_floor
+    for wave in (1, 8, 64):
+        cost.wave_runs = wave
+        screened = cost(pack, above=above)
+        below = ref < above
+        assert below.sum() == 2 and np.array_equal(screened[below], ref[below])
+        assert np.all(screened[~below] >= above)
