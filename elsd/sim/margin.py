@@ -359,21 +359,61 @@ def stability(setup: SimSetup, controller: str, gains) -> str | None:
     run = simulate_fast(setup, controller, gains)
     if run.tripped:
         return f"tripped: {run.trip_name} at {run.trip_sample * setup.dt:.3g} s"
-    n = run.error.size
+    return _unsteady(setup, run.error)
+
+
+def _unsteady(setup: SimSetup, error: np.ndarray) -> str | None:
+    """`stability`'s verdict on an untripped run's torque error."""
+    n = error.size
     f0 = getattr(setup.scenario.actuator, "frequency_hz", None)
-    half = run.error[n // 2:]
+    half = error[n // 2:]
     total = high_passed_rms(half, setup.dt, OSC_HZ)
     free = _free_rms(half, setup.dt, f0)
     if free >= LIMIT_CYCLE_NM:
         return f"limit cycle: {free:.3g} N.m rms above {OSC_HZ:g} Hz ({total:.3g} with the forced harmonics)"
-    third = _free_rms(run.error[n // 2:3 * n // 4], setup.dt, f0)
-    last = _free_rms(run.error[3 * n // 4:], setup.dt, f0)
+    third = _free_rms(error[n // 2:3 * n // 4], setup.dt, f0)
+    last = _free_rms(error[3 * n // 4:], setup.dt, f0)
     if setup.scenario.name not in FORCING_GROWS and last > GROWTH * third and last > GROWTH_FLOOR_NM:
         return f"growing: {third:.3g} -> {last:.3g} N.m rms above {OSC_HZ:g} Hz"
     if total >= LIMIT_CYCLE_NM:
         return (f"harmonics: {total:.3g} N.m rms above {OSC_HZ:g} Hz, of the {f0:g} Hz forcing "
                 f"({free:.3g} N.m without them)")
     return None
+
+
+def bench_setups(base: SimSetup, plants, min_duration_s: float = MIN_DURATION_S) -> list[SimSetup]:
+    """The runs `--stable` judges: every rated scenario (>= min_duration_s) on each plant of
+    `plants` (an iterable of PlantParams), protections on, each plant's sines at its own
+    envelope (elsd.scenario.on_bench; base.params: the ratings they were sized on)."""
+    out = []
+    for plant in plants:
+        for setup in rated_setups(base.on(plant), min_duration_s=min_duration_s).values():
+            out.append(replace(setup, scenario=on_bench(setup.scenario, plant, base.params)))
+    return out
+
+
+def stable_runs(setups, controller: str, pack, wave: int = 8) -> np.ndarray:
+    """True per gain vector of pack where `stability` is None on every setup (the same runs and
+    criteria, batched on run_jobs: several vectors and, when few are left, several setups per
+    wave); a vector's runs stop at its first unstable one, but for the rest of its wave."""
+    pack = np.atleast_2d(np.asarray(pack, dtype=np.float64))
+    ok = np.ones(len(pack), dtype=bool)
+    prepared = [(s, s.signals()) for s in setups]
+    pos = 0
+    while pos < len(prepared):
+        idx = np.flatnonzero(ok)
+        if idx.size == 0:
+            break
+        count = max(1, min(len(prepared) - pos, -(-wave // idx.size)))
+        block = prepared[pos:pos + count]
+        batch, traces = run_jobs([(s, pack[a], sig) for s, sig in block for a in idx], controller, record=True)
+        for b, (s, sig) in enumerate(block):
+            for i, a in enumerate(idx):
+                j = b * idx.size + i
+                if ok[a] and (batch.trips[j] != TRIP_NONE or _unsteady(s, traces[j, TR_ERR, :sig.shape[1]]) is not None):
+                    ok[a] = False
+        pos += count
+    return ok
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -42,8 +42,8 @@ from elsd.experiments.output import markdown_table
 from elsd.gains import GainFile, RobustProvenance
 from elsd.sim.corners import corners, describe, joint_corners, k1_factor, monte_carlo
 from elsd.sim.engine import LIM_TORQUE, TRIP_NONE, Batch, SimSetup, simulate_batch, simulate_fast
-from elsd.sim.margin import (MIN_DURATION_S, RATED_SCENARIOS, instability, min_margin, rated_setups, run_jobs,
-                             stable_pack)
+from elsd.sim.margin import (MIN_DURATION_S, RATED_SCENARIOS, bench_setups, instability, min_margin, rated_setups,
+                             run_jobs, stable_pack, stable_runs)
 from elsd.scenario import SIG_T_REF, get_scenario
 from plant_emulator.params import ARMATURE_VOLTAGE, PlantParams
 
@@ -104,6 +104,13 @@ class ScenarioSet:
     monte_carlo: MonteCarlo | None = None
     margin_scenarios: tuple[str, ...] | None = None
     screen: bool = False
+    # feasibility only (no cost): every rated scenario (>= margin_duration_s) on the joint corners
+    # at each spread of stable_joint and the plants of stable_monte_carlo, protections on, each
+    # plant's sines at its own envelope, must be stable by elsd.sim.margin `stability` (no trip,
+    # no limit cycle: what `python -m elsd.sim.margin --stable` judges); checked only for the
+    # vectors that pass every run and the margin and could lead
+    stable_joint: tuple[float, ...] = ()
+    stable_monte_carlo: MonteCarlo | None = None
 
 
 SCENARIO_SETS = {
@@ -141,6 +148,13 @@ SCENARIO_SETS = {
         margin_scenario="rated-sine-10hz", guards=("rated-step", "rated-random"), k1_margin=3.0,
         margin_duration_s=MIN_DURATION_S, margin_scenarios=RATED_SCENARIOS, screen=True),
 }
+# issue 19 item 4 on robust-margin: the 16 joint +-20 % corners and 8 Monte Carlo plants within
+# +-20 % (seed 1) as feasibility checks (docs/measurements/issue19-speed.md: its time and result)
+SCENARIO_SETS["robust-margin-stable"] = replace(
+    SCENARIO_SETS["robust-margin"], name="robust-margin-stable",
+    description=SCENARIO_SETS["robust-margin"].description + "; stable (no trip, no limit cycle) on every "
+    "rated scenario on the 16 joint +-20 % corners and 8 Monte Carlo plants within +-20 % (seed 1)",
+    stable_joint=(0.2,), stable_monte_carlo=MonteCarlo(8, 1, 0.2))
 DEFAULT_SET = "robust"
 DEFAULT_RISK = "worst"
 
@@ -199,6 +213,17 @@ class RobustCost:
             self.margin_setups = tuple(rated_setups(base, scenario_set.margin_scenarios,
                                                     scenario_set.margin_duration_s).values())
         self.margin_setup = self.margin_setups[0]
+        # the feasibility plants, the strongest K1 first (a too-strong loop limit-cycles there)
+        extra = {}
+        for spread in scenario_set.stable_joint:
+            extra.update(joint_corners(params, spread, command, self.uncertainty))
+        smc = scenario_set.stable_monte_carlo
+        if smc is not None:
+            extra.update(monte_carlo(params, smc.n, smc.seed, smc.spread, smc.distribution, command,
+                                     self.uncertainty))
+        strongest = sorted(extra.values(), key=lambda p: -k1_factor(params, p, command))
+        self.stable_setups = bench_setups(replace(base, scenario=get_scenario(scenario_set.margin_scenario)),
+                                          strongest, scenario_set.margin_duration_s) if strongest else []
         self.infeasible_floor = 2.0 * max(self._cost_bound(c) for c in self.cases)
         self._seen = np.zeros(len(self.cases))
         if scenario_set.screen:
@@ -326,6 +351,19 @@ class RobustCost:
         tested = alive & ~pruned & (r < above)
         feasible = alive & ~pruned
         feasible[tested] = self.margin_kept(pack[tested], margin_from)
+        if self.stable_setups:
+            # lowest risk first, until three pass: the ones after cost at least those three (a
+            # tie goes to the earlier vector, as in GWO's stable sort) and cannot lead; their
+            # risk is returned unchecked
+            order = np.flatnonzero(feasible & tested)
+            order = order[np.argsort(r[order], kind="stable")]
+            passed, at = 0, 0
+            while at < order.size and passed < LEADERS:
+                chunk = order[at:at + LEADERS - passed]
+                ok = stable_runs(self.stable_setups, self.controller, pack[chunk], self.wave_runs)
+                feasible[chunk[~ok]] = False
+                passed += int(ok.sum())
+                at += chunk.size
         lost[-1, feasible] = 0.0
         if np.any(feasible):
             self._seen += costs[:, feasible].sum(axis=1)
@@ -346,6 +384,9 @@ class RobustCost:
                                 corners=tuple(dict.fromkeys(c.corner for c in self.cases)),
                                 k1_margin=self.set.k1_margin,
                                 executor="local" if self.executor is None else self.executor.name)
+
+
+LEADERS = 3         # GWO's alpha, beta, delta (elsd/tune/gwo.py N_LEADERS)
 
 
 class LeaderScreen:

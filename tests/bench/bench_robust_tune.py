@@ -4,6 +4,7 @@ time of the whole command including start-up, and the machine's load average bef
 (a figure measured on a loaded machine is not the idle one: say which).
 
     python tests/bench/bench_robust_tune.py [--controller stsmc|pid] [--repeats 1] [--set robust-joint]
+    python tests/bench/bench_robust_tune.py --set robust-margin --filter none   # stsmc_gwo_margin.yaml's job
     python tests/bench/bench_robust_tune.py --survey [--agents 60]
 
 --set robust-joint times the same command on issue 19's joint set (4 scenarios x 32 plants: the
@@ -29,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -88,6 +90,8 @@ def main() -> None:
     ap.add_argument("--survey", action="store_true")
     ap.add_argument("--agents", type=int, default=60)
     ap.add_argument("--set", dest="scenario_set", default="robust", help="the tune's set (default: the README's)")
+    ap.add_argument("--filter", default=None, help="the torque-rate filter (elsd tune --filter; the margin "
+                    "file's job: --set robust-margin --filter none)")
     args = ap.parse_args()
     if args.survey:
         survey(args.agents)
@@ -98,22 +102,29 @@ def main() -> None:
 
     argv = ["tune", *SHIPPED[args.controller]]
     argv[argv.index("--set") + 1] = args.scenario_set
+    if args.scenario_set == "robust-margin":    # stsmc_gwo_margin.yaml's command: the default box
+        argv = [a for a in argv if a != "--bounds" and not a.startswith("q=")]
+    if args.filter is not None:
+        argv += ["--filter", args.filter]
     cost = RobustCost(load_params(), args.controller, args.scenario_set)
     simulated = sum(c.sig.shape[1] * c.setup.dt for c in (*cost.cases, *cost.guard_cases))
-    walls = []
+    walls, cpus = [], []
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
             done = subprocess.run([sys.executable, "-m", "elsd.cli", *argv, "--seed", str(1 + i), "--quiet",
                                    "--out", os.path.join(tmp, "g.yaml")], stdout=subprocess.DEVNULL,
                                   stderr=subprocess.PIPE, text=True)
             walls.append(time.perf_counter() - t0)
+            c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpus.append(c1.ru_utime + c1.ru_stime - c0.ru_utime - c0.ru_stime)
             if done.returncode != 0:        # e.g. no feasible vector on the joint set: timed, said
                 print(f"seed {1 + i}: exit {done.returncode}: {done.stderr.strip()}")
     print(f"elsd {' '.join(argv)} --seed 1..: {len(cost.cases)} runs + {len(cost.guard_cases)} guards "
           f"({simulated:g} s simulated) per agent, 400 agents, {len(cost.margin_setups)} margin scenario(s); "
           f"wall median {statistics.median(walls):.1f} s, all {[round(w, 1) for w in walls]} s; "
+          f"CPU (user + system) median {statistics.median(cpus):.1f} s; "
           f"load average {load_before:.1f} before, {os.getloadavg()[0]:.1f} after, {os.cpu_count()} cores")
 
 

@@ -130,7 +130,7 @@ def test_a_robust_tune_compares_with_the_shipped_file_through_its_own_set(tmp_pa
 
 
 @pytest.mark.parametrize("argv,message", [
-    (["--set", "robustest"], "--set robustest: unknown scenario set (sets: robust, robust-1hz, robust-joint, robust-margin)"),
+    (["--set", "robustest"], "--set robustest: unknown scenario set (sets: robust, robust-1hz, robust-joint, robust-margin, robust-margin-stable)"),
     (["--set", "robust", "--risk", "cvar"], "--risk cvar: unknown risk measure (one of worst, mean+2std)"),
     (["--risk", "worst"], "--risk applies to a robust tune only"),
     (["--set", "robust", "--scenario", "rated-sine-5hz"], "drop --scenario"),
