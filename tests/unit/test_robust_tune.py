@@ -404,3 +404,34 @@ def test_the_batched_screened_cost_is_the_one_case_at_a_time_cost():
         below = ref < above
         assert below.sum() == 2 and np.array_equal(screened[below], ref[below])
         assert np.all(screened[~below] >= above)
+
+
+def test_the_batched_stability_check_judges_every_vector_as_the_stable_scan_does():
+    from elsd.sim.corners import joint_corners, k1_factor
+    from elsd.sim.margin import bench_setups, stability, stable_runs
+    gf, pack = _margin_pack()
+    strongest = max(joint_corners(P, 0.3).values(), key=lambda p: k1_factor(P, p))     # K1 x 2.41
+    base = SimSetup(get_scenario("rated-sine-10hz"), P, gf.period_s, options=gf.options)
+    setups = bench_setups(base, [strongest])
+    assert len(setups) == 6 and all(s.protect and s.params == strongest for s in setups)
+    pack = pack[[0, 2, 4]]
+    expected = np.array([all(stability(s, "stsmc", g) is None for s in setups) for g in pack])
+    assert expected.any() and not expected.all()
+    for wave in (1, 64):
+        assert np.array_equal(stable_runs(setups, "stsmc", pack, wave), expected)
+
+
+def test_the_stable_set_checks_every_rated_scenario_on_the_joint_corners_and_the_sample_at_their_envelope():
+    from elsd.scenario import on_bench
+    from elsd.sim.corners import joint_corners, k1_factor, monte_carlo
+    cost = RobustCost(P, "stsmc", "robust-margin-stable")
+    plain = RobustCost(P, "stsmc", "robust-margin")
+    assert [(c.scenario, c.corner) for c in cost.cases] == [(c.scenario, c.corner) for c in plain.cases]
+    assert plain.stable_setups == []
+    plants = [*joint_corners(P, 0.2).values(), *monte_carlo(P, 8, 1, 0.2).values()]
+    assert len(cost.stable_setups) == 6 * 24
+    k1 = [k1_factor(P, s.params) for s in cost.stable_setups]
+    assert k1 == sorted(k1, reverse=True) and sorted(set(k1)) == sorted({k1_factor(P, p) for p in plants})
+    for s in cost.stable_setups:
+        assert s.protect and s.scenario.duration_s >= 10.0
+        assert s.scenario == on_bench(get_scenario(s.scenario.name).with_(duration_s=s.scenario.duration_s), s.params, P)
