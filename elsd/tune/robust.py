@@ -25,7 +25,12 @@ lost in (0, 1] the mean over the runs, the guards and the margin test of the fra
 (a run: the part after its trip; the runs after a trip are not made, to save time, and count as
 lost, as does the margin test when failed or not made), so the pack is led toward feasibility
 (Deb's rule: any feasible vector beats any infeasible one, and among infeasible ones, the
-smaller violation wins). The floor is above every feasible risk: an untripped run never sees
+smaller violation wins). How the checks are made does not change a leader or a cost that could
+lead (RobustCost.__call__, tests/unit/test_robust_tune.py): the runs go in waves over cases x
+vectors on both cores (elsd/sim/margin.py run_jobs), the margin tests batched (stable_pack), and
+once three feasible vectors lead (an infeasible vector then cannot lead, whatever share it lost)
+the cheapest-to-fail checks come first: the guards, the first margin scenario, then the cases in
+the order of the feasible vectors' costs (docs/measurements/issue19-speed.md). The floor is above every feasible risk: an untripped run never sees
 |T| above the torque limit, so |e| <= limit + max|T_ref| bounds each run's cost by M, and both
 measures by 2 M (a population std of values in [0, M] is at most M / 2).
 """
