@@ -23,6 +23,16 @@ threads), 56,420 s simulated in the runs and 50 margin tests; without the screen
 1.8 / 2.7, 81,920 s and 174 tests; the same gain file. --set robust-joint (seed 1): no feasible
 vector in 20 x 20 (exit 2), 24 min 35 s wall, 520 s CPU at load 5.8-9.2: not within 90 s.
 
+Measured 2026-12-24 15:13-15:25 (issue 19, helper SPEED, 2 cores shared with the other helpers
+and the lead: none of these is the idle figure), `--set robust-margin --filter none` (the job that
+makes elsd/data/gains/stsmc_gwo_margin.yaml, the same file and history before and after), back to
+back: before (main b096580) 79.8 s wall / 93.6 s CPU at load 3.4 -> 3.2, 87.8 s / 103.2 s at
+1.7 -> 2.9, 57.7 s / 100.4 s at 2.5 -> 2.2; after (the waves, the batched margin tests, the
+cheapest-to-fail order) 82.4 s / 93.1 s at 3.2 -> 3.2, 59.3 s / 102.1 s at 3.0 -> 2.6,
+88.1 s / 95.5 s at 2.2 -> 3.0. The work, which the load does not change: 68,030 s simulated
+before, 44,010 s after (docs/measurements/issue19-speed.md). CPU seconds count OpenMP's spinning
+threads, which rise with the load.
+
 One repeat takes minutes on the shared 2-core machine; the runs after a vector's first trip are
 skipped, so the time depends on how much of the pack is feasible.
 """
