@@ -30,8 +30,10 @@ back: before (main b096580) 79.8 s wall / 93.6 s CPU at load 3.4 -> 3.2, 87.8 s 
 1.7 -> 2.9, 57.7 s / 100.4 s at 2.5 -> 2.2; after (the waves, the batched margin tests, the
 cheapest-to-fail order) 82.4 s / 93.1 s at 3.2 -> 3.2, 59.3 s / 102.1 s at 3.0 -> 2.6,
 88.1 s / 95.5 s at 2.2 -> 3.0. The work, which the load does not change: 68,030 s simulated
-before, 44,010 s after (docs/measurements/issue19-speed.md). CPU seconds count OpenMP's spinning
-threads, which rise with the load.
+before, 44,010 s after; with one thread (NUMBA_NUM_THREADS=1, both at once, load 2.2-3.4) 139.45 s
+user CPU before, 89.18 s after, against 86.16 s (before) / 49.81 s (after) for the README's current
+`--set robust` job (docs/measurements/issue19-speed.md). CPU seconds with two threads count
+OpenMP's spinning threads, which rise with the load.
 
 One repeat takes minutes on the shared 2-core machine; the runs after a vector's first trip are
 skipped, so the time depends on how much of the pack is feasible.
