@@ -25,7 +25,12 @@ lost in (0, 1] the mean over the runs, the guards and the margin test of the fra
 (a run: the part after its trip; the runs after a trip are not made, to save time, and count as
 lost, as does the margin test when failed or not made), so the pack is led toward feasibility
 (Deb's rule: any feasible vector beats any infeasible one, and among infeasible ones, the
-smaller violation wins). The floor is above every feasible risk: an untripped run never sees
+smaller violation wins). How the checks are made does not change a leader or a cost that could
+lead (RobustCost.__call__, tests/unit/test_robust_tune.py): the runs go in waves over cases x
+vectors on both cores (elsd/sim/margin.py run_jobs), the margin tests batched (stable_pack), and
+once three feasible vectors lead (an infeasible vector then cannot lead, whatever share it lost)
+the cheapest-to-fail checks come first: the guards, the first margin scenario, then the cases in
+the order of the feasible vectors' costs (docs/measurements/issue19-speed.md). The floor is above every feasible risk: an untripped run never sees
 |T| above the torque limit, so |e| <= limit + max|T_ref| bounds each run's cost by M, and both
 measures by 2 M (a population std of values in [0, M] is at most M / 2).
 """
@@ -42,7 +47,8 @@ from elsd.experiments.output import markdown_table
 from elsd.gains import GainFile, RobustProvenance
 from elsd.sim.corners import corners, describe, joint_corners, k1_factor, monte_carlo
 from elsd.sim.engine import LIM_TORQUE, TRIP_NONE, Batch, SimSetup, simulate_batch, simulate_fast
-from elsd.sim.margin import MIN_DURATION_S, RATED_SCENARIOS, instability, min_margin, rated_setups
+from elsd.sim.margin import (MIN_DURATION_S, RATED_SCENARIOS, bench_setups, instability, min_margin, rated_setups,
+                             run_jobs, stable_pack, stable_runs)
 from elsd.scenario import SIG_T_REF, get_scenario
 from plant_emulator.params import ARMATURE_VOLTAGE, PlantParams
 
@@ -103,6 +109,13 @@ class ScenarioSet:
     monte_carlo: MonteCarlo | None = None
     margin_scenarios: tuple[str, ...] | None = None
     screen: bool = False
+    # feasibility only (no cost): every rated scenario (>= margin_duration_s) on the joint corners
+    # at each spread of stable_joint and the plants of stable_monte_carlo, protections on, each
+    # plant's sines at its own envelope, must be stable by elsd.sim.margin `stability` (no trip,
+    # no limit cycle: what `python -m elsd.sim.margin --stable` judges); checked only for the
+    # vectors that pass every run and the margin and could lead
+    stable_joint: tuple[float, ...] = ()
+    stable_monte_carlo: MonteCarlo | None = None
 
 
 SCENARIO_SETS = {
@@ -140,8 +153,21 @@ SCENARIO_SETS = {
         margin_scenario="rated-sine-10hz", guards=("rated-step", "rated-random"), k1_margin=3.0,
         margin_duration_s=MIN_DURATION_S, margin_scenarios=RATED_SCENARIOS, screen=True),
 }
+# issue 19 item 4 on robust-margin: the 16 joint +-20 % corners and 8 Monte Carlo plants within
+# +-20 % (seed 1) as feasibility checks (docs/measurements/issue19-speed.md: its time and result)
+SCENARIO_SETS["robust-margin-stable"] = replace(
+    SCENARIO_SETS["robust-margin"], name="robust-margin-stable",
+    description=SCENARIO_SETS["robust-margin"].description + "; stable (no trip, no limit cycle) on every "
+    "rated scenario on the 16 joint +-20 % corners and 8 Monte Carlo plants within +-20 % (seed 1)",
+    stable_joint=(0.2,), stable_monte_carlo=MonteCarlo(8, 1, 0.2))
 DEFAULT_SET = "robust"
 DEFAULT_RISK = "worst"
+
+
+# the runs a wave of the cost (RobustCost.__call__) or of the margin tests (stable_pack) aims at:
+# enough for both cores to stay busy when few vectors are left, few enough that little is run
+# that the one-case-at-a-time order would have skipped
+WAVE_RUNS = 8
 
 
 @dataclass(frozen=True)
@@ -167,6 +193,9 @@ class RobustCost:
         uncertainty: {field: std} of the parameter file (load_uncertainty): the corners of the
         fields it gives sit at their uncertainty (elsd/sim/corners.py); ValueError if one cannot."""
         self.executor = executor
+        self.wave_runs = WAVE_RUNS
+        # the cost of each case summed over the feasible vectors seen (the order of early checks)
+        self._seen_n = 0
         self.command = command
         self.uncertainty = dict(uncertainty or {})
         if isinstance(scenario_set, str):
@@ -189,7 +218,19 @@ class RobustCost:
             self.margin_setups = tuple(rated_setups(base, scenario_set.margin_scenarios,
                                                     scenario_set.margin_duration_s).values())
         self.margin_setup = self.margin_setups[0]
+        # the feasibility plants, the strongest K1 first (a too-strong loop limit-cycles there)
+        extra = {}
+        for spread in scenario_set.stable_joint:
+            extra.update(joint_corners(params, spread, command, self.uncertainty))
+        smc = scenario_set.stable_monte_carlo
+        if smc is not None:
+            extra.update(monte_carlo(params, smc.n, smc.seed, smc.spread, smc.distribution, command,
+                                     self.uncertainty))
+        strongest = sorted(extra.values(), key=lambda p: -k1_factor(params, p, command))
+        self.stable_setups = bench_setups(replace(base, scenario=get_scenario(scenario_set.margin_scenario)),
+                                          strongest, scenario_set.margin_duration_s) if strongest else []
         self.infeasible_floor = 2.0 * max(self._cost_bound(c) for c in self.cases)
+        self._seen = np.zeros(len(self.cases))
         if scenario_set.screen:
             # the plants of the highest K1 first (the ones a too-strong loop trips on), stable
             # sort: the cost of a vector that passes them all is the same as in the set's order
@@ -217,14 +258,15 @@ class RobustCost:
         return np.stack([simulate_batch(c.setup, self.controller, pack, self.metric, c.sig).costs
                          for c in self.cases])
 
-    def margin_kept(self, pack) -> np.ndarray:
+    def margin_kept(self, pack, start: int = 0) -> np.ndarray:
         """True where the loop is stable with K1 x k1_margin (the margin scan's test) on every
-        margin scenario (a vector's tests stop at its first failure)."""
+        margin scenario from the start-th (a vector's tests stop at its first failure)."""
         pack = np.atleast_2d(pack)
         if self.executor is None or len(pack) == 0:
-            return _margin_test((self.margin_setups, self.controller, pack, self.set.k1_margin), True)
+            return stable_pack(self.margin_setups[start:], self.controller, pack, self.set.k1_margin,
+                               self.wave_runs)
         chunks = np.array_split(np.arange(len(pack)), min(len(pack), self.executor.workers))
-        items = [(self.margin_setups, self.controller, pack[c], self.set.k1_margin, c) for c in chunks]
+        items = [(self.margin_setups[start:], self.controller, pack[c], self.set.k1_margin, c) for c in chunks]
         kept = np.zeros(len(pack), dtype=bool)
         for item, result in self.executor.map(_margin_test, items):
             kept[item[-1]] = result
@@ -245,38 +287,92 @@ class RobustCost:
         so far, `LeaderScreen`): a vector shown to cost more than it (under `worst`, one run's
         cost above it) is not run further and gets that lower bound; a vector whose risk is at
         or above it skips the margin test and gets its risk. Either way it cannot be one of
-        GWO's leaders, whose costs are exact: the tune's result is the same as with above = inf."""
+        GWO's leaders, whose costs are exact: the tune's result is the same as with above = inf.
+
+        Without an executor the runs are made in waves (elsd/sim/margin.py run_jobs): each wave
+        runs the next cases in the order for the vectors still running, as many cases as make
+        about `WAVE_RUNS` runs, in parallel over both the cases and the vectors; the wave's
+        results are then taken case by case as the one-case-at-a-time order would (a vector
+        tripped or pruned at one case of the wave ignores its later ones), so every cost, trip
+        and lost share is that order's: only runs are added that the order would not make."""
         pack = np.atleast_2d(pack)
         g = len(self.guard_cases)
-        order = [*range(g), *(g + i for i in self.run_order)]   # the short guards first: they prune most
+        made = self._all_cases((*self.guard_cases, *self.cases), pack)
+        # With three feasible leaders (above below the floor) an infeasible vector cannot lead
+        # whatever share it lost: its checks may then come in any order, and the cheapest to
+        # fail come first: the first margin scenario's test (two runs; it fails most vectors
+        # that pass every case) right after the guards, then the cases where the feasible
+        # vectors seen so far cost most (where a vector that cannot lead passes `above` soonest).
+        early = made is None and above < self.infeasible_floor
+        run_order = self.run_order
+        if early and self._seen_n:
+            run_order = list(np.argsort(-self._seen, kind="stable"))
+        order = [*range(g), *(g + i for i in run_order)]   # the short guards first: they prune most
         cases = (*self.guard_cases, *self.cases)
         alive = np.ones(len(pack), dtype=bool)          # no trip so far
         pruned = np.zeros(len(pack), dtype=bool)        # shown to cost more than `above`
         worst = np.zeros(len(pack))                     # the largest run cost so far
         lost = np.ones((len(cases) + 1, len(pack)))     # a run not made (after a trip) is lost
         costs = np.zeros((len(self.cases), len(pack)))
-        made = self._all_cases(cases, pack)
         screen = self.measure == "worst" and above < np.inf
-        for i in order:
-            case = cases[i]
-            idx = np.flatnonzero(alive & ~pruned)
-            if idx.size == 0:
+        margin_from = 0
+        pos = 0
+        while pos < len(order):
+            running = np.flatnonzero(alive & ~pruned)
+            if running.size == 0:
                 break
-            b = (simulate_batch(case.setup, self.controller, pack[idx], self.metric, case.sig) if made is None
-                 else Batch(*(a[idx] for a in made[i])))
-            ok = b.trips == TRIP_NONE
-            lost[i, idx] = np.where(ok, 0.0, 1.0 - b.samples / case.sig.shape[1])
-            if i >= g:
-                costs[i - g, idx] = np.where(ok, b.costs, 0.0)
-                worst[idx] = np.maximum(worst[idx], costs[i - g, idx])
-            alive[idx[~ok]] = False
-            if screen:
-                pruned |= alive & (worst > above)
+            if early and pos == g and margin_from == 0:
+                alive[running] = stable_pack(self.margin_setups[:1], self.controller, pack[running],
+                                             self.set.k1_margin, self.wave_runs)
+                margin_from = 1
+                continue
+            if made is None:
+                count = max(1, min(len(order) - pos, -(-self.wave_runs // running.size)))
+                wave = order[pos:pos + count]
+                batch, _ = run_jobs([(cases[i].setup, pack[a], cases[i].sig) for i in wave for a in running],
+                                    self.controller, self.metric)
+            else:
+                wave = order[pos:pos + 1]
+            for w, i in enumerate(wave):
+                case = cases[i]
+                idx = np.flatnonzero(alive & ~pruned)
+                if idx.size == 0:
+                    break
+                if made is None:
+                    at = w * running.size + np.searchsorted(running, idx)
+                    b = Batch(*(a[at] for a in batch))
+                else:
+                    b = Batch(*(a[idx] for a in made[i]))
+                ok = b.trips == TRIP_NONE
+                lost[i, idx] = np.where(ok, 0.0, 1.0 - b.samples / case.sig.shape[1])
+                if i >= g:
+                    costs[i - g, idx] = np.where(ok, b.costs, 0.0)
+                    worst[idx] = np.maximum(worst[idx], costs[i - g, idx])
+                alive[idx[~ok]] = False
+                if screen:
+                    pruned |= alive & (worst > above)
+            pos += len(wave)
         r = risk(costs, self.measure)
         tested = alive & ~pruned & (r < above)
         feasible = alive & ~pruned
-        feasible[tested] = self.margin_kept(pack[tested])
+        feasible[tested] = self.margin_kept(pack[tested], margin_from)
+        if self.stable_setups:
+            # lowest risk first, until three pass: the ones after cost at least those three (a
+            # tie goes to the earlier vector, as in GWO's stable sort) and cannot lead; their
+            # risk is returned unchecked
+            order = np.flatnonzero(feasible & tested)
+            order = order[np.argsort(r[order], kind="stable")]
+            passed, at = 0, 0
+            while at < order.size and passed < LEADERS:
+                chunk = order[at:at + LEADERS - passed]
+                ok = stable_runs(self.stable_setups, self.controller, pack[chunk], self.wave_runs)
+                feasible[chunk[~ok]] = False
+                passed += int(ok.sum())
+                at += chunk.size
         lost[-1, feasible] = 0.0
+        if np.any(feasible):
+            self._seen += costs[:, feasible].sum(axis=1)
+            self._seen_n += int(feasible.sum())
         out = np.where(feasible, r, self.infeasible_floor * (1.0 + lost.mean(axis=0)))
         return np.where(pruned, worst, out)
 
@@ -293,6 +389,9 @@ class RobustCost:
                                 corners=tuple(dict.fromkeys(c.corner for c in self.cases)),
                                 k1_margin=self.set.k1_margin,
                                 executor="local" if self.executor is None else self.executor.name)
+
+
+LEADERS = 3         # GWO's alpha, beta, delta (elsd/tune/gwo.py N_LEADERS)
 
 
 class LeaderScreen:

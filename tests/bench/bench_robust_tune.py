@@ -4,6 +4,7 @@ time of the whole command including start-up, and the machine's load average bef
 (a figure measured on a loaded machine is not the idle one: say which).
 
     python tests/bench/bench_robust_tune.py [--controller stsmc|pid] [--repeats 1] [--set robust-joint]
+    python tests/bench/bench_robust_tune.py --set robust-margin --filter none   # stsmc_gwo_margin.yaml's job
     python tests/bench/bench_robust_tune.py --survey [--agents 60]
 
 --set robust-joint times the same command on issue 19's joint set (4 scenarios x 32 plants: the
@@ -22,6 +23,18 @@ threads), 56,420 s simulated in the runs and 50 margin tests; without the screen
 1.8 / 2.7, 81,920 s and 174 tests; the same gain file. --set robust-joint (seed 1): no feasible
 vector in 20 x 20 (exit 2), 24 min 35 s wall, 520 s CPU at load 5.8-9.2: not within 90 s.
 
+Measured 2026-12-24 15:13-15:25 (issue 19, helper SPEED, 2 cores shared with the other helpers
+and the lead: none of these is the idle figure), `--set robust-margin --filter none` (the job that
+makes elsd/data/gains/stsmc_gwo_margin.yaml, the same file and history before and after), back to
+back: before (main b096580) 79.8 s wall / 93.6 s CPU at load 3.4 -> 3.2, 87.8 s / 103.2 s at
+1.7 -> 2.9, 57.7 s / 100.4 s at 2.5 -> 2.2; after (the waves, the batched margin tests, the
+cheapest-to-fail order) 82.4 s / 93.1 s at 3.2 -> 3.2, 59.3 s / 102.1 s at 3.0 -> 2.6,
+88.1 s / 95.5 s at 2.2 -> 3.0. The work, which the load does not change: 68,030 s simulated
+before, 44,010 s after; with one thread (NUMBA_NUM_THREADS=1, both at once, load 2.2-3.4) 139.45 s
+user CPU before, 89.18 s after, against 86.16 s (before) / 49.81 s (after) for the README's current
+`--set robust` job (docs/measurements/issue19-speed.md). CPU seconds with two threads count
+OpenMP's spinning threads, which rise with the load.
+
 One repeat takes minutes on the shared 2-core machine; the runs after a vector's first trip are
 skipped, so the time depends on how much of the pack is feasible.
 """
@@ -29,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -88,6 +102,8 @@ def main() -> None:
     ap.add_argument("--survey", action="store_true")
     ap.add_argument("--agents", type=int, default=60)
     ap.add_argument("--set", dest="scenario_set", default="robust", help="the tune's set (default: the README's)")
+    ap.add_argument("--filter", default=None, help="the torque-rate filter (elsd tune --filter; the margin "
+                    "file's job: --set robust-margin --filter none)")
     args = ap.parse_args()
     if args.survey:
         survey(args.agents)
@@ -98,22 +114,29 @@ def main() -> None:
 
     argv = ["tune", *SHIPPED[args.controller]]
     argv[argv.index("--set") + 1] = args.scenario_set
+    if args.scenario_set == "robust-margin":    # stsmc_gwo_margin.yaml's command: the default box
+        argv = [a for a in argv if a != "--bounds" and not a.startswith("q=")]
+    if args.filter is not None:
+        argv += ["--filter", args.filter]
     cost = RobustCost(load_params(), args.controller, args.scenario_set)
     simulated = sum(c.sig.shape[1] * c.setup.dt for c in (*cost.cases, *cost.guard_cases))
-    walls = []
+    walls, cpus = [], []
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
             done = subprocess.run([sys.executable, "-m", "elsd.cli", *argv, "--seed", str(1 + i), "--quiet",
                                    "--out", os.path.join(tmp, "g.yaml")], stdout=subprocess.DEVNULL,
                                   stderr=subprocess.PIPE, text=True)
             walls.append(time.perf_counter() - t0)
+            c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpus.append(c1.ru_utime + c1.ru_stime - c0.ru_utime - c0.ru_stime)
             if done.returncode != 0:        # e.g. no feasible vector on the joint set: timed, said
                 print(f"seed {1 + i}: exit {done.returncode}: {done.stderr.strip()}")
     print(f"elsd {' '.join(argv)} --seed 1..: {len(cost.cases)} runs + {len(cost.guard_cases)} guards "
           f"({simulated:g} s simulated) per agent, 400 agents, {len(cost.margin_setups)} margin scenario(s); "
           f"wall median {statistics.median(walls):.1f} s, all {[round(w, 1) for w in walls]} s; "
+          f"CPU (user + system) median {statistics.median(cpus):.1f} s; "
           f"load average {load_before:.1f} before, {os.getloadavg()[0]:.1f} after, {os.cpu_count()} cores")
 
 
