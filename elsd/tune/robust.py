@@ -48,7 +48,7 @@ from elsd.gains import GainFile, RobustProvenance
 from elsd.sim.corners import corners, describe, joint_corners, k1_factor, monte_carlo
 from elsd.sim.engine import LIM_TORQUE, TRIP_NONE, Batch, SimSetup, simulate_batch, simulate_fast
 from elsd.sim.margin import (MIN_DURATION_S, RATED_SCENARIOS, bench_setups, instability, min_margin, rated_setups,
-                             run_jobs, stable_pack, stable_runs)
+                             run_jobs, stability, stable_pack, stable_runs)
 from elsd.scenario import SIG_T_REF, get_scenario
 from plant_emulator.params import ARMATURE_VOLTAGE, PlantParams
 
@@ -113,9 +113,12 @@ class ScenarioSet:
     # at each spread of stable_joint and the plants of stable_monte_carlo, protections on, each
     # plant's sines at its own envelope, must be stable by elsd.sim.margin `stability` (no trip,
     # no limit cycle: what `python -m elsd.sim.margin --stable` judges); checked only for the
-    # vectors that pass every run and the margin and could lead
+    # vectors that pass every run and the margin and could lead; with stable_at_end, for the
+    # tune's result only (tune_robust refuses a result that fails them): the search and its
+    # result are the set's without the checks, which cost 144 runs of 10 s a vector checked
     stable_joint: tuple[float, ...] = ()
     stable_monte_carlo: MonteCarlo | None = None
+    stable_at_end: bool = False
 
 
 SCENARIO_SETS = {
@@ -144,22 +147,24 @@ SCENARIO_SETS = {
     # issue 19: the README's set with the K1 margin x 3 held on every rated scenario, 10 s each
     # (the joint +-20 % box spans K1 x 0.53-1.8: 3 / 1.8 leaves 1.67 on its strongest corner).
     # With the torque rate by the backward difference (--filter none: the SVF lags 37 deg at
-    # the loop's 84 Hz phase crossover) it makes elsd/data/gains/stsmc_gwo_margin.yaml
+    # the loop's 84 Hz phase crossover) it makes elsd/data/gains/stsmc_gwo.yaml
     # (docs/measurements/issue19-margin.md).
     "robust-margin": ScenarioSet(
         "robust-margin", "rated 1, 5, 10 Hz sines and the rated chirp on the nominal plant and its "
-        "corners; the K1 margin x 3 on every rated scenario",
+        "corners; the K1 margin x 3 on every rated scenario; the result stable (no trip, no limit "
+        "cycle) on every rated scenario on the 16 joint +-20 % corners and 8 Monte Carlo plants "
+        "within +-20 % (seed 1)",
         ("rated-sine-1hz", "rated-sine-5hz", "rated-sine-10hz", "rated-chirp"), None,
         margin_scenario="rated-sine-10hz", guards=("rated-step", "rated-random"), k1_margin=3.0,
-        margin_duration_s=MIN_DURATION_S, margin_scenarios=RATED_SCENARIOS, screen=True),
+        margin_duration_s=MIN_DURATION_S, margin_scenarios=RATED_SCENARIOS, screen=True,
+        stable_joint=(0.2,), stable_monte_carlo=MonteCarlo(8, 1, 0.2), stable_at_end=True),
 }
-# issue 19 item 4 on robust-margin: the 16 joint +-20 % corners and 8 Monte Carlo plants within
-# +-20 % (seed 1) as feasibility checks (docs/measurements/issue19-speed.md: its time and result)
+# issue 19 item 4 in the search: the same checks for every vector that could lead, not only the
+# result (docs/measurements/issue19-speed.md: 6 min 11 s under load, another optimum)
 SCENARIO_SETS["robust-margin-stable"] = replace(
     SCENARIO_SETS["robust-margin"], name="robust-margin-stable",
-    description=SCENARIO_SETS["robust-margin"].description + "; stable (no trip, no limit cycle) on every "
-    "rated scenario on the 16 joint +-20 % corners and 8 Monte Carlo plants within +-20 % (seed 1)",
-    stable_joint=(0.2,), stable_monte_carlo=MonteCarlo(8, 1, 0.2))
+    description=SCENARIO_SETS["robust-margin"].description.replace("; the result stable", "; stable"),
+    stable_at_end=False)
 DEFAULT_SET = "robust"
 DEFAULT_RISK = "worst"
 
@@ -226,9 +231,13 @@ class RobustCost:
         if smc is not None:
             extra.update(monte_carlo(params, smc.n, smc.seed, smc.spread, smc.distribution, command,
                                      self.uncertainty))
-        strongest = sorted(extra.values(), key=lambda p: -k1_factor(params, p, command))
-        self.stable_setups = bench_setups(replace(base, scenario=get_scenario(scenario_set.margin_scenario)),
-                                          strongest, scenario_set.margin_duration_s) if strongest else []
+        strongest = sorted(extra.items(), key=lambda item: -k1_factor(params, item[1], command))
+        stable_base = replace(base, scenario=get_scenario(scenario_set.margin_scenario))
+        self.stable_setups, self.stable_labels = [], []
+        for name, plant in strongest:
+            for setup in bench_setups(stable_base, (plant,), scenario_set.margin_duration_s):
+                self.stable_setups.append(setup)
+                self.stable_labels.append(f"{name} / {setup.scenario.name}")
         self.infeasible_floor = 2.0 * max(self._cost_bound(c) for c in self.cases)
         self._seen = np.zeros(len(self.cases))
         if scenario_set.screen:
@@ -356,7 +365,7 @@ class RobustCost:
         tested = alive & ~pruned & (r < above)
         feasible = alive & ~pruned
         feasible[tested] = self.margin_kept(pack[tested], margin_from)
-        if self.stable_setups:
+        if self.stable_setups and not self.set.stable_at_end:
             # lowest risk first, until three pass: the ones after cost at least those three (a
             # tie goes to the earlier vector, as in GWO's stable sort) and cannot lead; their
             # risk is returned unchecked
@@ -375,6 +384,17 @@ class RobustCost:
             self._seen_n += int(feasible.sum())
         out = np.where(feasible, r, self.infeasible_floor * (1.0 + lost.mean(axis=0)))
         return np.where(pruned, worst, out)
+
+    def unstable_on(self, gains) -> str | None:
+        """Where the set's stability plants find one gain vector unstable ("plant / scenario: why"),
+        None where it is stable on all of them (the checks of stable_joint, stable_monte_carlo)."""
+        if not self.stable_setups or stable_runs(self.stable_setups, self.controller, [gains], self.wave_runs)[0]:
+            return None
+        for setup, label in zip(self.stable_setups, self.stable_labels):
+            why = stability(setup, self.controller, gains)
+            if why is not None:
+                return f"{label}: {why}"
+        raise AssertionError("the batched stability check and the scan disagree")
 
     def feasible(self, cost: float) -> bool:
         return cost < self.infeasible_floor

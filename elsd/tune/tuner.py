@@ -126,6 +126,13 @@ def tune_robust(params: PlantParams, controller: str, scenario_set=DEFAULT_SET, 
         raise ValueError(f"robust tune of {controller} on set {cost.set.name}: no gain vector tried "
                          f"keeps every run untripped and the K1 margin {cost.set.k1_margin:g}")
     notes = f"{notes}; risk {measure} over {len(cost.cases)} runs"
+    if cost.set.stable_at_end:
+        why = cost.unstable_on(np.array(list(gains.values())))
+        if why is not None:
+            raise ValueError(f"robust tune of {controller} on set {cost.set.name}: the best gain vector is "
+                             f"not stable on {why}; tune on --set {cost.set.name}-stable, which checks "
+                             f"every vector that could lead")
+        notes += f"; stable on {len(cost.stable_setups)} runs of the joint corners and Monte Carlo plants"
     if cost.uncertainty:
         notes += f"; corners from the parameter file's std: {cost.corner_text()}"
     gf = _file(controller, gains, dt, cost.set.name, params, options, metric, result.cost, seed, "gwo",

@@ -11,11 +11,11 @@ from elsd.sim.engine import SimSetup, simulate_fast
 from elsd.scenario import get_scenario
 from elsd.tune import robust
 from elsd.sim.corners import corners
-from elsd.sim.margin import instability
+from elsd.sim.margin import RATED_SCENARIOS, instability
 from elsd.tune.robust import RISKS, RobustCost, ScenarioSet, risk
 from elsd.tune.tuner import gain_file_cost, tune_robust
 from plant_emulator.params import load_params
-from tests.support.issue11_gains import issue11_pid
+from tests.support.issue11_gains import issue11_pid, issue11_stsmc
 
 P = load_params()
 STSMC = load_gain_file(default_gain_path("stsmc_gwo", nominal=True)).gains
@@ -330,7 +330,7 @@ MARGIN_PAIR = ScenarioSet("pair", "two 1 s sines on three plants, the margin x 3
 
 
 def _margin_pack():
-    gf = load_gain_file(robust.__file__.replace("tune/robust.py", "data/gains/stsmc_gwo_margin.yaml"))
+    gf = load_gain_file(default_gain_path("stsmc_gwo"))        # the margin tune (robust-margin)
     g0 = np.array([gf.gains[n] for n in ("q", "Y1", "Y2")])
     return gf, np.array([g0, g0 * [1, 2, 1], g0 * [3, 1, 1], g0 * [1, 0.5, 0.5], [1000.0, 15.0, 30.0],
                          g0 * [0.5, 1, 1], g0 * [1, 1.5, 1]])
@@ -430,7 +430,8 @@ def test_the_stable_set_checks_every_rated_scenario_on_the_joint_corners_and_the
     cost = RobustCost(P, "stsmc", "robust-margin-stable")
     plain = RobustCost(P, "stsmc", "robust-margin")
     assert [(c.scenario, c.corner) for c in cost.cases] == [(c.scenario, c.corner) for c in plain.cases]
-    assert plain.stable_setups == []
+    # robust-margin checks the same runs on its result only (stable_at_end)
+    assert plain.stable_setups == cost.stable_setups and plain.set.stable_at_end and not cost.set.stable_at_end
     plants = [*joint_corners(P, 0.2).values(), *monte_carlo(P, 8, 1, 0.2).values()]
     assert len(cost.stable_setups) == 6 * 24
     k1 = [k1_factor(P, s.params) for s in cost.stable_setups]
@@ -438,3 +439,31 @@ def test_the_stable_set_checks_every_rated_scenario_on_the_joint_corners_and_the
     for s in cost.stable_setups:
         assert s.protect and s.scenario.duration_s >= 10.0
         assert s.scenario == on_bench(get_scenario(s.scenario.name).with_(duration_s=s.scenario.duration_s), s.params, P)
+
+
+def test_the_margin_sets_result_is_checked_on_the_joint_corners_and_the_sample_and_a_failure_named():
+    """robust-margin checks the tune's result on the 144 runs of robust-margin-stable: the shipped
+    file passes them; issue 11's STSMC holds its limit cycle on the K1 x 1.8 joint corner."""
+    cost = RobustCost(P, "stsmc", "robust-margin", options=load_gain_file(default_gain_path("stsmc_gwo")).options)
+    assert len(cost.stable_labels) == len(cost.stable_setups) == 6 * 24
+    assert cost.stable_labels[0].startswith("J_d x0.8 K_s x1.2 K_d x1.2 J_a x0.8 / ")      # K1 x 1.8 first
+    assert {label.split(" / ")[1] for label in cost.stable_labels} == set(RATED_SCENARIOS)
+    shipped = load_gain_file(default_gain_path("stsmc_gwo"))
+    assert cost.unstable_on(np.array([shipped.gains[n] for n in ("q", "Y1", "Y2")])) is None
+    old = issue11_stsmc()
+    why = RobustCost(P, "stsmc", "robust-margin", options=old.options).unstable_on(
+        np.array([old.gains[n] for n in ("q", "Y1", "Y2")]))
+    assert why is not None and why.startswith("J_d x0.8 K_s x1.2 K_d x1.2 J_a x0.8 / ") and "limit cycle" in why
+
+
+def test_a_tune_whose_result_fails_the_end_check_is_refused_and_names_where(monkeypatch):
+    """A set with stable_at_end: the tune's best vector unstable on a checked plant is refused in
+    one line that names the plant, the scenario and the set that checks every leader."""
+    old = issue11_stsmc()
+    checked = replace(TINY, name="robust-margin", corners=("nominal",), stable_joint=(0.2,), stable_at_end=True)
+    bounds = {n: (v * 0.999, v * 1.001) for n, v in old.gains.items()}
+    with pytest.raises(ValueError) as info:
+        tune_robust(P, "stsmc", checked, agents=3, iterations=1, seed=1, bounds=bounds, options=old.options)
+    message = str(info.value)
+    assert "\n" not in message and "the best gain vector is not stable on J_d x0.8 K_s x1.2 K_d x1.2 J_a x0.8 / " in message
+    assert "--set robust-margin-stable" in message
