@@ -26,7 +26,7 @@ observer: eso
 observer_bandwidth_hz: 50.0
 filter: none
 notes: bounds q=[0.0001, 1000], Y1=[0.0001, 15], Y2=[0.0001, 30]; risk worst over
-  32 runs
+  32 runs; stable on 144 runs of the joint corners and Monte Carlo plants
 robust:
   set: robust-margin
   risk: worst
