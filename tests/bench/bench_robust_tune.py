@@ -1,10 +1,11 @@
-"""Benchmark: the default robust tune as the shipped gain files were made (20 agents x 20
-iterations over the robust set: 4 scenarios x 8 plants, 2 guards, the K1-margin test), wall
+"""Benchmark: the robust tune as the shipped gain files were made (20 agents x 20 iterations over
+the set robust-margin: 4 scenarios x 8 plants, 2 guards, the K1 margin x 3 on 6 rated scenarios,
+the result's 144 stability runs), wall
 time of the whole command including start-up, and the machine's load average before and after
 (a figure measured on a loaded machine is not the idle one: say which).
 
-    python tests/bench/bench_robust_tune.py [--controller stsmc|pid] [--repeats 1] [--set robust-joint]
-    python tests/bench/bench_robust_tune.py --set robust-margin --filter none   # stsmc_gwo_margin.yaml's job
+    python tests/bench/bench_robust_tune.py [--controller stsmc|pid] [--repeats 1] [--set robust|robust-joint]
+    (default: the README's main job, `elsd tune --controller stsmc --set robust-margin ... --filter none`)
     python tests/bench/bench_robust_tune.py --survey [--agents 60]
 
 --set robust-joint times the same command on issue 19's joint set (4 scenarios x 32 plants: the
@@ -25,7 +26,7 @@ vector in 20 x 20 (exit 2), 24 min 35 s wall, 520 s CPU at load 5.8-9.2: not wit
 
 Measured 2026-12-24 15:13-15:25 (issue 19, helper SPEED, 2 cores shared with the other helpers
 and the lead: none of these is the idle figure), `--set robust-margin --filter none` (the job that
-makes elsd/data/gains/stsmc_gwo_margin.yaml, the same file and history before and after), back to
+makes elsd/data/gains/stsmc_gwo.yaml, the same file and history before and after), back to
 back: before (main b096580) 79.8 s wall / 93.6 s CPU at load 3.4 -> 3.2, 87.8 s / 103.2 s at
 1.7 -> 2.9, 57.7 s / 100.4 s at 2.5 -> 2.2; after (the waves, the batched margin tests, the
 cheapest-to-fail order) 82.4 s / 93.1 s at 3.2 -> 3.2, 59.3 s / 102.1 s at 3.0 -> 2.6,
@@ -34,6 +35,12 @@ before, 44,010 s after; with one thread (NUMBA_NUM_THREADS=1, both at once, load
 user CPU before, 89.18 s after, against 86.16 s (before) / 49.81 s (after) for the README's current
 `--set robust` job (docs/measurements/issue19-speed.md). CPU seconds with two threads count
 OpenMP's spinning threads, which rise with the load.
+
+Measured 2026-12-24 15:56-16:00 UTC (the lead, nothing else running, the tree with the result's
+144 stability runs on the joint +-20 % corners and the Monte Carlo plants): `--set robust-margin
+--filter none --repeats 3` (seeds 1, 2, 3) wall median 54.5 s (58.0, 51.3, 54.5 s), CPU median
+102.0 s, load average 1.4 before / 1.8 after (the tune's own two threads); one run of seed 1 before
+it 58.8 s (load 0.4 before); issue 11's `--set robust` job 30.3 s right after.
 
 One repeat takes minutes on the shared 2-core machine; the runs after a vector's first trip are
 skipped, so the time depends on how much of the pack is feasible.
@@ -49,8 +56,15 @@ import sys
 import tempfile
 import time
 
-# the commands that made elsd/data/gains/{stsmc_gwo,pid_gwo}.yaml (with --seed 1)
+# the commands that made elsd/data/gains/{stsmc_gwo,pid_gwo}.yaml (with --seed 1; the first is the
+# README's main job), and those of issue 11's files (tests/data/gains/*_issue11.yaml, --set robust)
 SHIPPED = {
+    "stsmc": ["--controller", "stsmc", "--set", "robust-margin", "--compensation", "motion", "--observer", "eso",
+              "--filter", "none"],
+    "pid": ["--controller", "pid", "--set", "robust-margin", "--compensation", "motion", "--observer", "eso",
+            "--filter", "none", "--law-option", "reference_feedforward=1"],
+}
+ISSUE_11 = {
     "stsmc": ["--controller", "stsmc", "--set", "robust", "--compensation", "motion", "--observer", "eso",
               "--bounds", "q=0.0001:1000"],
     "pid": ["--controller", "pid", "--set", "robust", "--compensation", "motion"],
@@ -101,9 +115,10 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--survey", action="store_true")
     ap.add_argument("--agents", type=int, default=60)
-    ap.add_argument("--set", dest="scenario_set", default="robust", help="the tune's set (default: the README's)")
-    ap.add_argument("--filter", default=None, help="the torque-rate filter (elsd tune --filter; the margin "
-                    "file's job: --set robust-margin --filter none)")
+    ap.add_argument("--set", dest="scenario_set", default="robust-margin",
+                    help="the tune's set (default: the README's, robust-margin; robust: issue 11's command)")
+    ap.add_argument("--filter", default=None, help="the torque-rate filter (elsd tune --filter; default: the "
+                    "command's, none for robust-margin, svf for robust)")
     args = ap.parse_args()
     if args.survey:
         survey(args.agents)
@@ -112,11 +127,10 @@ def main() -> None:
     from elsd.tune.robust import RobustCost
     from plant_emulator.params import load_params
 
-    argv = ["tune", *SHIPPED[args.controller]]
+    argv = ["tune", *(ISSUE_11 if args.scenario_set == "robust" else SHIPPED)[args.controller]]
     argv[argv.index("--set") + 1] = args.scenario_set
-    if args.scenario_set == "robust-margin":    # stsmc_gwo_margin.yaml's command: the default box
-        argv = [a for a in argv if a != "--bounds" and not a.startswith("q=")]
     if args.filter is not None:
+        argv = [*argv[:argv.index("--filter")], *argv[argv.index("--filter") + 2:]] if "--filter" in argv else argv
         argv += ["--filter", args.filter]
     cost = RobustCost(load_params(), args.controller, args.scenario_set)
     simulated = sum(c.sig.shape[1] * c.setup.dt for c in (*cost.cases, *cost.guard_cases))

@@ -98,7 +98,7 @@ def test_a_law_registered_once_reaches_every_consumer(tmp_path):
         tmp = pathlib.Path({str(tmp_path)!r})
         shipped = load_gain_file(default_gain_path("pid_gwo"))
         gain_file = dataclasses.replace(shipped, controller="p", gains={{"Kp": 0.05}}, compensation="none",
-                                        observer="none", observer_bandwidth_hz=None, robust=None)
+                                        observer="none", observer_bandwidth_hz=None, robust=None, law_options=None)
         write_gain_file(tmp / "p.yaml", gain_file)
         assert load_gain_file(tmp / "p.yaml").gains == {{"Kp": 0.05}}
         (tmp / "elsd.yaml").write_text("controller: {{type: p, gain_file: p.yaml}}\\n")
