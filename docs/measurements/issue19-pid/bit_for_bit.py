@@ -1,8 +1,11 @@
-"""Today's files run bit for bit as before the feed-forward: run with PYTHONPATH=/work/main
-(`save OUT.npz`) and then from the worktree (`compare OUT.npz`): the trace (torque, command,
-error, ...) of every shipped PID and STSMC file on the rated 10 Hz sine and the rated random,
-compared with numpy.array_equal."""
+"""Today's files run bit for bit as before the feed-forward: run with PYTHONPATH at a checkout
+of the code before it (`save OUT.npz`) and then at the code with it (`compare OUT.npz`): the
+trace (torque, command, error, ...) of the gain files of GAINS (argument 3; default this
+checkout's elsd/data/gains: the same files for both runs) on the rated 10 Hz sine and the rated
+random, compared with numpy.array_equal. FILES are the names measured on the PID branch, before
+the margin tunes became the shipped files (stsmc_gwo_margin then; give a folder that has them)."""
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -13,7 +16,7 @@ from plant_emulator.params import load_params
 
 FILES = ("pid_gwo", "pid_zn", "pid_gwo_kalman", "pid_gwo_kalman_x4", "stsmc_gwo", "stsmc_gwo_margin")
 P = load_params()
-GAINS = "/work/wt/pid/elsd/data/gains"        # the same files for both runs
+GAINS = sys.argv[3] if len(sys.argv) > 3 else str(Path(__file__).resolve().parents[3] / "elsd" / "data" / "gains")
 traces = {}
 for name in FILES:
     gf = load_gain_file(f"{GAINS}/{name}.yaml")
