@@ -5,6 +5,7 @@ exit status says the records are incomplete (docs/operations.md, "Exit status").
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -18,6 +19,7 @@ import rerun as rr
 
 from elsd.daemon.demo import python_module
 from elsd.daemon.service import EXIT_OK, EXIT_RECORDS_INCOMPLETE
+from elsd.telemetry import DRAIN_PERIOD_S, FILE_BATCH_S
 from tests.support.buses import HOST_PERIOD_S, BusUnderTest
 from tests.support.rig import (EMULATOR_WATCHDOG_S, HOST_STALL_ATTEMPTS, LOGIC_PERIOD_S, PROFILE, Rig,
                                ended_by_a_timeout)
@@ -136,7 +138,10 @@ def test_a_recorder_killed_mid_run_is_reported_and_the_run_goes_on(tmp_path, kin
     assert lost == offered - saved and lost > 0 and saved > 0
     if kind == "telemetry":
         in_file = rrd_rows(truncated)
-        rows_per_batch = round(1.0 / LOGIC_PERIOD_S)      # telemetry.FILE_BATCH_S
+        # one write holds what was drained since the last: FILE_BATCH_S of rows and up to one
+        # drain period more (the write goes at the first drain FILE_BATCH_S after the last one;
+        # seen in a fresh-clone CI run: 253 rows, 209 saved, 462 in the file)
+        rows_per_batch = math.ceil((FILE_BATCH_S + DRAIN_PERIOD_S) / LOGIC_PERIOD_S)
         assert saved <= in_file <= saved + rows_per_batch, (saved, in_file)
     else:
         assert offered == frames_recorded(summary)
