@@ -30,7 +30,7 @@ from elsd.daemon.drive import SUSPECT_LOG_MAX
 from elsd.daemon.loop import Request
 from elsd.daemon.recorder import WRITER_NAMES
 from elsd.daemon.state import State
-from elsd.daemon.summary import describe
+from elsd.daemon.summary import describe, fault_reason
 from elsd.rt import PeriodicClock, gc_suspended, prepare_realtime
 from elsd.schema import ConfigError
 
@@ -314,6 +314,7 @@ class Session:
             "state": loop.state.name,
             "cycle": loop.cycle,
             "fault": loop.fault.text if loop.fault else None,
+            "fault_reason": fault_reason(loop),
             "controller": self.config.controller,
             "gain_file": str(loop.gain_file_path),
             "period_s": self.config.period_s,

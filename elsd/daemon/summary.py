@@ -45,6 +45,13 @@ def describe(t: Transition, loop: ControlLoop) -> str:
     return t.describe()
 
 
+def fault_reason(loop: ControlLoop) -> str | None:
+    """The latched fault's reason with its values (the FAULT transition's), or None."""
+    if loop.fault is None:
+        return None
+    return next((describe(t, loop) for t in reversed(loop.transitions) if t.target is State.FAULT), None)
+
+
 def _finite(value: float) -> float | None:
     """value, or None where it is not finite (JSON has no inf)."""
     return value if math.isfinite(value) else None
@@ -73,9 +80,7 @@ class SummaryWriter:
             "written_utc": utc_text(time.time()),
             "final": final,
             "state": loop.state.name,
-            "fault": None if loop.fault is None else {
-                "kind": loop.fault.name, "reason": next(
-                    (describe(t, loop) for t in reversed(loop.transitions) if t.target is State.FAULT), None)},
+            "fault": None if loop.fault is None else {"kind": loop.fault.name, "reason": fault_reason(loop)},
             "loop_error": None if loop_error is None else repr(loop_error),
             "config": str(c.source),
             "controller": c.controller,

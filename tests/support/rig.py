@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import re
 import subprocess
 import sys
 import threading
@@ -239,6 +240,11 @@ class Rig:
     def state(self) -> str | None:
         return self.ctl("status").get("state")
 
+    def fault(self) -> str | None:
+        """The running daemon's latched fault with its values, as its status says it
+        (summary.json is written only when the daemon exits)."""
+        return self.ctl("status").get("fault_reason")
+
     def wait_for(self, predicate, timeout_s: float, what: str) -> None:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
@@ -378,6 +384,31 @@ def ended_by_a_timeout(summary: dict) -> bool:
     timeouts = ("FAULT_WATCHDOG", "TPDO1 missing", "EMCY 0x8700", "EMCY 0x8250")
     return fault.get("kind") == "TORQUE_TIMEOUT" or (
         fault.get("kind") == "DRIVE_FAULT" and any(t in reason for t in timeouts))
+
+
+def stall_ended(summary: dict) -> bool:
+    """The run ended on what only a stall of the host does here (docs/performance.md: the
+    host's stalls, not the daemon's work): a timeout (ended_by_a_timeout); an approach that never
+    got its settle time of fresh samples (APPROACH_TIMEOUT on a run that lost periods: seen at
+    load ~6, 624 of 3,683 periods stale, theta_a at its target, T = 0); a torque past the
+    limit on a run that lost periods (the lock-step emulator steps a SYNC gap's periods on the
+    held command: seen once, 150.7 N*m against 150, another closed loop beside it); or a drive
+    that answered DISABLED, no fault, with the actuator's position in, that was not enabled
+    because the nodes did not keep pace (DRIVE_NOT_READY with periods off pace: seen beside another closed loop,
+    457 of 2,000 ARMED periods late, the longest steady row 16 of the 20 needed). A defect that
+    does one of these every time still fails every attempt."""
+    fault = summary.get("fault") or {}
+    kind, reason = fault.get("kind"), fault.get("reason") or ""
+    if ended_by_a_timeout(summary):
+        return True
+    if kind in ("APPROACH_TIMEOUT", "OVERTORQUE"):
+        runs = summary.get("runs") or []
+        return bool(runs) and runs[-1]["loop"]["answers_missing"] + runs[-1]["loop"]["skipped"] > 0
+    if kind == "DRIVE_NOT_READY":
+        off_pace = re.search(r"periods_off_pace = (\d+)", reason)
+        return ("drive_state = 0, drive_faults = none," in reason and "actuator_position_known = True" in reason
+                and off_pace is not None and int(off_pace[1]) > 0)
+    return False
 
 
 def can_log(path: Path) -> list[tuple[str, object]]:

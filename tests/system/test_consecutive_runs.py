@@ -11,8 +11,11 @@ from __future__ import annotations
 
 import pytest
 
-from tests.support.rig import DRIVES, EMULATOR_WATCHDOG_S, LOGIC_PERIOD_S, PROFILE, SENSOR_OFF, Rig
+from tests.support.buses import fresh_bus
+from tests.support.rig import (DRIVES, EMULATOR_WATCHDOG_S, HOST_STALL_ATTEMPTS, LOGIC_PERIOD_S, PROFILE,
+                               SENSOR_OFF, Rig, stall_ended)
 from tests.support.side_by_side import shared_run
+from tests.support.timing import skip_if_the_machine_cannot_hold_real_time
 
 RUNS = 10
 SECONDS = 1.5
@@ -20,22 +23,42 @@ MAX_STALE = 0
 
 
 def ten_runs(tmp_path, bus, drive: str) -> dict:
-    """The summary of one daemon that ran PROFILE RUNS times on `drive`, each run ending IDLE."""
-    with Rig(tmp_path, bus, LOGIC_PERIOD_S,
-             # each run gets another stretch of the sensor's noise: SENSOR_OFF says what that does
-             emulator={"mode": "lock-step", **SENSOR_OFF,
-                       "drive": {"watchdog_timeout_s": EMULATOR_WATCHDOG_S, "max_cycle_gap": 15}},
-             daemon={"supervisor": {"torque_timeout_periods": 20}}, drive=drive) as rig:
-        rig.start_daemon()
-        for k in range(RUNS):
-            reply = rig.ctl("start", profile=PROFILE, duration_s=SECONDS)
-            assert reply["ok"], reply
-            rig.wait_for(lambda: rig.state() in ("IDLE", "FAULT") and rig.ctl("status")["run"] is None,
-                         SECONDS * bus.time_scale + 60, f"the end of run {k + 1}")
-            assert rig.state() == "IDLE", rig.summary()["fault"]
-        rig.daemon.terminate()
-        assert rig.wait_exit(60) == 0
-        return rig.summary()
+    """The summary of one daemon that ran PROFILE RUNS times on `drive`, each run ending IDLE.
+    A run that a stall of the host ended (stall_ended: a timeout, an approach starved of fresh
+    samples, a drive not enabled because the nodes did not keep pace; the FAULT is latched, so
+    the daemon's later runs cannot follow) is the end of that daemon, and a fresh one on a
+    fresh hub runs the ten again, up to HOST_STALL_ATTEMPTS times; any other fault fails at
+    once. When every attempt was spoilt so, a skip with the figures if the machine cannot hold
+    real time now, else a failure."""
+    spoilt = []
+    for attempt in range(HOST_STALL_ATTEMPTS):
+        folder = tmp_path / f"attempt{attempt}"
+        folder.mkdir()
+        with Rig(folder, fresh_bus(bus, attempt), LOGIC_PERIOD_S,
+                 # each run gets another stretch of the sensor's noise: SENSOR_OFF says what that does
+                 emulator={"mode": "lock-step", **SENSOR_OFF,
+                           "drive": {"watchdog_timeout_s": EMULATOR_WATCHDOG_S, "max_cycle_gap": 15}},
+                 daemon={"supervisor": {"torque_timeout_periods": 20}}, drive=drive) as rig:
+            rig.start_daemon()
+            for k in range(RUNS):
+                reply = rig.ctl("start", profile=PROFILE, duration_s=SECONDS)
+                assert reply["ok"], reply
+                rig.wait_for(lambda: rig.state() in ("IDLE", "FAULT") and rig.ctl("status")["run"] is None,
+                             SECONDS * bus.time_scale + 60, f"the end of run {k + 1}")
+                if rig.state() != "IDLE":
+                    break
+            rig.daemon.terminate()
+            status = rig.wait_exit(60)
+            summary = rig.summary()
+        fault = summary["fault"]
+        if fault is None:
+            assert status == 0, status
+            return summary
+        assert stall_ended(summary), f"run {len(summary['runs'])} of {RUNS}: {fault}"
+        spoilt.append(f"run {len(summary['runs'])} ended on {fault['kind']} ({fault['reason']})")
+        print(f"\n{drive} attempt {attempt}: {spoilt[-1]}, a stall of the host; again")
+    skip_if_the_machine_cannot_hold_real_time(LOGIC_PERIOD_S, spoilt)
+    pytest.fail(f"{drive}: a fault ended a run in each of {HOST_STALL_ATTEMPTS} attempts: {'; '.join(spoilt)}")
 
 
 @pytest.fixture(scope="module")

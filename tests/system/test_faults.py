@@ -492,7 +492,9 @@ def test_after_an_overtorque_fault_the_torque_never_exceeds_its_value_at_detecti
                                  "controller": {**rig.daemon_fields.get("controller", {}),
                                                 "allow_other_plant": True}})
         rig.wait_state("FAULT", 15.0)
+        latched = rig.ctl("status")     # what `elsd ctl status` tells the operator, the values included
         before, after, summary = torque_around_the_fault(rig, PROBE_S, "OVERTORQUE")
+    assert latched["fault_reason"] == summary["fault"]["reason"] and "limit_nm = 60" in latched["fault_reason"]
     assert fault_transition(summary)["from"] == "RUNNING" and before[-1] > 60.0
     assert_bounded_by_the_torque_at_detection("over-torque, |T| after", before, after)
 

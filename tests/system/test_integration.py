@@ -36,7 +36,7 @@ from tests.support.timing import lost_periods, skip_if_the_machine_cannot_hold_r
 from tests.support.side_by_side import outcome, private_hub, together
 from elsd.protocol import cia402
 from tests.support.rig import (EMULATOR_WATCHDOG_S, HOST_STALL_ATTEMPTS, LOGIC_PERIOD_S, NODE_ID, PROFILE,
-                                RAMP_S, SENSOR_OFF, Rig, bad_torque_frames, ended_by_a_timeout, rpdos_after,
+                                RAMP_S, SENSOR_OFF, Rig, bad_torque_frames, ended_by_a_timeout, rpdos_after, stall_ended,
                                 lock_step_run, sync_times, syncs_after)
 
 
@@ -455,17 +455,9 @@ def demo_run(out: Path, *args: str) -> tuple[int, dict]:
                                           *args), capture_output=True, text=True, timeout=240)
     assert result.returncode in (0, 1, 3), result.stdout[-2000:] + result.stderr[-2000:]
     summary = json.loads((out / "summary.json").read_text())
-    assert result.returncode != 1 or ended_by_a_timeout(summary) or approach_starved(summary), \
+    assert result.returncode != 1 or stall_ended(summary), \
         summary["fault"]
     return result.returncode, summary
-
-
-def approach_starved(summary: dict) -> bool:
-    """The approach timed out on a run that lost periods: its end needs APPROACH_SETTLE_S of
-    fresh samples in a row (elsd/daemon/approach.py), which a host that makes answers late
-    every few periods never gives (seen at load ~6: 624 of 3,683 periods stale, theta_a at its
-    target, T = 0, and still APPROACH_TIMEOUT)."""
-    return (summary.get("fault") or {}).get("kind") == "APPROACH_TIMEOUT" and lost_periods(summary) > 0
 
 
 def sdo_frames_after_nmt_start(can_log_path: Path, node_id: int) -> tuple[bool, int]:

@@ -22,8 +22,8 @@ import pytest
 from elsd.daemon.control_socket import request as ctl_request
 from elsd.daemon.demo import python_module, stop_process
 from tests.support.buses import HOST_PERIOD_S, BusUnderTest, fresh_bus
-from tests.support.rig import HOST_STALL_ATTEMPTS, PROFILE, START_TIMEOUT_S, Rig, ended_by_a_timeout
-from tests.support.timing import lost_periods, skip_if_the_machine_cannot_hold_real_time
+from tests.support.rig import HOST_STALL_ATTEMPTS, PROFILE, START_TIMEOUT_S, Rig, ended_by_a_timeout, stall_ended
+from tests.support.timing import skip_if_the_machine_cannot_hold_real_time
 
 HOLDERS = 8                       # other clients holding connections while the e-stop goes in
 ESTOP_WALL_MAX_S = 0.200          # issue 20's targets, on an idle machine
@@ -251,11 +251,3 @@ def test_sigint_to_the_process_group_of_elsd_demo_stops_it_in_order(tmp_path, ho
         return
     skip_if_the_machine_cannot_hold_real_time(HOST_PERIOD_S, spoilt)
     pytest.fail(f"a host stall ended the demo before the signal in all {HOST_STALL_ATTEMPTS} attempts")
-
-
-def stall_ended(summary: dict) -> bool:
-    """The run ended on what only a host stall does here: a timeout, or an approach that never
-    got its settle time of fresh samples (APPROACH_TIMEOUT with periods lost)."""
-    fault = summary.get("fault") or {}
-    return ended_by_a_timeout(summary) or (fault.get("kind") == "APPROACH_TIMEOUT"
-                                           and lost_periods(summary) > 0)

@@ -51,7 +51,7 @@ def test_a_refused_start_during_a_run_leaves_the_loop_unharmed(tmp_path, bus):
         rig.start_daemon()
         one_run(rig)                        # the norm: a run of this machine, now
         one_run(rig, refused_starts)
-        assert rig.state() == "IDLE", rig.summary()["fault"]
+        assert rig.state() == "IDLE", rig.fault()
         rig.daemon.terminate()
         assert rig.wait_exit(30) == 0
         summary = rig.summary()

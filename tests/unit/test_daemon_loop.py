@@ -13,7 +13,7 @@ from elsd.daemon.loop import Request
 from elsd.daemon.reload import prepare
 from elsd.daemon.approach import APPROACH_SETTLE_S
 from elsd.daemon.state import (
-    ARM_STEADY_CYCLES, ARM_TIMEOUT_S, DRIVE_ENABLED, DRIVE_FAULTED, Fault, State,
+    ARM_STEADY_CYCLES, ARM_TIMEOUT_S, DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_FAULTED, Fault, State,
 )
 from elsd.gains import default_gain_path
 from elsd.sim.engine import SimSetup, simulate_fast
@@ -71,6 +71,21 @@ def test_nodes_working_off_a_backlog_keep_the_loop_armed():
     assert loop.state is State.ARMED
     run_cycles(loop, ARM_STEADY_CYCLES + 1, 101)
     assert loop.state is State.RUNNING
+
+
+def test_nodes_that_never_keep_pace_fault_armed_and_say_so():
+    """A host that keeps the nodes' answers off pace: the drive answers DISABLED, the actuator
+    its position, and still no enable; the fault's values say which of the three kept it."""
+    drive = BenchDrive()
+    drive.backlog_until = 10**9
+    loop = make_loop(drive)
+    start(loop)
+    run_cycles(loop, round(ARM_TIMEOUT_S / DT) + 2)
+    assert loop.fault is Fault.DRIVE_NOT_READY and drive.syncs[-1][2] is False
+    detail = next(t.detail for t in loop.transitions if t.target is State.FAULT)
+    assert detail["drive_state"] == DRIVE_DISABLED and detail["actuator_position_known"] is True
+    assert detail["longest_steady_row"] == 0 and detail["steady_row_needed"] == ARM_STEADY_CYCLES
+    assert detail["periods_off_pace"] == detail["armed_periods"] >= round(ARM_TIMEOUT_S / DT)
 
 
 def test_drive_that_never_enables_faults_after_the_arm_timeout():
