@@ -306,8 +306,8 @@ def lock_step_run(tmp_path, bus, drive: str, profile: str = PROFILE, duration_s:
             rig.start_daemon("--autostart", "--profile", profile, "--duration", f"{duration_s:g}")
             status = rig.wait_exit(duration_s * time_scale + 120)
             summary = rig.summary()
-        if status != 0 and ended_by_a_timeout(summary):
-            spoilt.append(f"a timeout ({summary['fault'].get('reason')})")
+        if status != 0 and stall_ended(summary):
+            spoilt.append(f"a host stall ({summary['fault'].get('reason')})")
         else:
             assert status == 0 and summary["runs"][0]["outcome"] == "completed", summary.get("fault")
             if not stale_periods(summary):

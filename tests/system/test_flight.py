@@ -148,7 +148,7 @@ def flight_demo(out: Path, drive: str) -> dict:
     demo tolerates 15) is run again, up to HOST_STALL_ATTEMPTS times, then a skip with what each
     attempt met; any other failure fails."""
     from elsd.daemon.demo import python_module
-    from tests.support.rig import HOST_STALL_ATTEMPTS, ended_by_a_timeout
+    from tests.support.rig import HOST_STALL_ATTEMPTS, stall_ended
 
     duration = get_scenario(DEMO_FLIGHT).duration_s
     spoilt = []
@@ -160,9 +160,9 @@ def flight_demo(out: Path, drive: str) -> dict:
         if result.returncode == 0:
             break
         summary = json.loads((folder / "summary.json").read_text())
-        assert result.returncode == 1 and ended_by_a_timeout(summary), result.stdout[-2000:] + result.stderr[-2000:]
+        assert result.returncode == 1 and stall_ended(summary), result.stdout[-2000:] + result.stderr[-2000:]
         spoilt.append(f"{summary['fault'].get('reason')} after {lost_periods(summary)} lost periods")
-        print(f"\n{drive} attempt {attempt}: ended on a timeout ({spoilt[-1]}); again")
+        print(f"\n{drive} attempt {attempt}: ended on a host stall ({spoilt[-1]}); again")
     else:
         pytest.skip(f"{drive}: every one of {HOST_STALL_ATTEMPTS} real-time flight demos ended on a host "
                     f"stall's timeout: {'; '.join(spoilt)}")

@@ -23,7 +23,7 @@ import yaml
 
 from elsd.control import ControlOptions
 from elsd.daemon.demo import python_module, stop_process
-from elsd.gains import default_gain_path, load_gain_file
+from elsd.gains import load_gain_file
 from elsd.protocol import Receiver, Transmitter
 from elsd.protocol.codec import crc8_register
 from elsd.rt import CPU_LATENCY_PATH
@@ -36,7 +36,7 @@ from tests.support.timing import lost_periods, skip_if_the_machine_cannot_hold_r
 from tests.support.side_by_side import outcome, private_hub, together
 from elsd.protocol import cia402
 from tests.support.rig import (EMULATOR_WATCHDOG_S, HOST_STALL_ATTEMPTS, LOGIC_PERIOD_S, NODE_ID, PROFILE,
-                                RAMP_S, SENSOR_OFF, Rig, bad_torque_frames, ended_by_a_timeout, rpdos_after, stall_ended,
+                                RAMP_S, SENSOR_OFF, Rig, bad_torque_frames, rpdos_after, stall_ended,
                                 lock_step_run, sync_times, syncs_after)
 
 
@@ -72,8 +72,8 @@ def closed_loop_run(tmp_path: Path, bus: BusUnderTest, period: float, duration: 
             status = rig.wait_exit(duration * bus.time_scale + 60)
             summary = rig.summary()
             syncs = sync_times(rig.sniffer.frames, drive)
-        if status != 0 and ended_by_a_timeout(summary):
-            spoilt.append(f"ended on a timeout ({summary['fault']['reason']})")
+        if status != 0 and stall_ended(summary):
+            spoilt.append(f"ended on a host stall ({summary['fault']['reason']})")
         elif (status == 0 and lost_periods(summary) and offline_iae is not None
               and not iae_matches(summary, offline_iae(summary))):
             spoilt.append(f"{lost_periods(summary)} periods stale or skipped, IAE "
@@ -248,7 +248,7 @@ def test_killing_the_daemon_trips_the_emulators_watchdog(tmp_path, bus_under_tes
         rig.daemon.send_signal(signal.SIGKILL)
         rig.daemon.wait()
         time.sleep(4 * EMULATOR_WATCHDOG_S * bus_under_test.time_scale)   # 4x its watchdog
-        tx, rx = Transmitter(), Receiver()
+        tx = Transmitter()
         # The next CYCLE after the daemon's last: a SYNC repeating the last one's E2E counter
         # (CYCLE & 0xF) is dropped as a repeat, as it should be. The answer is the DRIVE_STATUS
         # with that counter received after the SYNC was sent (receive stamps are on

@@ -22,7 +22,7 @@ import pytest
 from elsd.daemon.control_socket import request as ctl_request
 from elsd.daemon.demo import python_module, stop_process
 from tests.support.buses import HOST_PERIOD_S, BusUnderTest, fresh_bus
-from tests.support.rig import HOST_STALL_ATTEMPTS, PROFILE, START_TIMEOUT_S, Rig, ended_by_a_timeout, stall_ended
+from tests.support.rig import HOST_STALL_ATTEMPTS, PROFILE, START_TIMEOUT_S, Rig, stall_ended
 from tests.support.timing import skip_if_the_machine_cannot_hold_real_time
 
 HOLDERS = 8                       # other clients holding connections while the e-stop goes in
@@ -100,7 +100,7 @@ def test_with_8_clients_holding_connections_an_estop_takes_effect_within_a_perio
                     s.close()
             if result.returncode != 0:
                 time.sleep(1.0)         # a daemon on its way out has written its summary by then
-                if rig.daemon.poll() is not None and ended_by_a_timeout(rig.summary()):
+                if rig.daemon.poll() is not None and stall_ended(rig.summary()):
                     spoilt.append(f"the run ended on {rig.summary()['fault']['reason']} before the e-stop")
                     print(f"\nattempt {attempt}: {spoilt[-1]}; again")
                     continue

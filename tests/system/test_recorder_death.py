@@ -22,7 +22,7 @@ from elsd.daemon.service import EXIT_OK, EXIT_RECORDS_INCOMPLETE
 from elsd.telemetry import DRAIN_PERIOD_S, FILE_BATCH_S
 from tests.support.buses import HOST_PERIOD_S, BusUnderTest
 from tests.support.rig import (EMULATOR_WATCHDOG_S, HOST_STALL_ATTEMPTS, LOGIC_PERIOD_S, PROFILE, Rig,
-                               ended_by_a_timeout)
+                               stall_ended)
 from tests.support.timing import skip_if_the_machine_cannot_hold_real_time
 
 DURATION_S = 3.0
@@ -88,10 +88,10 @@ def killed_mid_run(tmp_path: Path, kind: str, config: dict | None = None) -> tup
                 os.kill(pid, signal.SIGKILL)
             status = rig.wait_exit(DURATION_S + 60)
             summary, syncs = rig.summary(), rig.sniffer.records("SYNC")
-        if not ended_by_a_timeout(summary):
+        if not stall_ended(summary):
             assert alive, "the run ended before the kill"
             return status, summary, syncs, killed_at
-        spoilt.append(f"ended on a timeout ({summary['fault']['reason']})")
+        spoilt.append(f"ended on a host stall ({summary['fault']['reason']})")
         print(f"\nattempt {attempt}: the run {spoilt[-1]}, a stall of the host here; again")
     skip_if_the_machine_cannot_hold_real_time(LOGIC_PERIOD_S, spoilt)
     raise AssertionError(f"every attempt ended on a timeout: {summary['fault']}")
@@ -167,7 +167,7 @@ def test_demo_with_a_broken_rerun_keeps_the_can_log_and_says_the_telemetry_is_lo
         result = subprocess.run(python_module("elsd.cli", "demo", "--duration", "1", "--out", str(out)),
                                 capture_output=True, text=True, timeout=180, env=env)
         summary = json.loads((out / "summary.json").read_text())
-        if not ended_by_a_timeout(summary):
+        if not stall_ended(summary):
             break
     assert summary["runs"][0]["outcome"] == "completed", result.stdout[-2000:]
     assert result.returncode == EXIT_RECORDS_INCOMPLETE, result.stdout[-2000:]
