@@ -245,7 +245,6 @@ class ControlLoop:
         self.arm_steady = 0                       # ARMED: periods in a row the nodes kept pace
         self.arm_steady_best = 0                  # ARMED: the longest such row so far
         self.arm_off_pace = 0                     # ARMED: periods an answer was late or backlogged
-        self.arm_periods = 0                      # ARMED: periods so far
         self.arm_target = 0.0                     # ARMED: the profile's first position
         self.arm_tracking = False                 # ARMED: actuator position known, sent as its reference
         self.arm_deadline = 0                     # ARMED: fault if not RUNNING by this cycle
@@ -360,7 +359,6 @@ class ControlLoop:
         self.arm_steady = self.arm_steady + 1 if steady else 0
         self.arm_steady_best = max(self.arm_steady_best, self.arm_steady)
         self.arm_off_pace += not steady
-        self.arm_periods += 1
         target = self.arm_target
         if not math.isfinite(target):
             self._fault(cycle, Fault.NOT_FINITE, {"theta_ref_rad": target})
@@ -385,7 +383,7 @@ class ControlLoop:
             self._fault(cycle, Fault.DRIVE_NOT_READY,
                         {"drive_state": m.drive_state, "drive_faults": m.drive_faults,
                          "answers_from_cycle": m.drive_cycle, "actuator_position_known": self.arm_tracking,
-                         "periods_off_pace": self.arm_off_pace, "armed_periods": self.arm_periods,
+                         "periods_off_pace": self.arm_off_pace, "armed_periods": cycle - self.run.armed_cycle + 1,
                          "longest_steady_row": self.arm_steady_best, "steady_row_needed": ARM_STEADY_CYCLES})
 
     def _start_approach(self, cycle: int) -> None:
@@ -762,7 +760,7 @@ class ControlLoop:
             self.t_ref = run.profile.t_ref[0]
             self.error = 0.0
             self.drive.activate(cycle + 1)                # SYNC from the next period, disabled
-            self.arm_steady = self.arm_steady_best = self.arm_off_pace = self.arm_periods = 0
+            self.arm_steady = self.arm_steady_best = self.arm_off_pace = 0
             self._transition(cycle, Event.START, "operator start", {"profile": run.profile.name})
             request.reply = {"ok": True, "state": self.state.name, "profile": run.profile.name}
         elif kind in ("stop", "shutdown"):

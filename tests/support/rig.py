@@ -27,6 +27,7 @@ from elsd.protocol import Receiver
 from elsd.protocol import cia402
 from plant_emulator.params import DRIVE_COMMANDS, load_params
 from tests.support.buses import fresh_bus
+from tests.support.timing import run_lost_periods
 
 PROFILE = "rated-sine-1hz"
 RAMP_S = 0.02
@@ -403,7 +404,7 @@ def stall_ended(summary: dict) -> bool:
         return True
     if kind in ("APPROACH_TIMEOUT", "OVERTORQUE"):
         runs = summary.get("runs") or []
-        return bool(runs) and runs[-1]["loop"]["answers_missing"] + runs[-1]["loop"]["skipped"] > 0
+        return bool(runs) and run_lost_periods(runs[-1]) > 0
     if kind == "DRIVE_NOT_READY":
         off_pace = re.search(r"periods_off_pace = (\d+)", reason)
         return ("drive_state = 0, drive_faults = none," in reason and "actuator_position_known = True" in reason

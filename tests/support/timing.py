@@ -73,7 +73,12 @@ def lost_periods(summary: dict) -> int:
     within the window (it stepped on the previous one), or skipped by a clock woken late. The
     offline engine has none, so its IAE is comparable only without them (docs/performance.md:
     the host's stalls, not the daemon's work, cause them)."""
-    return sum(run["loop"]["answers_missing"] + run["loop"]["skipped"] for run in summary["runs"])
+    return sum(run_lost_periods(run) for run in summary["runs"])
+
+
+def run_lost_periods(run: dict) -> int:
+    """lost_periods of one run of summary.json's "runs"."""
+    return run["loop"]["answers_missing"] + run["loop"]["skipped"]
 
 
 def _busy_cpu_share(seconds: float) -> float:

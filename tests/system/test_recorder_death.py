@@ -94,7 +94,7 @@ def killed_mid_run(tmp_path: Path, kind: str, config: dict | None = None) -> tup
         spoilt.append(f"ended on a host stall ({summary['fault']['reason']})")
         print(f"\nattempt {attempt}: the run {spoilt[-1]}, a stall of the host here; again")
     skip_if_the_machine_cannot_hold_real_time(LOGIC_PERIOD_S, spoilt)
-    raise AssertionError(f"every attempt ended on a timeout: {summary['fault']}")
+    raise AssertionError(f"every attempt ended on a host stall: {summary['fault']}")
 
 
 @pytest.mark.slow
